@@ -1,0 +1,210 @@
+"""No-fly zones and the checks every later stage trusts (paper §4.1, DESIGN §4).
+
+A structure's no-fly zone is its footprint dilated by the safety radius r_s (Minkowski sum with a
+disk) and extruded from ``base_m - r_s`` up to ``height_m + r_s``. The flyable space is also
+bounded by the altitude floor h_min and the ceiling. Points exactly on a zone's surface count as
+inside: the drone must stay strictly outside.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+from shapely.strtree import STRtree
+
+from planner.scene import Role, Scene, Structure
+
+# Buffer polygons are inscribed in their arcs; growing the radius by 1/cos(pi / (4 q)) makes each
+# arc circumscribe the true disk, so the zone contains the exact Minkowski sum.
+_QUAD_SEGS = 8
+_CIRCUMSCRIBE = 1.0 / math.cos(math.pi / (4 * _QUAD_SEGS))
+
+
+@dataclass(frozen=True)
+class Violation:
+    """Where a path first leaves the flyable space, for a message the user can act on."""
+
+    index: int  # sample or segment index
+    kind: str  # "no-fly zone", "below floor", "above ceiling"
+    what: str  # zone's structure label, or the limit
+
+    def describe(self) -> str:
+        if self.kind == "no-fly zone":
+            return f"enters the no-fly zone of {self.what} (at point {self.index})"
+        return f"goes {self.kind} {self.what} (at point {self.index})"
+
+
+class Safety:
+    """No-fly zones of a scene plus floor and ceiling, with vectorised point and segment tests."""
+
+    def __init__(self, structures: tuple[Structure, ...], *, radius_m: float, floor_m: float,
+                 ceiling_m: float):
+        self.radius_m = float(radius_m)
+        self.floor_m = float(floor_m)
+        self.ceiling_m = float(ceiling_m)
+        kept = [s for s in structures if s.role is not Role.IGNORED]
+        self.structures: tuple[Structure, ...] = tuple(kept)
+        grow = self.radius_m * _CIRCUMSCRIBE
+        self.zones: list[Polygon] = [
+            shapely.buffer(s.footprint, grow, quad_segs=_QUAD_SEGS) for s in kept
+        ]
+        self.tops = np.array([s.height_m + self.radius_m for s in kept], dtype=float)
+        self.bottoms = np.array([max(0.0, s.base_m - self.radius_m) if s.base_m > 0 else -np.inf
+                                 for s in kept], dtype=float)
+        self._zone_array = np.array(self.zones, dtype=object)
+        self.tree = STRtree(self.zones)
+        for z in self.zones:
+            shapely.prepare(z)
+
+    @classmethod
+    def of(cls, scene: Scene) -> Safety:
+        s = scene.settings
+        return cls(scene.structures, radius_m=s.safety_radius_m, floor_m=s.floor_m,
+                   ceiling_m=s.ceiling_m)
+
+    # ---- points ---------------------------------------------------------------------------
+
+    def zone_index(self, points: np.ndarray) -> np.ndarray:
+        """Index of a no-fly zone containing each point, or -1 (N,)."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        out = np.full(len(pts), -1, dtype=np.int64)
+        if not self.zones or len(pts) == 0:
+            return out
+        low = pts[:, 2] <= self.tops.max()
+        cand = np.flatnonzero(low)
+        if len(cand) == 0:
+            return out
+        geoms = shapely.points(pts[cand, 0], pts[cand, 1])
+        pi, zi = self.tree.query(geoms, predicate="intersects")
+        z = pts[cand[pi], 2]
+        hit = (z <= self.tops[zi]) & (z >= self.bottoms[zi])
+        out[cand[pi[hit]]] = zi[hit]
+        return out
+
+    def in_zone(self, points: np.ndarray) -> np.ndarray:
+        """True where a point is inside (or on) any no-fly zone (N,)."""
+        return self.zone_index(points) >= 0
+
+    def out_of_altitude(self, points: np.ndarray, tol_m: float = 1e-6) -> np.ndarray:
+        """True where a point is below the floor h_min or above the ceiling (N,)."""
+        z = np.asarray(points, dtype=float).reshape(-1, 3)[:, 2]
+        return (z < self.floor_m - tol_m) | (z > self.ceiling_m + tol_m)
+
+    def flyable(self, points: np.ndarray) -> np.ndarray:
+        """True where a point is outside every zone and between floor and ceiling (N,)."""
+        return ~self.in_zone(points) & ~self.out_of_altitude(points)
+
+    # ---- segments and polylines -------------------------------------------------------------
+
+    def segment_zone_index(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Index of a zone each straight segment a->b enters, or -1; exact for prisms (M,).
+
+        z is linear along the segment, so the part of it inside a prism's height range is one
+        sub-segment; the segment enters the prism iff that sub-segment's ground projection
+        meets the dilated footprint.
+        """
+        a = np.asarray(a, dtype=float).reshape(-1, 3)
+        b = np.asarray(b, dtype=float).reshape(-1, 3)
+        out = np.full(len(a), -1, dtype=np.int64)
+        if not self.zones or len(a) == 0:
+            return out
+        lines = shapely.linestrings(np.stack([a[:, :2], b[:, :2]], axis=1))
+        si, zi = self.tree.query(lines, predicate="intersects")
+        if len(si) == 0:
+            return out
+        za, zb = a[si, 2], b[si, 2]
+        dz = zb - za
+        lo, hi = self.bottoms[zi], self.tops[zi]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_lo = np.where(dz > 0, (lo - za) / dz, np.where(dz < 0, (hi - za) / dz, -np.inf))
+            t_hi = np.where(dz > 0, (hi - za) / dz, np.where(dz < 0, (lo - za) / dz, np.inf))
+        flat_inside = (dz == 0) & (za <= hi) & (za >= lo)
+        t0 = np.where(dz == 0, np.where(flat_inside, 0.0, 1.0), np.clip(t_lo, 0.0, 1.0))
+        t1 = np.where(dz == 0, np.where(flat_inside, 1.0, 0.0), np.clip(t_hi, 0.0, 1.0))
+        live = t0 <= t1
+        if not live.any():
+            return out
+        si, zi, t0, t1 = si[live], zi[live], t0[live], t1[live]
+        pa = a[si, :2] + (b[si, :2] - a[si, :2]) * t0[:, None]
+        pb = a[si, :2] + (b[si, :2] - a[si, :2]) * t1[:, None]
+        clipped = shapely.linestrings(np.stack([pa, pb], axis=1))
+        degenerate = np.all(np.isclose(pa, pb, atol=1e-9), axis=1)
+        if degenerate.any():
+            clipped[degenerate] = shapely.points(pa[degenerate])
+        hit = shapely.intersects(clipped, self._zone_array[zi])
+        out[si[hit]] = zi[hit]
+        return out
+
+    def polyline_violation(self, points: np.ndarray) -> Violation | None:
+        """The first place where the straight legs through ``points`` leave the flyable space."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        alt = self.out_of_altitude(pts)
+        zone_pt = self.zone_index(pts)
+        seg = self.segment_zone_index(pts[:-1], pts[1:]) if len(pts) > 1 else np.empty(0, int)
+        found: list[Violation] = []
+        if alt.any():
+            i = int(np.argmax(alt))
+            below = pts[i, 2] < self.floor_m
+            found.append(Violation(i, "below floor" if below else "above ceiling",
+                                   f"{self.floor_m:g} m" if below else f"{self.ceiling_m:g} m"))
+        if (zone_pt >= 0).any():
+            i = int(np.argmax(zone_pt >= 0))
+            found.append(Violation(i, "no-fly zone", self.structures[zone_pt[i]].label))
+        if (seg >= 0).any():
+            i = int(np.argmax(seg >= 0))
+            found.append(Violation(i, "no-fly zone", self.structures[seg[i]].label))
+        return min(found, key=lambda v: v.index) if found else None
+
+    def polyline_clear(self, points: np.ndarray) -> bool:
+        """True when every vertex and every straight leg between them is flyable."""
+        return self.polyline_violation(points) is None
+
+    # ---- clearance --------------------------------------------------------------------------
+
+    @cached_property
+    def _fcl_scene(self):
+        import fcl
+        import trimesh
+
+        verts, faces, offset = [], [], 0
+        for s in self.structures:
+            for poly in _polygons(s.footprint):
+                mesh = trimesh.creation.extrude_polygon(poly, max(s.height_m - s.base_m, 0.1))
+                verts.append(np.asarray(mesh.vertices) + [0.0, 0.0, s.base_m])
+                faces.append(np.asarray(mesh.faces) + offset)
+                offset += len(mesh.vertices)
+        if not verts:
+            return None
+        model = fcl.BVHModel()
+        v, f = np.concatenate(verts), np.concatenate(faces)
+        model.beginModel(len(v), len(f))
+        model.addSubModel(v, f)
+        model.endModel()
+        return fcl.CollisionObject(model, fcl.Transform())
+
+    def clearance(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) from each point to the nearest structure surface, via python-fcl (N,)."""
+        import fcl
+
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        scene = self._fcl_scene
+        if scene is None:
+            return np.full(len(pts), np.inf)
+        probe = fcl.CollisionObject(fcl.Sphere(1e-3), fcl.Transform())
+        request, out = fcl.DistanceRequest(), np.empty(len(pts))
+        for i, p in enumerate(pts):
+            probe.setTranslation(p)
+            result = fcl.DistanceResult()
+            out[i] = fcl.distance(probe, scene, request, result) + 1e-3
+        return out
+
+
+def _polygons(geom) -> list[Polygon]:
+    if isinstance(geom, Polygon):
+        return [geom]
+    return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon)]
