@@ -1,0 +1,53 @@
+"""The ``flyby`` command line: the studio by default, and headless subcommands.
+
+Each subcommand lives in its own module under ``app/`` and exposes ``register(subparsers)``;
+its handler returns an exit status. Errors meant for the user (:class:`FlybyError`) become one
+``error:`` line on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from planner.errors import FlybyError
+
+# Modules that each add one subcommand; order is the order in ``flyby --help``.
+COMMAND_MODULES = ("app.cmd_studio", "app.cmd_scene", "app.cmd_field", "app.cmd_plan", "app.cmd_upload")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flyby",
+        description="Flyby Studio: plan one smooth, collision-free drone shot over several landmarks. "
+        "Without a subcommand, starts the studio on the default scene.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        args = parser.parse_args(["studio", *(argv or [])])
+    try:
+        return int(args.handler(args) or 0)
+    except FlybyError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
