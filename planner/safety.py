@@ -70,13 +70,12 @@ class Safety:
     # ---- points ---------------------------------------------------------------------------
 
     def zone_index(self, points: np.ndarray) -> np.ndarray:
-        """Index of a no-fly zone containing each point, or -1 (N,)."""
+        """Index of a no-fly zone containing each point, or -1 (N,); exact, via the STRtree."""
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         out = np.full(len(pts), -1, dtype=np.int64)
         if not self.zones or len(pts) == 0:
             return out
-        low = pts[:, 2] <= self.tops.max()
-        cand = np.flatnonzero(low)
+        cand = np.flatnonzero(pts[:, 2] <= self.tops.max())
         if len(cand) == 0:
             return out
         geoms = shapely.points(pts[cand, 0], pts[cand, 1])
@@ -87,8 +86,24 @@ class Safety:
         return out
 
     def in_zone(self, points: np.ndarray) -> np.ndarray:
-        """True where a point is inside (or on) any no-fly zone (N,)."""
-        return self.zone_index(points) >= 0
+        """True where a point is inside (or on) any no-fly zone (N,).
+
+        A raster of zone heights settles most points in O(1); only points in cells that a zone
+        boundary crosses, with an altitude between the tops there, get the exact test.
+        """
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        if not self.zones or len(pts) == 0:
+            return np.zeros(len(pts), dtype=bool)
+        inside, unsure = self._raster.classify(pts)
+        unsure |= self._raster.needs_exact(pts)
+        idx = np.flatnonzero(unsure)
+        if len(idx):
+            inside[idx] = self.zone_index(pts[idx]) >= 0
+        return inside
+
+    @cached_property
+    def _raster(self) -> _HeightRaster:
+        return _HeightRaster(self.zones, self.tops, self.bottoms)
 
     def out_of_altitude(self, points: np.ndarray, tol_m: float = 1e-6) -> np.ndarray:
         """True where a point is below the floor h_min or above the ceiling (N,)."""
@@ -208,3 +223,72 @@ def _polygons(geom) -> list[Polygon]:
     if isinstance(geom, Polygon):
         return [geom]
     return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon)]
+
+
+class _HeightRaster:
+    """Per-cell zone tops: cells inside a zone away from its boundary, and cells a boundary crosses.
+
+    A point with z at most the covered top of its cell is inside a zone; one above the crossed
+    top (and the covered top) is outside every zone; anything between needs the exact test.
+    Zones that do not reach the ground (parts on stilts) always take the exact test.
+    """
+
+    def __init__(self, zones: list[Polygon], tops: np.ndarray, bottoms: np.ndarray):
+        import cv2
+
+        grounded = np.flatnonzero(~np.isfinite(bottoms))
+        self.lifted = np.flatnonzero(np.isfinite(bottoms))
+        self.lifted_bounds = shapely.bounds(np.array(zones, dtype=object)[self.lifted]) \
+            if len(self.lifted) else np.empty((0, 4))
+        self.lifted_top = tops[self.lifted]
+        x0, y0, x1, y1 = shapely.total_bounds(zones)
+        self.cell = max(1.0, max(x1 - x0, y1 - y0) / 2048.0)
+        self.x0, self.y0 = x0 - 2 * self.cell, y0 - 2 * self.cell
+        nx = int(np.ceil((x1 - self.x0) / self.cell)) + 2
+        ny = int(np.ceil((y1 - self.y0) / self.cell)) + 2
+        self.covered = np.full((ny, nx), -np.inf, dtype=np.float64)
+        self.crossed = np.full((ny, nx), -np.inf, dtype=np.float64)
+        shift = 4  # sub-pixel bits for OpenCV's rasteriser
+        for zi in grounded:
+            zone = zones[zi]
+            bx0, by0, bx1, by1 = zone.bounds
+            i0 = max(int((bx0 - self.x0) / self.cell) - 2, 0)
+            j0 = max(int((by0 - self.y0) / self.cell) - 2, 0)
+            i1 = min(int((bx1 - self.x0) / self.cell) + 3, nx)
+            j1 = min(int((by1 - self.y0) / self.cell) + 3, ny)
+            rings = [np.round(((np.asarray(r.coords)[:, :2] - [self.x0, self.y0]) / self.cell
+                               - [i0 + 0.5, j0 + 0.5]) * (1 << shift)).astype(np.int32)
+                     for r in _rings(zone)]
+            fill = np.zeros((j1 - j0, i1 - i0), np.uint8)
+            edge = np.zeros_like(fill)
+            cv2.fillPoly(fill, rings, 1, lineType=cv2.LINE_8, shift=shift)
+            cv2.polylines(edge, rings, True, 1, thickness=3, lineType=cv2.LINE_8, shift=shift)
+            win_cov = self.covered[j0:j1, i0:i1]
+            win_crs = self.crossed[j0:j1, i0:i1]
+            np.maximum(win_cov, np.where((fill == 1) & (edge == 0), tops[zi], -np.inf), out=win_cov)
+            np.maximum(win_crs, np.where(edge == 1, tops[zi], -np.inf), out=win_crs)
+
+    def classify(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(inside, unsure) for grounded zones."""
+        i = np.floor((pts[:, 0] - self.x0) / self.cell).astype(np.int64)
+        j = np.floor((pts[:, 1] - self.y0) / self.cell).astype(np.int64)
+        ok = (i >= 0) & (j >= 0) & (i < self.covered.shape[1]) & (j < self.covered.shape[0])
+        inside = np.zeros(len(pts), dtype=bool)
+        unsure = np.zeros(len(pts), dtype=bool)
+        ii, jj, z = i[ok], j[ok], pts[ok, 2]
+        cov = z <= self.covered[jj, ii]
+        inside[ok] = cov
+        unsure[ok] = ~cov & (z <= self.crossed[jj, ii])
+        return inside, unsure
+
+    def needs_exact(self, pts: np.ndarray) -> np.ndarray:
+        """Points within the bounding box of a lifted zone, below its top."""
+        out = np.zeros(len(pts), dtype=bool)
+        for (bx0, by0, bx1, by1), top in zip(self.lifted_bounds, self.lifted_top):
+            out |= ((pts[:, 0] >= bx0) & (pts[:, 0] <= bx1) & (pts[:, 1] >= by0)
+                    & (pts[:, 1] <= by1) & (pts[:, 2] <= top))
+        return out
+
+
+def _rings(geom) -> list:
+    return [ring for poly in _polygons(geom) for ring in (poly.exterior, *poly.interiors)]
