@@ -1,0 +1,170 @@
+"""Geometry the studio draws and picks: building meshes, camera rotations, and click picking.
+
+Rotations follow viser: camera frames use the OpenCV convention (+x right, +y down, +z forward);
+the gizmo of a view uses a body frame (+x forward, +y left, +z up) so that its rings turn the
+view about the vertical (heading) and its own left axis (tilt). Poses are DESIGN §2 poses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import shapely
+import trimesh
+import viser.transforms as tf
+from shapely.geometry import LineString, Polygon
+from shapely.strtree import STRtree
+
+from planner.scene import CameraSpec, Pose, Structure
+
+TILT_RANGE_DEG = (-90.0, 0.0)
+
+
+def polygons(geom) -> list[Polygon]:
+    """The polygons of a Polygon or MultiPolygon footprint."""
+    if isinstance(geom, Polygon):
+        return [geom]
+    return [g for g in getattr(geom, "geoms", ()) if isinstance(g, Polygon)]
+
+
+def structure_mesh(s: Structure) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V,3) and faces (F,3) of a structure's footprint extruded from base to height."""
+    verts, faces, offset = [], [], 0
+    for poly in polygons(s.footprint):
+        if poly.is_empty or poly.area <= 0:
+            continue
+        mesh = trimesh.creation.extrude_polygon(poly, max(s.height_m - s.base_m, 0.1), process=False)
+        verts.append(np.asarray(mesh.vertices) + [0.0, 0.0, s.base_m])
+        faces.append(np.asarray(mesh.faces) + offset)
+        offset += len(mesh.vertices)
+    if not verts:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    return np.concatenate(verts), np.concatenate(faces)
+
+
+def merge_meshes(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """One (vertices, faces) mesh from many, for a single batched scene node."""
+    meshes = [m for m in meshes if len(m[1])]
+    if not meshes:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
+    offsets = np.cumsum([0] + [len(v) for v, _ in meshes[:-1]])
+    verts = np.concatenate([v for v, _ in meshes]).astype(np.float32)
+    faces = np.concatenate([f + o for (_, f), o in zip(meshes, offsets)]).astype(np.uint32)
+    return verts, faces
+
+
+class Picker:
+    """Finds the structure a click ray hits first, by intersecting the ray with footprint prisms.
+
+    The browser only says that the batched building mesh was clicked; which building it was is
+    the nearest prism the world ray enters (walls or roof).
+    """
+
+    def __init__(self, structures: tuple[Structure, ...], candidates: list[int]):
+        self.structures = structures
+        self.indices = np.asarray(candidates, dtype=np.int64)
+        self.tree = STRtree([structures[i].footprint for i in candidates])
+        xmin, ymin, xmax, ymax = (shapely.total_bounds([structures[i].footprint for i in candidates])
+                                  if candidates else (0.0, 0.0, 0.0, 0.0))
+        self.reach_m = 4.0 * math.hypot(xmax - xmin, ymax - ymin) + 1e4
+
+    def pick(self, origin: np.ndarray, direction: np.ndarray) -> int | None:
+        """Index (into the scene's structures) of the first structure hit by the ray, or None."""
+        o = np.asarray(origin, dtype=float)
+        d = np.asarray(direction, dtype=float)
+        d = d / np.linalg.norm(d)
+        flat = float(np.hypot(d[0], d[1]))
+        if flat < 1e-9:
+            hits = self.tree.query(shapely.points(o[0], o[1]), predicate="intersects")
+            spans = {int(k): [(0.0, math.inf)] for k in hits}
+        else:
+            end = o[:2] + d[:2] / flat * self.reach_m
+            line = LineString([o[:2], end])
+            spans = {int(k): self._spans(line, o, d, k) for k in self.tree.query(line, predicate="intersects")}
+        best: tuple[float, int] | None = None
+        for k, pieces in spans.items():
+            s = self.structures[self.indices[k]]
+            for t0, t1 in pieces:
+                t = _prism_entry(o[2], d[2], t0, t1, s.base_m, s.height_m)
+                if t is not None and (best is None or t < best[0]):
+                    best = (t, int(self.indices[k]))
+        return None if best is None else best[1]
+
+    def _spans(self, line: LineString, o: np.ndarray, d: np.ndarray, k: int) -> list[tuple[float, float]]:
+        """Ray parameter intervals over which the ray's ground track is inside footprint k."""
+        inside = self.structures[self.indices[k]].footprint.intersection(line)
+        pieces = [g for g in getattr(inside, "geoms", [inside]) if not g.is_empty]
+        flat2 = d[0] ** 2 + d[1] ** 2
+        out = []
+        for g in pieces:
+            xy = shapely.get_coordinates(g)
+            t = ((xy - o[:2]) @ d[:2]) / flat2
+            out.append((float(t.min()), float(t.max())))
+        return out
+
+
+def _prism_entry(oz: float, dz: float, t0: float, t1: float, base: float, top: float) -> float | None:
+    """Smallest ray parameter in [t0, t1] at which the ray's height is within [base, top]."""
+    lo, hi = t0, t1
+    if abs(dz) > 1e-12:
+        ta, tb = sorted(((base - oz) / dz, (top - oz) / dz))
+        lo, hi = max(lo, ta), min(hi, tb)
+    elif not base <= oz <= top:
+        return None
+    return lo if lo <= hi and hi >= 0 else None
+
+
+def forward(heading_deg: float, tilt_deg: float) -> np.ndarray:
+    """Unit viewing direction of a compass heading and gimbal tilt (DESIGN §2)."""
+    h, t = math.radians(heading_deg), math.radians(tilt_deg)
+    return np.array([math.sin(h) * math.cos(t), math.cos(h) * math.cos(t), math.sin(t)])
+
+
+def _body_matrix(heading_deg: float, tilt_deg: float) -> np.ndarray:
+    """Columns forward, left, up of a roll-free camera body."""
+    f = forward(heading_deg, tilt_deg)
+    h = math.radians(heading_deg)
+    left = np.array([-math.cos(h), math.sin(h), 0.0])
+    return np.stack([f, left, np.cross(f, left)], axis=1)
+
+
+def body_wxyz(heading_deg: float, tilt_deg: float) -> np.ndarray:
+    """Gizmo orientation of a view: body frame x forward, y left, z up."""
+    return tf.SO3.from_matrix(_body_matrix(heading_deg, tilt_deg)).wxyz
+
+
+def camera_wxyz(heading_deg: float, tilt_deg: float) -> np.ndarray:
+    """OpenCV camera orientation (x right, y down, z forward) of a heading and tilt."""
+    f, left, up = _body_matrix(heading_deg, tilt_deg).T
+    return tf.SO3.from_matrix(np.stack([-left, -up, f], axis=1)).wxyz
+
+
+# Constant rotation taking a view's body frame to its OpenCV camera frame (frustum under gizmo).
+BODY_TO_CAMERA_WXYZ = tf.SO3.from_matrix(np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])).wxyz
+
+
+def heading_tilt(direction: np.ndarray) -> tuple[float, float]:
+    """Compass heading and tilt of a viewing direction, tilt clamped to the gimbal range."""
+    x, y, z = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    tilt = min(max(math.degrees(math.asin(max(-1.0, min(1.0, z)))), TILT_RANGE_DEG[0]), TILT_RANGE_DEG[1])
+    heading = math.degrees(math.atan2(x, y)) if math.hypot(x, y) > 1e-9 else 0.0
+    return heading, tilt
+
+
+def pose_from_body(position: np.ndarray, wxyz: np.ndarray) -> Pose:
+    """The pose a dragged gizmo describes (roll dropped, tilt clamped)."""
+    heading, tilt = heading_tilt(tf.SO3(np.asarray(wxyz)).as_matrix()[:, 0])
+    return Pose(tuple(np.asarray(position, dtype=float)), heading, tilt)
+
+
+def pose_from_camera(position: np.ndarray, wxyz: np.ndarray) -> Pose:
+    """The pose of a browser camera (OpenCV frame), roll dropped and tilt clamped."""
+    heading, tilt = heading_tilt(tf.SO3(np.asarray(wxyz)).as_matrix()[:, 2])
+    return Pose(tuple(np.asarray(position, dtype=float)), heading, tilt)
+
+
+def vertical_fov_rad(camera: CameraSpec) -> float:
+    """Vertical field of view of the drone camera from its diagonal field and aspect."""
+    diag = math.hypot(camera.aspect, 1.0)
+    return 2.0 * math.atan(math.tan(math.radians(camera.fov_diag_deg) / 2.0) / diag)
