@@ -1,0 +1,98 @@
+"""Scene files: :func:`load_scene` reads GeoJSON, CityJSON and OpenStreetMap; :func:`save_scene` writes GeoJSON.
+
+A scene either loads completely and validated, or raises one :class:`~planner.errors.SceneError`
+that names the file, the feature and the problem: never a traceback, never half a scene.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from planner.errors import SceneError
+from planner.io import cityjson, geojson, osm
+from planner.io.validate import validate_request, validate_scene
+from planner.scene import Scene
+
+__all__ = ["JSON_SUFFIXES", "OSM_SUFFIXES", "load_scene", "save_scene", "validate_request",
+           "validate_scene"]
+
+JSON_SUFFIXES = (".geojson", ".city.json", ".json")  # GeoJSON or CityJSON, told apart by content
+OSM_SUFFIXES = (".osm.pbf", ".pbf", ".osm")
+
+
+def load_scene(path: str | os.PathLike[str]) -> Scene:
+    """Read and validate the scene in ``path``; the format follows the file name and content."""
+    label = str(path)
+    file = Path(path)
+    suffix = _suffix(file)
+    if suffix is None:
+        known = ", ".join(JSON_SUFFIXES + OSM_SUFFIXES)
+        raise SceneError(f"unknown scene file type (expected one of {known})", path=label)
+    if not file.exists():
+        raise SceneError("file not found", path=label)
+    if not file.is_file():
+        raise SceneError("is not a file", path=label)
+    try:
+        empty = file.stat().st_size == 0
+    except OSError as exc:
+        raise SceneError(f"cannot read the file ({exc.strerror})", path=label) from None
+    if empty:
+        raise SceneError("the file is empty", path=label)
+    name = file.name[: -len(suffix)]
+    if suffix in OSM_SUFFIXES:
+        scene = osm.read(file, label, name)
+    else:
+        scene = _read_json_scene(file, label, name)
+    validate_scene(scene, label)
+    return scene
+
+
+def save_scene(scene: Scene, path: str | os.PathLike[str]) -> None:
+    """Write ``scene`` as GeoJSON, atomically (a failed save leaves any old file intact)."""
+    file = Path(path)
+    if not file.name.lower().endswith((".geojson", ".json")):
+        raise SceneError("scenes are saved as GeoJSON; use a .geojson file name", path=str(path))
+    text = geojson.dumps(geojson.write(scene))
+    partial = file.with_name(f".{file.name}.partial")
+    try:
+        partial.write_text(text, encoding="utf-8")
+        os.replace(partial, file)
+    except OSError as exc:
+        partial.unlink(missing_ok=True)
+        raise SceneError(f"cannot write the file ({exc.strerror})", path=str(path)) from None
+
+
+def _suffix(file: Path) -> str | None:
+    lower = file.name.lower()
+    return next((s for s in JSON_SUFFIXES + OSM_SUFFIXES if lower.endswith(s)), None)
+
+
+def _read_json_scene(file: Path, label: str, name: str) -> Scene:
+    doc = _read_json(file, label)
+    if not isinstance(doc, dict):
+        raise SceneError(f"not a GeoJSON or CityJSON document (the top level is a JSON "
+                         f"{type(doc).__name__}, not an object)", path=label)
+    if doc.get("type") == "CityJSON":
+        return cityjson.read(doc, label, name)
+    return geojson.read(doc, label, name)
+
+
+def _read_json(file: Path, label: str) -> Any:
+    try:
+        text = file.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"not a text file (invalid UTF-8 at byte {exc.start})", path=label) from None
+    except OSError as exc:
+        raise SceneError(f"cannot read the file ({exc.strerror})", path=label) from None
+    if not text.strip():
+        raise SceneError("the file is empty", path=label)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SceneError(f"not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}",
+                         path=label) from None
+    except RecursionError:
+        raise SceneError("not valid JSON: nested too deeply", path=label) from None

@@ -1,0 +1,114 @@
+"""``flyby scene info|convert``: inspect a scene file, or turn OSM/CityJSON into a GeoJSON scene."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+import numpy as np
+
+from planner.io import load_scene, save_scene
+from planner.scene import Pose, Role, Scene
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    scene = subparsers.add_parser("scene", help="inspect or convert a scene file",
+                                  description="Inspect a scene file, or convert it to GeoJSON.")
+    actions = scene.add_subparsers(dest="action", metavar="ACTION", required=True)
+    info = actions.add_parser("info", help="structures, landmarks, extent, heights and warnings")
+    info.add_argument("scene", metavar="SCENE",
+                      help="a .geojson, .city.json, .osm or .osm.pbf file")
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.set_defaults(handler=_info)
+    convert = actions.add_parser("convert", help="write any readable scene as GeoJSON")
+    convert.add_argument("source", metavar="IN", help="a .geojson, .city.json, .osm or .osm.pbf file")
+    convert.add_argument("target", metavar="OUT", help="the .geojson file to write")
+    convert.set_defaults(handler=_convert)
+
+
+def summary(scene: Scene) -> dict[str, Any]:
+    """What ``scene info --json`` prints; ``structures`` counts obstacles and landmarks, not context."""
+    solid = [s for s in scene.structures if s.role is not Role.IGNORED]
+    heights = np.array([s.height_m for s in solid])
+    measured = np.array([s.height_m for s in solid if s.height_from_data])
+    x0, y0, x1, y1 = scene.extent
+    req = scene.request
+    return {
+        "name": scene.name,
+        "structures": len(solid),
+        "with_height": len(measured),
+        "context": len(scene.structures) - len(solid),
+        "landmarks": [lm.name for lm in scene.landmarks],
+        "landmark_structures": {lm.name: len(lm.members) for lm in scene.landmarks},
+        "extent_m": [round(x1 - x0, 1), round(y1 - y0, 1)],
+        "height_m": _stats(heights),
+        "height_from_data_m": _stats(measured),
+        "origin": {"lat": scene.origin.lat, "lon": scene.origin.lon, "alt_m": scene.origin.alt_m},
+        "start": _pose(req.start),
+        "end": _pose(req.end),
+        "keyviews": len(req.keyviews),
+        "order": list(req.order) if req.order is not None else None,
+        "attribution": scene.attribution,
+        "warnings": list(scene.warnings),
+    }
+
+
+def _stats(values: np.ndarray) -> dict[str, float] | None:
+    if not len(values):
+        return None
+    return {"min": round(float(values.min()), 2), "median": round(float(np.median(values)), 2),
+            "max": round(float(values.max()), 2)}
+
+
+def _pose(pose: Pose | None) -> dict[str, Any] | None:
+    if pose is None:
+        return None
+    return {"position_m": [round(v, 2) for v in pose.position], "heading_deg": pose.heading_deg,
+            "tilt_deg": pose.tilt_deg}
+
+
+def _info(args: argparse.Namespace) -> int:
+    facts = summary(load_scene(args.scene))
+    if args.json:
+        print(json.dumps(facts, ensure_ascii=False))
+    else:
+        print(_text(facts))
+    return 0
+
+
+def _text(facts: dict[str, Any]) -> str:
+    h = facts["height_m"]
+    lines = [
+        f"scene:      {facts['name']}",
+        f"structures: {facts['structures']} ({facts['with_height']} with a height in the data"
+        f"{', %d context areas' % facts['context'] if facts['context'] else ''})",
+        f"extent:     {facts['extent_m'][0]:.0f} m x {facts['extent_m'][1]:.0f} m",
+        f"heights:    {h['min']:g} to {h['max']:g} m, median {h['median']:g} m",
+        f"origin:     {facts['origin']['lat']:.6f}, {facts['origin']['lon']:.6f}",
+    ]
+    names = facts["landmarks"]
+    listed = ", ".join(f"{n} ({facts['landmark_structures'][n]} structures)"
+                       if facts["landmark_structures"][n] > 1 else n for n in names)
+    lines.append(f"landmarks:  {len(names)}{': ' + listed if names else ''}")
+    for which in ("start", "end"):
+        pose = facts[which]
+        if pose:
+            x, y, z = pose["position_m"]
+            lines.append(f"{which + ':':11} ({x:g}, {y:g}) m at {z:g} m, heading {pose['heading_deg']:g}"
+                         f" deg, tilt {pose['tilt_deg']:g} deg")
+    if facts["keyviews"]:
+        lines.append(f"key views:  {facts['keyviews']}")
+    if facts["order"]:
+        lines.append(f"order:      {' -> '.join(facts['order'])}")
+    if facts["attribution"]:
+        lines.append(f"credit:     {facts['attribution']}")
+    lines += [f"warning:    {w}" for w in facts["warnings"]]
+    return "\n".join(lines)
+
+
+def _convert(args: argparse.Namespace) -> int:
+    scene = load_scene(args.source)
+    save_scene(scene, args.target)
+    print(f"wrote {args.target}: {summary(scene)['structures']} structures")
+    return 0
