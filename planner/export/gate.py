@@ -1,0 +1,91 @@
+"""The last safety check before a mission file exists (DESIGN §4, §8).
+
+Every exporter has a reader for its own output. What that reader gets back from the bytes just
+produced (take-off point, waypoints, whether the drone returns home) is converted back to the
+local frame and checked with :class:`Safety`: each waypoint against floor, ceiling and the
+no-fly zones, each straight leg between consecutive waypoints, the climb at home to the first
+waypoint's height and the descent at home after the return. A failure names the leg and the
+structure; the file is then never written.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.errors import FlybyError
+from planner.geodesy import to_local
+from planner.safety import Safety
+from planner.scene import GeoOrigin
+
+
+class UnsafeMissionError(FlybyError):
+    """A mission file would send the drone somewhere unsafe, or could not be read back."""
+
+
+@dataclass(frozen=True)
+class FlownPath:
+    """What a drone flies according to a mission file.
+
+    It takes off at ``home`` (lon, lat), climbs there to the first waypoint's height, flies the
+    straight legs through ``points`` ((N, 3): lon, lat, metres above the take-off ground) and,
+    when ``returns_home``, flies level back above home and descends.
+    """
+
+    home: tuple[float, float]
+    points: np.ndarray
+    returns_home: bool
+
+
+def number(text: str | float | None, what: str) -> float:
+    """A finite number read from a mission file, or UnsafeMissionError naming the field."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise UnsafeMissionError(f"{what} is not a number: {text!r}") from None
+    if not np.isfinite(value):
+        raise UnsafeMissionError(f"{what} is {value}: a drone cannot fly NaN or infinity")
+    return value
+
+
+def check_flown_path(path: FlownPath, safety: Safety, origin: GeoOrigin, label: str) -> None:
+    """Raise UnsafeMissionError unless ``path`` stays in the flyable space all the way."""
+    numbers = np.r_[np.ravel(path.points), path.home]
+    if len(path.points) == 0:
+        raise UnsafeMissionError(f"{label}: the file holds no waypoints")
+    if not np.isfinite(numbers).all():
+        raise UnsafeMissionError(f"{label}: the file holds NaN or infinite coordinates")
+    x, y = to_local(origin, path.points[:, 0], path.points[:, 1])
+    pts = np.column_stack([x, y, path.points[:, 2]])
+    hx, hy = (float(v) for v in to_local(origin, *path.home))
+    n = len(pts)
+
+    def where(i: int) -> str:
+        return f"waypoint {i + 1} of {n}"
+
+    alt = safety.out_of_altitude(pts)
+    if alt.any():
+        i = int(np.argmax(alt))
+        limit = (f"below the {safety.floor_m:g} m floor" if pts[i, 2] < safety.floor_m
+                 else f"above the {safety.ceiling_m:g} m ceiling")
+        raise UnsafeMissionError(f"{label}: {where(i)} is at {pts[i, 2]:.1f} m, {limit}")
+    inside = safety.zone_index(pts)
+    if (inside >= 0).any():
+        i = int(np.argmax(inside >= 0))
+        raise UnsafeMissionError(f"{label}: {where(i)} is inside the no-fly zone of "
+                                 f"{safety.structures[inside[i]].label}")
+    legs = safety.segment_zone_index(pts[:-1], pts[1:])
+    if (legs >= 0).any():
+        i = int(np.argmax(legs >= 0))
+        raise UnsafeMissionError(f"{label}: the straight leg from {where(i)} to waypoint {i + 2} "
+                                 f"crosses the no-fly zone of {safety.structures[legs[i]].label}")
+    ends = [("the take-off climb to the first waypoint", [hx, hy, 0.0], [hx, hy, pts[0, 2]], pts[0])]
+    if path.returns_home:
+        ends.append(("the return home", pts[-1], [hx, hy, pts[-1, 2]], [hx, hy, 0.0]))
+    for what, a, b, c in ends:
+        seg = np.array([a, b, c], dtype=float)
+        hit = safety.segment_zone_index(seg[:-1], seg[1:])
+        if (hit >= 0).any():
+            raise UnsafeMissionError(f"{label}: {what} crosses the no-fly zone of "
+                                     f"{safety.structures[hit[hit >= 0][0]].label}")

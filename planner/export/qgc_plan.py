@@ -1,0 +1,74 @@
+"""QGroundControl .plan (JSON) with the mission, the no-fly zones as exclusion fences, no rally points.
+
+Layout per QGC's plan-file spec and loader (reference/mission_formats.md §2b): SimpleItems with
+7 params, ``null`` never needed because no item carries NaN, and ``geoFence`` and
+``rallyPoints`` always present (MAVSDK refuses a plan without them). Firmware is ArduPilot.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from planner.export.gate import FlownPath, UnsafeMissionError
+from planner.export.mavlink_items import FRAME_RELATIVE, Item, flown_path, mission_items
+from planner.waypoints import Mission
+
+SUFFIX = ".plan"
+FIRMWARE_ARDUPILOT, VEHICLE_QUADROTOR = 3, 2
+ALTITUDE_MODE_RELATIVE = 1  # QGC AltMode for frame 3
+
+
+def write(m: Mission) -> bytes:
+    items = [_simple_item(it, n + 1) for n, it in enumerate(mission_items(m))]
+    plan = {
+        "fileType": "Plan", "version": 1, "groundStation": "Flyby Studio",
+        "mission": {
+            "version": 2, "firmwareType": FIRMWARE_ARDUPILOT, "vehicleType": VEHICLE_QUADROTOR,
+            "cruiseSpeed": float(np.median(m.speed_m_s)), "hoverSpeed": float(np.median(m.speed_m_s)),
+            "globalPlanAltitudeMode": ALTITUDE_MODE_RELATIVE,
+            "plannedHomePosition": [m.home_lat, m.home_lon, m.origin.alt_m],
+            "items": items,
+        },
+        "geoFence": {"version": 2, "circles": [], "polygons": [
+            {"polygon": [[float(lat), float(lon)] for lon, lat in ring], "inclusion": False,
+             "version": 1} for ring in m.geofence]},
+        "rallyPoints": {"version": 2, "points": []},
+    }
+    return (json.dumps(plan, indent=2, allow_nan=False) + "\n").encode()
+
+
+def _simple_item(it: Item, jump_id: int) -> dict:
+    item = {"type": "SimpleItem", "autoContinue": True, "command": it.command,
+            "doJumpId": jump_id, "frame": it.frame, "params": list(it.params)}
+    if it.frame == FRAME_RELATIVE:  # QGC wants all three of these or none
+        item |= {"Altitude": it.params[6], "AltitudeMode": ALTITUDE_MODE_RELATIVE,
+                 "AMSLAltAboveTerrain": None}
+    return item
+
+
+def read_items(data: bytes) -> tuple[tuple[float, float, float], int, list[Item]]:
+    """(planned home lat, lon, AMSL alt), firmware type and the items of a .plan."""
+    try:
+        plan = json.loads(data, parse_constant=_refuse)
+        mission = plan["mission"]
+        home = tuple(float(v) for v in mission["plannedHomePosition"])
+        items = []
+        for raw in mission["items"]:
+            if raw.get("type") != "SimpleItem":
+                raise ValueError(f'unsupported item type "{raw.get("type")}"')
+            params = [np.nan if p is None else float(p) for p in raw["params"]]
+            items.append(Item(int(raw["command"]), int(raw["frame"]), tuple(params)))
+        return home, int(mission["firmwareType"]), items
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UnsafeMissionError(f"not a readable QGroundControl plan: {exc}") from exc
+
+
+def read(data: bytes) -> FlownPath:
+    (lat, lon, _), _, items = read_items(data)
+    return flown_path(lat, lon, items)
+
+
+def _refuse(token: str) -> float:
+    raise ValueError(f"{token} is not valid JSON")
