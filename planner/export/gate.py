@@ -28,14 +28,15 @@ class UnsafeMissionError(FlybyError):
 class FlownPath:
     """What a drone flies according to a mission file.
 
-    It takes off at ``home`` (lon, lat), climbs there to the first waypoint's height, flies the
-    straight legs through ``points`` ((N, 3): lon, lat, metres above the take-off ground) and,
-    when ``returns_home``, flies level back above home and descends.
+    It takes off at ``home`` (lon, lat), climbs there to ``takeoff_alt_m`` (default: the first
+    waypoint's height), flies the straight legs through ``points`` ((N, 3): lon, lat, metres above
+    the take-off ground) and, when ``returns_home``, flies level back above home and descends.
     """
 
     home: tuple[float, float]
     points: np.ndarray
     returns_home: bool
+    takeoff_alt_m: float | None = None
 
 
 def number(text: str | float | None, what: str) -> float:
@@ -51,10 +52,10 @@ def number(text: str | float | None, what: str) -> float:
 
 def check_flown_path(path: FlownPath, safety: Safety, origin: GeoOrigin, label: str) -> None:
     """Raise UnsafeMissionError unless ``path`` stays in the flyable space all the way."""
-    numbers = np.r_[np.ravel(path.points), path.home]
     if len(path.points) == 0:
         raise UnsafeMissionError(f"{label}: the file holds no waypoints")
-    if not np.isfinite(numbers).all():
+    climb = path.points[0, 2] if path.takeoff_alt_m is None else path.takeoff_alt_m
+    if not np.isfinite(np.r_[np.ravel(path.points), path.home, climb]).all():
         raise UnsafeMissionError(f"{label}: the file holds NaN or infinite coordinates")
     x, y = to_local(origin, path.points[:, 0], path.points[:, 1])
     pts = np.column_stack([x, y, path.points[:, 2]])
@@ -62,7 +63,7 @@ def check_flown_path(path: FlownPath, safety: Safety, origin: GeoOrigin, label: 
     n = len(pts)
 
     def where(i: int) -> str:
-        return f"waypoint {i + 1} of {n}"
+        return f"waypoint {i + 1} (of {n})"
 
     alt = safety.out_of_altitude(pts)
     if alt.any():
@@ -78,9 +79,13 @@ def check_flown_path(path: FlownPath, safety: Safety, origin: GeoOrigin, label: 
     legs = safety.segment_zone_index(pts[:-1], pts[1:])
     if (legs >= 0).any():
         i = int(np.argmax(legs >= 0))
-        raise UnsafeMissionError(f"{label}: the straight leg from {where(i)} to waypoint {i + 2} "
-                                 f"crosses the no-fly zone of {safety.structures[legs[i]].label}")
-    ends = [("the take-off climb to the first waypoint", [hx, hy, 0.0], [hx, hy, pts[0, 2]], pts[0])]
+        raise UnsafeMissionError(f"{label}: the straight leg from waypoint {i + 1} to {i + 2} "
+                                 f"(of {n}) crosses the no-fly zone of "
+                                 f"{safety.structures[legs[i]].label}")
+    if safety.out_of_altitude(np.array([hx, hy, climb]))[0]:
+        raise UnsafeMissionError(f"{label}: the take-off climbs to {climb:.1f} m, outside the "
+                                 f"flight altitudes [{safety.floor_m:g}, {safety.ceiling_m:g}] m")
+    ends = [("the take-off climb to the first waypoint", [hx, hy, 0.0], [hx, hy, climb], pts[0])]
     if path.returns_home:
         ends.append(("the return home", pts[-1], [hx, hy, pts[-1, 2]], [hx, hy, 0.0]))
     for what, a, b, c in ends:

@@ -27,7 +27,7 @@ def write(m: Mission) -> bytes:
     kml = _k(None, "kml")
     doc = _k(kml, "Document")
     _k(doc, "name", m.name)
-    style = _k(doc, "Style", id="path")
+    style = _k(doc, "Style", id="pathStyle")
     line_style = _k(style, "LineStyle")
     _k(line_style, "color", "ff00a5ff")
     _k(line_style, "width", "3")
@@ -40,7 +40,7 @@ def write(m: Mission) -> bytes:
 
     path = _k(doc, "Placemark", id="path")
     _k(path, "name", "Flight path")
-    _k(path, "styleUrl", "#path")
+    _k(path, "styleUrl", "#pathStyle")
     line = _k(path, "LineString")
     _k(line, "altitudeMode", "relativeToGround")
     _k(line, "coordinates", " ".join(f"{lo:.8f},{la:.8f},{z:.3f}"

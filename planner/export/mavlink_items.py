@@ -90,7 +90,7 @@ def _turn_rate(m: Mission, k: int) -> float:
 
 def flown_path(home_lat: float, home_lon: float, items: list[Item]) -> FlownPath:
     """Read back what a vehicle flies from mission items (home not included in ``items``)."""
-    points, returns = [], False
+    points, returns, takeoff = [], False, None
     for i, it in enumerate(items):
         for p, value in enumerate(it.params):
             number(value, f"param {p + 1} of item {i + 1}")  # ArduCopter rejects NaN params
@@ -104,11 +104,14 @@ def flown_path(home_lat: float, home_lon: float, items: list[Item]) -> FlownPath
             if it.frame != FRAME_RELATIVE:
                 raise UnsafeMissionError(f"item {i + 1} has altitude frame {it.frame}, not "
                                          "relative to home")
-            lat, lon, alt = it.params[4:]
-            if it.command == NAV_TAKEOFF:
-                lat, lon = home_lat, home_lon  # a copter takes off where it stands
-            points.append((lon, lat, alt))
+            if it.command == NAV_TAKEOFF:  # a copter takes off where it stands
+                if takeoff is not None or points:
+                    raise UnsafeMissionError(f"item {i + 1} is a take-off in mid-mission")
+                takeoff = it.params[6]
+            else:
+                points.append((it.params[5], it.params[4], it.params[6]))
         else:
             raise UnsafeMissionError(f"item {i + 1} is navigation command {it.command}, which "
                                      "this check does not know how to follow")
-    return FlownPath((home_lon, home_lat), np.array(points, dtype=float).reshape(-1, 3), returns)
+    return FlownPath((home_lon, home_lat), np.array(points, dtype=float).reshape(-1, 3), returns,
+                     takeoff)
