@@ -125,7 +125,7 @@ def street_grid(site: Site, rng: np.random.Generator, keep_clear: shapely.Geomet
                 if not frame.contains(lot) or lot.intersects(keep_clear):
                     continue
                 height = float(rng.choice(HEIGHTS_M, p=HEIGHT_WEIGHTS / HEIGHT_WEIGHTS.sum()))
-                height += float(rng.integers(-2, 3))
+                height = float(np.clip(height + rng.integers(-2, 3), 6, 45))
                 out.append(Structure(footprint=lot, height_m=height,
                                      source_id=f"block/{len(out) + 1}"))
     return out

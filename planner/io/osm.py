@@ -32,6 +32,7 @@ CONTEXT_TAGS = {
     "man_made": {"pier", "bridge", "pontoon", "breakwater", "groyne", "quay"},
 }
 PART_COVERAGE = 0.9  # share of an outline its parts must cover to replace it
+CONTEXT_MARGIN_M = 100.0  # context is clipped to the buildings' extent plus this margin
 UNASSEMBLED = "{n} OpenStreetMap area{s} could not be assembled and {were} skipped"
 BASE_IGNORED = "{n} building part{s} with min_height at or above the top {were} set on the ground"
 
@@ -157,7 +158,9 @@ def _buildings(area: _Area, host_name: str, notes: Notes) -> list[Structure]:
 
 
 def _context(area: _Area, bounds: np.ndarray) -> list[Structure]:
-    """Water and piers, clipped to the buildings' extent so that a long river cannot widen the scene."""
-    clipped = shapely.clip_by_rect(area.geometry, *bounds)
+    """Water and piers near the buildings: a river crossing the map must not widen the scene."""
+    x0, y0, x1, y1 = bounds
+    m = CONTEXT_MARGIN_M
+    clipped = shapely.clip_by_rect(area.geometry, x0 - m, y0 - m, x1 + m, y1 + m)
     return [Structure(footprint=p, height_m=0.0, name=_name(area.tags), source_id=area.source_id,
                       role=Role.IGNORED) for p in polygons(clipped)]
