@@ -1,4 +1,4 @@
-"""``flyby upload MISSION.plan --connect tcp:HOST:PORT``: send a mission to a vehicle and verify it."""
+"""``flyby upload MISSION.plan --connect tcp:HOST:PORT``: send a mission to a vehicle, verify it."""
 
 from __future__ import annotations
 

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from pymavlink import mavutil
 
@@ -48,7 +50,8 @@ def upload_plan(plan: Path, connect: str, *, timeout_s: float = 5.0) -> UploadRe
         items = [Item(NAV_WAYPOINT, FRAME_GLOBAL, (0, 0, 0, 0, lat, lon, alt)), *items]
     conn = _connect(connect, timeout_s)
     try:
-        beat = conn.wait_heartbeat(timeout=timeout_s)
+        beat = _expect(conn, None, ["HEARTBEAT"], timeout_s,
+                       condition=lambda m: m.autopilot != MAV.MAV_AUTOPILOT_INVALID)
         if beat is None:
             raise UploadError(f"no MAVLink heartbeat from {connect} within {timeout_s:g} s")
         target = (beat.get_srcSystem(), beat.get_srcComponent())
@@ -75,14 +78,16 @@ def _connect(connect: str, timeout_s: float) -> mavutil.mavfile:
         raise UploadError(f"cannot connect to {connect}: connection refused (is the vehicle or "
                           "simulator running and listening there?)") from None
     except (socket.timeout, TimeoutError):
-        raise UploadError(f"cannot connect to {connect}: no answer within {timeout_s:g} s") from None
+        raise UploadError(f"cannot connect to {connect}: no answer within {timeout_s:g} s") \
+            from None
     except (OSError, ValueError) as exc:
         raise UploadError(f"cannot connect to {connect}: {exc}") from None
     finally:
         socket.setdefaulttimeout(previous)
 
 
-def _send(conn: mavutil.mavfile, target: tuple[int, int], items: list[Item], timeout_s: float) -> None:
+def _send(conn: mavutil.mavfile, target: tuple[int, int], items: list[Item],
+          timeout_s: float) -> None:
     conn.mav.mission_count_send(*target, len(items))
     last = None
     while True:
@@ -93,10 +98,11 @@ def _send(conn: mavutil.mavfile, target: tuple[int, int], items: list[Item], tim
             raise UploadError(f"the vehicle stopped answering {where} (timeout {timeout_s:g} s)")
         if msg.get_type() == "MISSION_ACK":
             if msg.type != MAV.MAV_MISSION_ACCEPTED:
-                raise UploadError(f"the vehicle rejected the mission: {_result(msg.type)}"
-                                  + ("" if last is None else f" at item {last} ({_name(items[last])})"))
+                where = "" if last is None else f" at item {last} ({_name(items[last])})"
+                raise UploadError(f"the vehicle rejected the mission: {_result(msg.type)}{where}")
             if last != len(items) - 1:
-                raise UploadError(f"the vehicle accepted the mission before receiving all {len(items)} items")
+                raise UploadError("the vehicle accepted the mission before receiving all "
+                                  f"{len(items)} items")
             return
         if not 0 <= msg.seq < len(items):
             raise UploadError(f"the vehicle asked for item {msg.seq} of {len(items)}")
@@ -127,18 +133,19 @@ def _receive(conn: mavutil.mavfile, target: tuple[int, int], timeout_s: float) -
     return stored
 
 
-def _expect(conn: mavutil.mavfile, target: tuple[int, int], types: list[str], timeout_s: float,
-            condition=None):
-    """The next message of ``types`` from the vehicle, or None after ``timeout_s``."""
+def _expect(conn: mavutil.mavfile, target: tuple[int, int] | None, types: list[str],
+            timeout_s: float, condition: Callable[[Any], bool] | None = None) -> Any | None:
+    """The next message of ``types`` from ``target`` (any system if None), or None on timeout."""
     deadline = time.monotonic() + timeout_s
     while (left := deadline - time.monotonic()) > 0:
         msg = conn.recv_match(type=types, blocking=True, timeout=left)
-        if msg is not None and msg.get_srcSystem() == target[0] and (condition is None or condition(msg)):
+        if (msg is not None and (target is None or msg.get_srcSystem() == target[0])
+                and (condition is None or condition(msg))):
             return msg
     return None
 
 
-def _item_message(conn: mavutil.mavfile, target: tuple[int, int], seq: int, it: Item):
+def _item_message(conn: mavutil.mavfile, target: tuple[int, int], seq: int, it: Item) -> Any:
     p = it.params
     if it.frame in GLOBAL_FRAMES:
         x, y = round(p[4] * 1e7), round(p[5] * 1e7)
@@ -161,8 +168,11 @@ def _difference(seq: int, sent: Item, stored: Item) -> str | None:
                 and abs(sent.params[5] - stored.params[5]) < 2e-7
                 and abs(sent.params[6] - stored.params[6]) < 1e-2)
     else:
-        same = all(abs(a - b) <= 1e-3 * max(1.0, abs(a)) for a, b in zip(sent.params[:2], stored.params[:2]))
-    return None if same else f"item {seq} ({_name(sent)}): sent {sent.params}, the vehicle holds {stored.params}"
+        same = all(abs(a - b) <= 1e-3 * max(1.0, abs(a))
+                   for a, b in zip(sent.params[:2], stored.params[:2]))
+    if same:
+        return None
+    return f"item {seq} ({_name(sent)}): sent {sent.params}, the vehicle holds {stored.params}"
 
 
 def _name(it: Item) -> str:

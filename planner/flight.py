@@ -42,7 +42,8 @@ class FlightLimits:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if not (np.isfinite(value) and value > 0):
-                raise RequestError(f"flight limit {f.name} must be a positive number, not {value!r}")
+                raise RequestError(f"flight limit {f.name} must be a positive number, "
+                                   f"not {value!r}")
 
     @classmethod
     def from_settings(cls, settings: Settings, **overrides: float) -> FlightLimits:
@@ -69,7 +70,8 @@ class Flight:
         return self.trajectory.t_s
 
 
-def compute_flight(traj: Trajectory, settings: Settings, limits: FlightLimits | None = None) -> Flight:
+def compute_flight(traj: Trajectory, settings: Settings,
+                   limits: FlightLimits | None = None) -> Flight:
     """Time the trajectory within ``limits`` (default: :meth:`FlightLimits.from_settings`)."""
     lim = limits or FlightLimits.from_settings(settings)
     pos = np.asarray(traj.positions_m, dtype=float).reshape(-1, 3)

@@ -108,10 +108,13 @@ def sample_waypoints(flight: Flight, safety: Safety, origin: GeoOrigin, *, targe
     pos, _, _ = _on_grid(origin, traj.positions_m)
     violation = safety.polyline_violation(pos)
     if violation is not None:
-        raise PlanningError(f"the trajectory itself {violation.describe()}: no waypoints can fix that")
+        raise PlanningError(f"the trajectory itself {violation.describe()}: no waypoints can "
+                            "fix that")
     if np.linalg.norm(np.ptp(pos, axis=0)) < MIN_SPACING_M:
         raise PlanningError("the trajectory is too short for a waypoint mission")
-    home = _on_grid(origin, [[*(home_xy if home_xy is not None else pos[0, :2]), 0.0]])[0][0, :2]
+    takeoff = pos[0, :2] if home_xy is None else home_xy
+    home_xyz, home_lon, home_lat = _on_grid(origin, [[*takeoff, 0.0]])
+    home, home_geo = home_xyz[0, :2], (float(home_lon[0]), float(home_lat[0]))
     path = _Path(pos, np.asarray(traj.heading_deg, float), np.asarray(traj.tilt_deg, float),
                  np.asarray(traj.t_s, float), traj.arc_length())
 
@@ -126,8 +129,8 @@ def sample_waypoints(flight: Flight, safety: Safety, origin: GeoOrigin, *, targe
         idx, loose = _split(path, safety, tolerance_m, angle_tolerance_deg)
         parts = _chunks(idx, limit - _TRANSFER_SLOTS)
         warnings.append(f"the flight needs {len(idx)} waypoints, more than a {target} mission "
-                        f"holds ({limit}) even with {WIDEN_STEPS[-1]:g}x the tolerance: it is split "
-                        f"into {len(parts)} missions, each flown from home and back")
+                        f"holds ({limit}) even with {WIDEN_STEPS[-1]:g}x the tolerance: it is "
+                        f"split into {len(parts)} missions, each flown from home and back")
     else:
         parts = [idx]
         if factor > 1:
@@ -136,9 +139,10 @@ def sample_waypoints(flight: Flight, safety: Safety, origin: GeoOrigin, *, targe
     if loose:
         warnings.append(f"{loose} stretch(es) of the path turn the camera faster than waypoints "
                         f"{MIN_SPACING_M:g} m apart can follow; the mission interpolates there")
-    names = [name] if len(parts) == 1 else [f"{name}-{i + 1}of{len(parts)}" for i in range(len(parts))]
-    return [_mission(nm, target, origin, home, path, part, safety, flight, tuple(warnings))
-            for nm, part in zip(names, parts)]
+    names = [name] if len(parts) == 1 else [f"{name}-{i + 1}of{len(parts)}"
+                                            for i in range(len(parts))]
+    return [_mission(nm, target, origin, home, home_geo, path, part, safety, flight,
+                     tuple(warnings)) for nm, part in zip(names, parts)]
 
 
 @dataclass(frozen=True)
@@ -206,27 +210,30 @@ def _chunks(idx: np.ndarray, size: int) -> list[np.ndarray]:
     return [idx[a:b + 1] for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def _mission(name: str, target: str, origin: GeoOrigin, home: np.ndarray, path: _Path,
-             idx: np.ndarray, safety: Safety, flight: Flight, warnings: tuple[str, ...]) -> Mission:
+def _mission(name: str, target: str, origin: GeoOrigin, home: np.ndarray,
+             home_geo: tuple[float, float], path: _Path, idx: np.ndarray, safety: Safety,
+             flight: Flight, warnings: tuple[str, ...]) -> Mission:
     """One mission over path samples ``idx``, with the legs from home and back."""
     first, last = path.pos[idx[0]], path.pos[idx[-1]]
     out, blocker = _transfer(safety, home, first)
     if out is None:
-        raise PlanningError(f"no straight way from the take-off point to the first view: {blocker}; "
-                            "choose another take-off point")
+        raise PlanningError(f"no straight way from the take-off point to the first view: "
+                            f"{blocker}; choose another take-off point")
     back, blocker = _transfer(safety, home, last)
     notes, returns = list(warnings), back is not None
     if back is None:
-        notes.append(f"{name}: no straight way home below the ceiling ({blocker}): the mission ends "
-                     "hovering at its last view; fly home by hand")
+        notes.append(f"{name}: no straight way home below the ceiling ({blocker}): the mission "
+                     "ends hovering at its last view; fly home by hand")
         back = np.empty((0, 3))
     back = back[::-1]
     xyz = np.vstack([out, path.pos[idx], back])
     xyz, lon, lat = _on_grid(origin, xyz)
     n_out, n_back = len(out), len(back)
     shot = np.r_[np.zeros(n_out, bool), np.ones(len(idx), bool), np.zeros(n_back, bool)]
-    heading = np.r_[np.full(n_out, path.heading[idx[0]]), path.heading[idx], np.full(n_back, path.heading[idx[-1]])]
-    tilt = np.r_[np.full(n_out, path.tilt[idx[0]]), path.tilt[idx], np.full(n_back, path.tilt[idx[-1]])]
+
+    def hold(values: np.ndarray) -> np.ndarray:
+        """Per-sample values at the waypoints; the camera is set up and kept on the way."""
+        return np.r_[np.full(n_out, values[idx[0]]), values[idx], np.full(n_back, values[idx[-1]])]
 
     legs = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
     transfer_speed = flight.limits.transition_speed_m_s
@@ -235,11 +242,11 @@ def _mission(name: str, target: str, origin: GeoOrigin, home: np.ndarray, path: 
     leg_time[shot_legs] = np.diff(path.t[idx])
     speed = np.clip(legs / leg_time, *SPEED_RANGE_M_S)
     t = np.concatenate([[0.0], np.cumsum(leg_time)])
-    home_lon, home_lat = _on_grid(origin, [[*home, 0.0]])[1:]
-    return Mission(name=name, target=target, origin=origin, home_xy=(float(home[0]), float(home[1])),
-                   home_lat=float(home_lat[0]), home_lon=float(home_lon[0]),
+    return Mission(name=name, target=target, origin=origin,
+                   home_xy=(float(home[0]), float(home[1])),
+                   home_lat=home_geo[1], home_lon=home_geo[0],
                    x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], lat=lat, lon=lon,
-                   heading_deg=wrap_heading(heading), tilt_deg=tilt,
+                   heading_deg=wrap_heading(hold(path.heading)), tilt_deg=hold(path.tilt),
                    speed_m_s=np.r_[speed, speed[-1]], t_s=t, shot=shot,
                    returns_home=returns,
                    geofence=_geofence(safety, origin, home, xyz), warnings=tuple(notes))

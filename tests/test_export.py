@@ -44,7 +44,7 @@ def safety(scene):
 
 @pytest.fixture(scope="module")
 def mission(scene, safety):
-    """A DJI-sized mission that takes off away from the helix, so it has approach and return legs."""
+    """A DJI-sized mission taking off away from the helix, so with legs out and back home."""
     flight = compute_flight(helix(), scene.settings)
     (m,) = sample_waypoints(flight, safety, ORIGIN, target="dji", home_xy=(110.0, -60.0),
                             name="helix")
@@ -88,10 +88,6 @@ def mavsdk_importer():
     stop.set()
     thread.join()
     sdk.destroy()
-
-
-def nav_items(items, seq_of=lambda it: it):
-    return [it for it in items if it.command in (16, 22)]
 
 
 def test_waypoints_file_layout_and_pymavlink(mission, safety, tmp_path):
@@ -250,6 +246,14 @@ def test_kml_validates_against_kml22gx_and_parses_with_fastkml(mission, safety):
 
 # ---- DJI WPML ------------------------------------------------------------------------------
 
+def text(el, path: str) -> str:
+    return el.findtext(path, namespaces=WPML)
+
+
+def numbers(elements, path: str) -> np.ndarray:
+    return np.array([float(text(e, path)) for e in elements])
+
+
 def test_dji_wpml_structure(mission, safety):
     data = export_mission(mission, "kmz", safety)
     with zipfile.ZipFile(io.BytesIO(data)) as kmz:
@@ -262,40 +266,36 @@ def test_dji_wpml_structure(mission, safety):
         for tag in ("flyToWaylineMode", "finishAction", "exitOnRCLost", "executeRCLostAction",
                     "takeOffSecurityHeight", "globalTransitionalSpeed", "globalRTHHeight",
                     "droneInfo/wpml:droneEnumValue", "payloadInfo/wpml:payloadEnumValue"):
-            assert config.findtext(f"wpml:{tag}", namespaces=WPML), tag
-        assert config.findtext("wpml:finishAction", namespaces=WPML) == "goHome"
-        assert config.findtext("wpml:executeRCLostAction", namespaces=WPML) == "hover"
+            assert text(config, f"wpml:{tag}"), tag
+        assert text(config, "wpml:finishAction") == "goHome"
+        assert text(config, "wpml:executeRCLostAction") == "hover"
     t_folder = template.find("kml:Document/kml:Folder", WPML)
     w_folder = waylines.find("kml:Document/kml:Folder", WPML)
-    assert t_folder.findtext("wpml:templateType", namespaces=WPML) == "waypoint"
-    assert t_folder.findtext("wpml:templateId", namespaces=WPML) == w_folder.findtext(
-        "wpml:templateId", namespaces=WPML)
-    assert t_folder.findtext("wpml:waylineCoordinateSysParam/wpml:heightMode",
-                             namespaces=WPML) == "relativeToStartPoint"
-    assert t_folder.findtext("wpml:gimbalPitchMode", namespaces=WPML) == "usePointSetting"
-    assert w_folder.findtext("wpml:executeHeightMode", namespaces=WPML) == "relativeToStartPoint"
+    assert text(t_folder, "wpml:templateType") == "waypoint"
+    assert text(t_folder, "wpml:templateId") == text(w_folder, "wpml:templateId")
+    height_mode = text(t_folder, "wpml:waylineCoordinateSysParam/wpml:heightMode")
+    assert height_mode == "relativeToStartPoint"
+    assert text(t_folder, "wpml:gimbalPitchMode") == "usePointSetting"
+    assert text(w_folder, "wpml:executeHeightMode") == "relativeToStartPoint"
     for folder, height in ((t_folder, "wpml:height"), (w_folder, "wpml:executeHeight")):
         placemarks = folder.findall("kml:Placemark", WPML)
-        assert [int(p.findtext("wpml:index", namespaces=WPML)) for p in placemarks] == list(range(len(mission)))
-        lon, lat = np.array([p.findtext("kml:Point/kml:coordinates", namespaces=WPML).strip().split(",")
+        assert list(numbers(placemarks, "wpml:index")) == list(range(len(mission)))
+        lon, lat = np.array([text(p, "kml:Point/kml:coordinates").strip().split(",")
                              for p in placemarks], float).T
         assert metres_apart(mission, lon, lat).max() < 0.01
-        assert np.allclose([float(p.findtext(height, namespaces=WPML)) for p in placemarks], mission.z, atol=1e-3)
-        heading = [float(p.findtext("wpml:waypointHeadingParam/wpml:waypointHeadingAngle", namespaces=WPML))
-                   for p in placemarks]
+        assert np.allclose(numbers(placemarks, height), mission.z, atol=1e-3)
+        heading = numbers(placemarks, "wpml:waypointHeadingParam/wpml:waypointHeadingAngle")
         assert np.allclose(heading, mission.heading_deg, atol=1e-3)
-        assert all(-180 <= h <= 180 for h in heading)
-        speed = [float(p.findtext("wpml:waypointSpeed", namespaces=WPML)) for p in placemarks]
-        assert all(1 <= v <= 15 for v in speed)
-    pitch = [float(p.findtext("wpml:gimbalPitchAngle", namespaces=WPML))
-             for p in t_folder.findall("kml:Placemark", WPML)]
+        assert np.all(np.abs(heading) <= 180)
+        speed = numbers(placemarks, "wpml:waypointSpeed")
+        assert np.all((speed >= 1) & (speed <= 15))
+    pitch = numbers(t_folder.findall("kml:Placemark", WPML), "wpml:gimbalPitchAngle")
     assert np.allclose(pitch, mission.tilt_deg, atol=1e-3)
     groups = waylines.findall(".//wpml:actionGroup", WPML)
-    ids = [g.findtext("wpml:actionGroupId", namespaces=WPML) for g in groups]
+    ids = [text(g, "wpml:actionGroupId") for g in groups]
     assert len(ids) == len(set(ids))
-    for g in groups:
-        assert int(g.findtext("wpml:actionGroupEndIndex", namespaces=WPML)) >= int(
-            g.findtext("wpml:actionGroupStartIndex", namespaces=WPML))
+    assert np.all(numbers(groups, "wpml:actionGroupEndIndex")
+                  >= numbers(groups, "wpml:actionGroupStartIndex"))
     funcs = [a.text for a in waylines.iterfind(".//wpml:actionActuatorFunc", WPML)]
     assert funcs.count("startRecord") == 1 and funcs.count("stopRecord") == 1
     assert funcs.count("gimbalEvenlyRotate") == len(mission) - 1
@@ -315,11 +315,13 @@ def through_the_tower(mission):
 
 
 @pytest.mark.parametrize("fmt", sorted(FORMATS))
-def test_gate_refuses_a_mission_through_a_building_and_writes_nothing(mission, safety, fmt, tmp_path):
+def test_gate_refuses_a_mission_through_a_building_and_writes_nothing(mission, safety, fmt,
+                                                                      tmp_path):
     bad, k = through_the_tower(mission)
     out = tmp_path / "out"
-    with pytest.raises(UnsafeMissionError, match=rf"leg from waypoint {k} to {k + 1} \(of "
-                                                 rf"{len(mission)}\) crosses the no-fly zone of Tower"):
+    leg = rf"leg from waypoint {k} to {k + 1} \(of {len(mission)}\) crosses the no-fly zone of "
+    leg += "Tower"
+    with pytest.raises(UnsafeMissionError, match=leg):
         write_missions([mission, bad], out, [fmt], safety)
     assert not out.exists() or list(out.iterdir()) == []
 
@@ -339,7 +341,8 @@ def test_gate_refuses_nan(mission, safety, tmp_path):
     heading = mission.heading_deg.copy()
     heading[3] = np.nan
     with pytest.raises(UnsafeMissionError, match="NaN"):
-        write_missions([dataclasses.replace(mission, heading_deg=heading)], tmp_path, ["plan"], safety)
+        write_missions([dataclasses.replace(mission, heading_deg=heading)], tmp_path, ["plan"],
+                       safety)
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(UnsafeMissionError, match="not valid JSON"):
         from planner.export import qgc_plan
@@ -351,7 +354,8 @@ def test_write_missions_writes_every_format_atomically(mission, safety, tmp_path
     assert sorted(p.name for p in paths) == sorted(f"helix{FORMATS[f].SUFFIX}" for f in FORMATS)
     assert sorted(tmp_path.iterdir()) == sorted(paths)  # no temporary files left behind
     for fmt in FORMATS:
-        assert (tmp_path / f"helix{FORMATS[fmt].SUFFIX}").read_bytes() == export_mission(mission, fmt, safety)
+        written = (tmp_path / f"helix{FORMATS[fmt].SUFFIX}").read_bytes()
+        assert written == export_mission(mission, fmt, safety)
 
 
 def test_too_many_waypoints_for_the_format(scene, safety):

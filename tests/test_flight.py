@@ -37,10 +37,11 @@ def assert_within_limits(traj: Trajectory, flight, lim: FlightLimits) -> None:
         accel = np.abs(v[1:] ** 2 - v[:-1] ** 2) / (2 * ds)
     assert np.all(accel[ds > 1e-9] <= lim.accel_m_s2 + 1e-6)
     # The drone takes (v0 + v1) / 2 over each step, consistent with the timestamps.
-    assert np.allclose(((v[:-1] + v[1:]) / 2)[moving] * dt[moving], ds[moving], rtol=1e-9, atol=1e-9)
+    assert np.allclose(((v[:-1] + v[1:]) / 2 * dt)[moving], ds[moving], rtol=1e-9, atol=1e-9)
     yaw = np.abs(wrap_heading(np.diff(traj.heading_deg)))
     assert np.all(yaw[moving] / dt[moving] <= lim.yaw_rate_deg_s + EPS)
-    assert np.all(np.abs(np.diff(traj.tilt_deg))[moving] / dt[moving] <= lim.gimbal_rate_deg_s + EPS)
+    tilt = np.abs(np.diff(traj.tilt_deg))
+    assert np.all(tilt[moving] / dt[moving] <= lim.gimbal_rate_deg_s + EPS)
     dz = np.diff(pos[:, 2])[moving] / dt[moving]
     assert dz.max() <= lim.climb_speed_m_s + EPS and -dz.min() <= lim.descent_speed_m_s + EPS
 
@@ -59,7 +60,8 @@ def test_curves_slow_the_drone_to_the_lateral_limit():
     radius = 15.0
     a = np.linspace(0, 2 * np.pi, 800)
     pos = np.column_stack([radius * np.cos(a), radius * np.sin(a), np.full_like(a, 40.0)])
-    straight = np.column_stack([np.full(300, radius), np.linspace(-300, -1, 300), np.full(300, 40.0)])
+    straight = np.column_stack([np.full(300, radius), np.linspace(-300, -1, 300),
+                                np.full(300, 40.0)])
     pos = np.vstack([straight, pos])
     n = len(pos)
     traj = Trajectory(pos, np.zeros(n), np.zeros(n), np.full(n, "transition"))
@@ -90,7 +92,8 @@ def test_settings_speeds_are_the_default_limits():
     flight = compute_flight(traj, Settings(move_speed_m_s=3.0, transition_speed_m_s=4.0))
     assert flight.limits.move_speed_m_s == 3.0 and flight.limits.transition_speed_m_s == 4.0
     assert flight.speed_m_s.max() <= 4.0 + EPS
-    slow = compute_flight(traj, Settings(), FlightLimits(move_speed_m_s=2.0, transition_speed_m_s=2.0))
+    slow = compute_flight(traj, Settings(),
+                          FlightLimits(move_speed_m_s=2.0, transition_speed_m_s=2.0))
     assert slow.duration_s > flight.duration_s
 
 

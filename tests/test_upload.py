@@ -49,8 +49,9 @@ class FakeVehicle(threading.Thread):
         incoming, expected, last_beat = None, 0, 0.0
         while not self.halt.is_set():
             if time.monotonic() - last_beat > 0.3:
-                self.conn.mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                             0, 0, MAV.MAV_STATE_STANDBY)
+                self.conn.mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR,
+                                             MAV.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
+                                             MAV.MAV_STATE_STANDBY)
                 last_beat = time.monotonic()
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
             kind = msg.get_type() if msg is not None else None

@@ -1,4 +1,4 @@
-"""Waypoint sampling: legs close to the smooth path, clear of the no-fly zones, within the limits."""
+"""Waypoint sampling: legs close to the smooth path, clear of the no-fly zones, within limits."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from planner.safety import Safety
 from planner.scene import Role, Scene, Settings, Structure, wrap_heading
 from planner.trajectory import Trajectory
 from planner.waypoints import MIN_SPACING_M, SPEED_RANGE_M_S, Mission, sample_waypoints
-from tests.flight_fixtures import ORIGIN, box_scene, helix, look_at, threading_path, two_towers_scene
+from tests.flight_fixtures import (ORIGIN, box_scene, helix, look_at, threading_path,
+                                   two_towers_scene)
 
 
 def shot_indices(m: Mission, traj: Trajectory) -> np.ndarray:
@@ -51,7 +52,8 @@ def assert_flyable(m: Mission, safety: Safety) -> None:
     check_flown_path(path, safety, m.origin, m.name)
 
 
-@pytest.mark.parametrize("scene, make", [(box_scene(), helix), (two_towers_scene(), threading_path)])
+@pytest.mark.parametrize("scene, make", [(box_scene(), helix),
+                                         (two_towers_scene(), threading_path)])
 def test_legs_within_tolerance_and_clear(scene, make):
     traj = make()
     flight = compute_flight(traj, scene.settings)
@@ -67,8 +69,9 @@ def test_legs_within_tolerance_and_clear(scene, make):
 def test_tighter_tolerance_gives_more_waypoints():
     scene, traj = box_scene(), helix()
     flight = compute_flight(traj, scene.settings)
-    loose, = sample_waypoints(flight, Safety.of(scene), ORIGIN, tolerance_m=3.0, angle_tolerance_deg=15)
-    tight, = sample_waypoints(flight, Safety.of(scene), ORIGIN, tolerance_m=0.3, angle_tolerance_deg=2)
+    safety = Safety.of(scene)
+    (loose,) = sample_waypoints(flight, safety, ORIGIN, tolerance_m=3.0, angle_tolerance_deg=15)
+    (tight,) = sample_waypoints(flight, safety, ORIGIN, tolerance_m=0.3, angle_tolerance_deg=2)
     assert len(tight) > len(loose)
     assert_legs_follow(tight, traj, 0.3, 2.0)
 
@@ -103,7 +106,8 @@ def test_dji_limit_widens_then_splits():
 
     missions = sample_waypoints(flight, safety, ORIGIN, target="dji", name="long")
     assert len(missions) > 1 and all(len(m) <= 99 for m in missions)
-    assert [m.name for m in missions] == [f"long-{i + 1}of{len(missions)}" for i in range(len(missions))]
+    count = len(missions)
+    assert [m.name for m in missions] == [f"long-{i + 1}of{count}" for i in range(count)]
     assert "split into" in missions[0].warnings[0]
     for m in missions:
         assert_flyable(m, safety)
@@ -112,7 +116,8 @@ def test_dji_limit_widens_then_splits():
     for a, b in zip(missions[:-1], missions[1:]):  # consecutive missions share their boundary view
         assert np.allclose(a.xyz[a.shot][-1], b.xyz[b.shot][0])
 
-    widened = sample_waypoints(flight, safety, ORIGIN, target="dji", max_waypoints=len(plenty[0]) - 5)
+    widened = sample_waypoints(flight, safety, ORIGIN, target="dji",
+                               max_waypoints=len(plenty[0]) - 5)
     assert len(widened) == 1 and "widened" in widened[0].warnings[0]
 
 
@@ -146,7 +151,7 @@ def test_unreachable_and_unsafe_requests():
 
 
 def test_no_way_home_ends_hovering_with_a_warning():
-    """The flight ends between the towers; the way home would cross West, taller than the ceiling."""
+    """The flight ends between the towers; the way home crosses West, taller than the ceiling."""
     towers = two_towers_scene()
     safety = Safety.of(towers)
     east = np.column_stack([np.linspace(-150, 0, 300), np.full(300, -60.0), np.full(300, 40.0)])

@@ -112,7 +112,8 @@ def _placemark(folder: ET.Element, m: Mission, k: int, template: bool,
         _w(pm, "useGlobalTurnParam", 0)
     turn = _w(pm, "waypointTurnParam")
     end = k in (0, len(m) - 1)
-    _w(turn, "waypointTurnMode", "toPointAndStopWithDiscontinuityCurvature" if end else "coordinateTurn")
+    _w(turn, "waypointTurnMode",
+       "toPointAndStopWithDiscontinuityCurvature" if end else "coordinateTurn")
     _w(turn, "waypointTurnDampingDist", 0 if end else TURN_DAMPING_M)
     if template:
         _w(pm, "gimbalPitchAngle", _num(m.tilt_deg[k]))
@@ -190,19 +191,23 @@ def read(data: bytes) -> FlownPath:
         raise UnsafeMissionError(f"not a readable DJI WPML .kmz: {exc}") from exc
     doc = waylines.find("kml:Document", NS)
     folder = doc.find("kml:Folder", NS) if doc is not None else None
-    if folder is None or folder.findtext("wpml:executeHeightMode", None, NS) != "relativeToStartPoint":
-        raise UnsafeMissionError("waylines.wpml does not fly heights relative to the take-off point")
+    mode = folder.findtext("wpml:executeHeightMode", None, NS) if folder is not None else None
+    if mode != "relativeToStartPoint":
+        raise UnsafeMissionError("waylines.wpml does not fly heights relative to the take-off "
+                                 f"point (executeHeightMode {mode})")
     points = []
     for n, pm in enumerate(folder.findall("kml:Placemark", NS)):
         if pm.findtext("wpml:index", None, NS) != str(n):
             raise UnsafeMissionError(f"waylines.wpml placemark {n + 1} is not index {n}")
-        lon, lat = (pm.findtext("kml:Point/kml:coordinates", "", NS).strip().split(",") + ["", ""])[:2]
+        coords = pm.findtext("kml:Point/kml:coordinates", "", NS).strip().split(",")
+        lon, lat = (coords + ["", ""])[:2]
         what = f"waylines.wpml waypoint {n}"
         for tag in ("waypointSpeed", "waypointHeadingParam/wpml:waypointHeadingAngle"):
             number(pm.findtext(f"wpml:{tag}", None, NS), f"{what} {tag}")
         points.append((number(lon, f"{what} longitude"), number(lat, f"{what} latitude"),
                        number(pm.findtext("wpml:executeHeight", None, NS), f"{what} height")))
-    ref = template.findtext("kml:Document/wpml:missionConfig/wpml:takeOffRefPoint", "", NS).split(",")
+    ref = template.findtext("kml:Document/wpml:missionConfig/wpml:takeOffRefPoint", "",
+                            NS).split(",")
     home = ((number(ref[1], "take-off longitude"), number(ref[0], "take-off latitude"))
             if len(ref) == 3 else tuple(points[0][:2]) if points else (0.0, 0.0))
     finish = doc.findtext("wpml:missionConfig/wpml:finishAction", None, NS)

@@ -77,7 +77,8 @@ def mission_items(m: Mission) -> list[Item]:
 
 def _do(command: int, *params: float) -> Item:
     """A DO/CONDITION item: unused params are 0, never NaN (ArduCopter rejects NaN there)."""
-    return Item(command, FRAME_MISSION, tuple(float(p) for p in params) + (0.0,) * (7 - len(params)))
+    padded = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
+    return Item(command, FRAME_MISSION, padded)
 
 
 def _turn_rate(m: Mission, k: int) -> float:

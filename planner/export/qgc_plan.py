@@ -1,4 +1,4 @@
-"""QGroundControl .plan (JSON) with the mission, the no-fly zones as exclusion fences, no rally points.
+"""QGroundControl .plan (JSON): the mission, no-fly zones as exclusion fences, no rally points.
 
 Layout per QGC's plan-file spec and loader (reference/mission_formats.md §2b): SimpleItems with
 7 params, ``null`` never needed because no item carries NaN, and ``geoFence`` and
@@ -22,11 +22,12 @@ ALTITUDE_MODE_RELATIVE = 1  # QGC AltMode for frame 3
 
 def write(m: Mission) -> bytes:
     items = [_simple_item(it, n + 1) for n, it in enumerate(mission_items(m))]
+    cruise = float(np.median(m.speed_m_s))
     plan = {
         "fileType": "Plan", "version": 1, "groundStation": "Flyby Studio",
         "mission": {
             "version": 2, "firmwareType": FIRMWARE_ARDUPILOT, "vehicleType": VEHICLE_QUADROTOR,
-            "cruiseSpeed": float(np.median(m.speed_m_s)), "hoverSpeed": float(np.median(m.speed_m_s)),
+            "cruiseSpeed": cruise, "hoverSpeed": cruise,
             "globalPlanAltitudeMode": ALTITUDE_MODE_RELATIVE,
             "plannedHomePosition": [m.home_lat, m.home_lon, m.origin.alt_m],
             "items": items,

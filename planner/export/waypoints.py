@@ -28,17 +28,19 @@ def _line(seq: int, it: Item) -> str:
 
 
 def read_items(data: bytes) -> tuple[Item, list[Item]]:
-    """Home and the other items, with QGC's strictness: TAB-separated, 12 fields, numbered in order."""
+    """Home and the other items, read as strictly as QGC: TABs, 12 fields, numbered in order."""
     lines = data.decode().splitlines()
     if not lines or lines[0].strip() != HEADER:
-        raise UnsafeMissionError(f'not a QGC WPL 110 file (first line "{lines[0] if lines else ""}")')
+        first = lines[0] if lines else ""
+        raise UnsafeMissionError(f'not a QGC WPL 110 file (first line "{first}")')
     items = []
     for n, line in enumerate(lines[1:]):
         fields = line.split("\t")
         try:
             if len(fields) != 12 or int(fields[0]) != n:
                 raise ValueError(f"{len(fields)} fields, index {fields[0]!r}")
-            items.append(Item(int(fields[3]), int(fields[2]), tuple(float(v) for v in fields[4:11])))
+            params = tuple(float(v) for v in fields[4:11])
+            items.append(Item(int(fields[3]), int(fields[2]), params))
         except ValueError as exc:
             raise UnsafeMissionError(f"line {n + 2} of the .waypoints file: {exc}") from exc
     if not items:
