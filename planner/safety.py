@@ -94,16 +94,17 @@ class Safety:
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if not self.zones or len(pts) == 0:
             return np.zeros(len(pts), dtype=bool)
-        inside, unsure = self._raster.classify(pts)
-        unsure |= self._raster.needs_exact(pts)
+        inside, unsure = self.raster.classify(pts)
+        unsure |= self.raster.needs_exact(pts)
         idx = np.flatnonzero(unsure)
         if len(idx):
             inside[idx] = self.zone_index(pts[idx]) >= 0
         return inside
 
     @cached_property
-    def _raster(self) -> _HeightRaster:
-        return _HeightRaster(self.zones, self.tops, self.bottoms)
+    def raster(self) -> HeightRaster:
+        """Zone tops on a grid, for fast conservative tests (built on first use)."""
+        return HeightRaster(self.zones, self.tops, self.bottoms)
 
     def out_of_altitude(self, points: np.ndarray, tol_m: float = 1e-6) -> np.ndarray:
         """True where a point is below the floor h_min or above the ceiling (N,)."""
@@ -139,8 +140,8 @@ class Safety:
             t_lo = np.where(dz > 0, (lo - za) / dz, np.where(dz < 0, (hi - za) / dz, -np.inf))
             t_hi = np.where(dz > 0, (hi - za) / dz, np.where(dz < 0, (lo - za) / dz, np.inf))
         flat_inside = (dz == 0) & (za <= hi) & (za >= lo)
-        t0 = np.where(dz == 0, np.where(flat_inside, 0.0, 1.0), np.clip(t_lo, 0.0, 1.0))
-        t1 = np.where(dz == 0, np.where(flat_inside, 1.0, 0.0), np.clip(t_hi, 0.0, 1.0))
+        t0 = np.where(dz == 0, np.where(flat_inside, 0.0, 1.0), np.maximum(t_lo, 0.0))
+        t1 = np.where(dz == 0, np.where(flat_inside, 1.0, 0.0), np.minimum(t_hi, 1.0))
         live = t0 <= t1
         if not live.any():
             return out
@@ -225,18 +226,19 @@ def _polygons(geom) -> list[Polygon]:
     return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon)]
 
 
-class _HeightRaster:
+class HeightRaster:
     """Per-cell zone tops: cells inside a zone away from its boundary, and cells a boundary crosses.
 
     A point with z at most the covered top of its cell is inside a zone; one above the crossed
     top (and the covered top) is outside every zone; anything between needs the exact test.
-    Zones that do not reach the ground (parts on stilts) always take the exact test.
+    Zones that do not reach the ground (parts on stilts) always take the exact test for points;
+    ``touched`` (the highest top of any zone meeting a cell) includes them, for route planning.
     """
 
     def __init__(self, zones: list[Polygon], tops: np.ndarray, bottoms: np.ndarray):
         import cv2
 
-        grounded = np.flatnonzero(~np.isfinite(bottoms))
+        grounded = ~np.isfinite(bottoms)
         self.lifted = np.flatnonzero(np.isfinite(bottoms))
         self.lifted_bounds = shapely.bounds(np.array(zones, dtype=object)[self.lifted]) \
             if len(self.lifted) else np.empty((0, 4))
@@ -248,8 +250,9 @@ class _HeightRaster:
         ny = int(np.ceil((y1 - self.y0) / self.cell)) + 2
         self.covered = np.full((ny, nx), -np.inf, dtype=np.float64)
         self.crossed = np.full((ny, nx), -np.inf, dtype=np.float64)
+        self.touched = np.full((ny, nx), -np.inf, dtype=np.float64)
         shift = 4  # sub-pixel bits for OpenCV's rasteriser
-        for zi in grounded:
+        for zi in range(len(zones)):
             zone = zones[zi]
             bx0, by0, bx1, by1 = zone.bounds
             i0 = max(int((bx0 - self.x0) / self.cell) - 2, 0)
@@ -263,16 +266,25 @@ class _HeightRaster:
             edge = np.zeros_like(fill)
             cv2.fillPoly(fill, rings, 1, lineType=cv2.LINE_8, shift=shift)
             cv2.polylines(edge, rings, True, 1, thickness=3, lineType=cv2.LINE_8, shift=shift)
-            win_cov = self.covered[j0:j1, i0:i1]
-            win_crs = self.crossed[j0:j1, i0:i1]
-            np.maximum(win_cov, np.where((fill == 1) & (edge == 0), tops[zi], -np.inf), out=win_cov)
-            np.maximum(win_crs, np.where(edge == 1, tops[zi], -np.inf), out=win_crs)
+            win = self.touched[j0:j1, i0:i1]
+            np.maximum(win, np.where((fill == 1) | (edge == 1), tops[zi], -np.inf), out=win)
+            if not grounded[zi]:
+                continue
+            win = self.covered[j0:j1, i0:i1]
+            np.maximum(win, np.where((fill == 1) & (edge == 0), tops[zi], -np.inf), out=win)
+            win = self.crossed[j0:j1, i0:i1]
+            np.maximum(win, np.where(edge == 1, tops[zi], -np.inf), out=win)
+
+    def cells_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Column and row of each point's cell, and whether it lies on the grid."""
+        i = np.floor((xy[:, 0] - self.x0) / self.cell).astype(np.int64)
+        j = np.floor((xy[:, 1] - self.y0) / self.cell).astype(np.int64)
+        ok = (i >= 0) & (j >= 0) & (i < self.covered.shape[1]) & (j < self.covered.shape[0])
+        return i, j, ok
 
     def classify(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(inside, unsure) for grounded zones."""
-        i = np.floor((pts[:, 0] - self.x0) / self.cell).astype(np.int64)
-        j = np.floor((pts[:, 1] - self.y0) / self.cell).astype(np.int64)
-        ok = (i >= 0) & (j >= 0) & (i < self.covered.shape[1]) & (j < self.covered.shape[0])
+        i, j, ok = self.cells_of(pts)
         inside = np.zeros(len(pts), dtype=bool)
         unsure = np.zeros(len(pts), dtype=bool)
         ii, jj, z = i[ok], j[ok], pts[ok, 2]

@@ -1,0 +1,409 @@
+"""Field-guided local camera moves around one landmark (paper §4.2, Fig. 6, 7, 11, eqs. 2–5).
+
+The viewing space is cut into S radial sectors (aligned with the landmark's dominant axis) times
+L layers, plus two top layers of S cells each: at most 28 cells in S + 1 regions. One key view
+per cell is picked greedily with r_s exclusion. Every pair of key views gives two moves (the
+heading around the landmark swept either way), interpolated in (heading ψ and tilt φ as seen
+from the centroid, distance d to the landmark's no-fly surface) with four intermediate poses and
+a quintic B-spline. Colliding moves are dropped, the rest are scored with E_local (eq. 2), and
+the best move of each "regions crossed" category is kept: K <= S + 1 candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.interpolate import make_interp_spline
+
+from planner.camera import look_at, view_direction
+from planner.errors import PlanningError, RequestError
+from planner.quality import ViewQualityField
+from planner.safety import Safety
+from planner.scene import KeyView, Scene
+
+SECTORS = 4  # S
+LAYERS = 5  # L
+TOP_LAYERS = 2
+MIN_CELLS = 4  # a move must traverse at least this many cells
+INTERMEDIATE = 4  # poses between two key views (Fig. 7a)
+DEGREE = 5  # B-spline degree
+MAX_STEP_M = 1.0  # sample spacing of candidate moves for the collision check
+
+
+@dataclass(frozen=True)
+class LocalMove:
+    """One candidate camera move; poses are densely sampled (spacing <= 1 m)."""
+
+    landmark: str
+    positions_m: np.ndarray  # (N, 3)
+    heading_deg: np.ndarray  # (N,)
+    tilt_deg: np.ndarray  # (N,)
+    cost: float  # E_local, eq. (2)
+    e_quality: float  # eq. (3)
+    e_axis: float  # eq. (4)
+    e_rot: float  # eq. (5)
+    regions: int  # viewing regions crossed: the move's category
+    cells: int  # view cells traversed
+    quality: np.ndarray  # (N,) Q_m at each sample
+
+    @property
+    def length_m(self) -> float:
+        return float(np.linalg.norm(np.diff(self.positions_m, axis=0), axis=1).sum())
+
+
+@dataclass(frozen=True)
+class MoveSet:
+    """The candidates of one landmark and what produced them (for the studio and reports)."""
+
+    landmark: str
+    candidates: tuple[LocalMove, ...]
+    key_positions_m: np.ndarray  # (k, 3) key views, mandatory ones first
+    key_cells: np.ndarray  # (k,) cell index of each key view
+    considered: int  # candidate trajectories generated
+    collided: int  # of those, discarded for entering a no-fly zone or leaving [h_min, ceiling]
+
+
+# ---- cost terms (eqs. 3–5) -------------------------------------------------------------------
+
+
+def e_quality(quality: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Eq. (3): one minus the mean view quality of the samples (last axis)."""
+    return 1.0 - np.average(quality, axis=-1, weights=weights)
+
+
+def e_axis(p_start: np.ndarray, p_end: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Eq. (4): alignment of the move's chord with the landmark's dominant axis D_m."""
+    chord = np.asarray(p_start, float) - np.asarray(p_end, float)
+    dot = np.abs(chord @ np.asarray(axis, float))
+    return 1.0 - dot / np.maximum((chord**2).sum(-1), float(np.dot(axis, axis)))
+
+
+def e_rot(q_start: np.ndarray, q_end: np.ndarray, arc_length: np.ndarray) -> np.ndarray:
+    """Eq. (5): change of the unit view direction per metre of arc length."""
+    return (1.0 - (np.asarray(q_start) * np.asarray(q_end)).sum(-1)) / np.asarray(arc_length)
+
+
+# ---- the landmark's frame ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LandmarkFrame:
+    """Centroid, dominant axis, layer geometry and no-fly prisms of one landmark."""
+
+    centroid: np.ndarray  # (3,) C_m: footprint centroid at half the height
+    axis: np.ndarray  # (3,) D_m: horizontal, length = footprint extent along it
+    axis_heading_deg: float
+    floor_m: float
+    layer_m: float
+    zones: tuple  # dilated footprints of the landmark's structures
+    tops: np.ndarray
+
+    @classmethod
+    def of(cls, scene: Scene, landmark: str) -> LandmarkFrame:
+        lm = scene.landmark(landmark)
+        footprint = scene.landmark_footprint(landmark)
+        height = scene.landmark_height(landmark)
+        r_s, floor = scene.settings.safety_radius_m, scene.settings.floor_m
+        c = footprint.centroid
+        rect = np.asarray(footprint.minimum_rotated_rectangle.exterior.coords)[:4]
+        edges = np.diff(np.vstack([rect, rect[:1]]), axis=0)
+        long_edge = edges[np.argmax(np.linalg.norm(edges, axis=1))]
+        axis = np.array([long_edge[0], long_edge[1], 0.0])
+        if not np.any(axis):
+            axis = np.array([0.0, 1.0, 0.0])
+        axis_heading = float(np.degrees(np.arctan2(axis[0], axis[1])))
+        safety = Safety(tuple(scene.structures[i] for i in lm.members), radius_m=r_s,
+                        floor_m=floor, ceiling_m=scene.settings.ceiling_m)
+        return cls(
+            centroid=np.array([c.x, c.y, height / 2.0]),
+            axis=axis,
+            axis_heading_deg=axis_heading,
+            floor_m=floor,
+            layer_m=max(floor, (height + r_s) / LAYERS),
+            zones=tuple(safety.zones),
+            tops=safety.tops,
+        )
+
+    def cells(self, points: np.ndarray) -> np.ndarray:
+        """View cell of each point (Fig. 6b), or -1 outside the 7 layers (any shape (..., 3))."""
+        p = np.asarray(points, float)
+        rel = p[..., :2] - self.centroid[:2]
+        azimuth = np.degrees(np.arctan2(rel[..., 0], rel[..., 1]))
+        sector = (((azimuth - self.axis_heading_deg + 45.0) % 360.0) // 90.0).astype(np.int64)
+        layer = np.floor((p[..., 2] - self.floor_m) / self.layer_m).astype(np.int64)
+        cell = np.where(layer < LAYERS, layer * SECTORS + sector,
+                        LAYERS * SECTORS + (layer - LAYERS) * SECTORS + sector)
+        return np.where((layer >= 0) & (layer < LAYERS + TOP_LAYERS), cell, -1)
+
+    @staticmethod
+    def region_of(cells: np.ndarray) -> np.ndarray:
+        """Viewing region of each cell: the sector below the top layers, S for the top."""
+        return np.where(cells < 0, -1, np.where(cells >= LAYERS * SECTORS, SECTORS, cells % SECTORS))
+
+    def surface_distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance from each point to the landmark's no-fly surface (0 inside)."""
+        p = np.asarray(points, float).reshape(-1, 3)
+        geoms = shapely.points(p[:, 0], p[:, 1])
+        best = np.full(len(p), np.inf)
+        for zone, top in zip(self.zones, self.tops):
+            dxy = shapely.distance(geoms, zone)
+            dz = np.maximum(p[:, 2] - top, 0.0)
+            best = np.minimum(best, np.hypot(dxy, dz))
+        return best
+
+    def polar(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ψ heading around the centroid, φ elevation from it, d to the no-fly surface)."""
+        rel = np.asarray(points, float) - self.centroid
+        psi = np.degrees(np.arctan2(rel[:, 0], rel[:, 1]))
+        phi = np.degrees(np.arctan2(rel[:, 2], np.hypot(rel[:, 0], rel[:, 1])))
+        return psi, phi, self.surface_distance(points)
+
+    def from_polar(self, psi: np.ndarray, phi: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """Points on the ray from the centroid along (ψ, φ) at distance ``dist`` from the surface.
+
+        The surface distance grows along such a ray once it leaves the no-fly zone, so a
+        bisection on the ray parameter finds the point (Fig. 7a).
+        """
+        psi_r, phi_r = np.radians(psi), np.radians(phi)
+        u = np.stack([np.sin(psi_r) * np.cos(phi_r), np.cos(psi_r) * np.cos(phi_r), np.sin(phi_r)], -1)
+        reach = np.max([np.ptp(np.asarray(z.exterior.coords), axis=0).max() for z in self.zones])
+        lo = np.zeros(len(psi))
+        hi = np.full(len(psi), reach + self.tops.max()) + dist
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            below = self.surface_distance(self.centroid + mid[:, None] * u) < dist
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        return self.centroid + (0.5 * (lo + hi))[:, None] * u
+
+
+# ---- key views -----------------------------------------------------------------------------
+
+
+def select_key_views(frame: LandmarkFrame, field: ViewQualityField, radius_m: float,
+                     fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy key views: best voxel overall, drop its cell and everything within r_s, repeat.
+
+    ``fixed`` (k, 3) are mandatory key views: they take their cells first.
+    """
+    pts, q = field.points(), field.values().astype(float)
+    cells = frame.cells(pts)
+    alive = cells >= 0
+    chosen, chosen_cells = [], []
+    for p in fixed:
+        cell = int(frame.cells(p[None])[0])
+        chosen.append(p)
+        chosen_cells.append(cell)
+        alive &= (cells != cell) & (np.linalg.norm(pts - p, axis=1) > radius_m)
+    while alive.any():
+        i = int(np.argmax(np.where(alive, q, -np.inf)))
+        chosen.append(pts[i])
+        chosen_cells.append(int(cells[i]))
+        alive &= (cells != cells[i]) & (np.linalg.norm(pts - pts[i], axis=1) > radius_m)
+    return np.array(chosen, float).reshape(-1, 3), np.array(chosen_cells, np.int64)
+
+
+# ---- trajectories ----------------------------------------------------------------------------
+
+
+def _sweeps(psi_a: np.ndarray, psi_b: np.ndarray) -> np.ndarray:
+    """Heading changes from a to b both ways round, (2, n): counter-clockwise-positive and not."""
+    d = (psi_b - psi_a) % 360.0
+    return np.stack([d, d - 360.0])
+
+
+def _control_poses(frame: LandmarkFrame, anchors: np.ndarray, sweeps: np.ndarray) -> np.ndarray:
+    """Control points through anchor poses with INTERMEDIATE interpolated poses between each pair.
+
+    anchors (C, A, 3) positions, sweeps (C, A-1) heading change per piece. Returns (C, P, 3)
+    with P = A + INTERMEDIATE * (A - 1); anchors are kept exactly.
+    """
+    n_cand, n_anchor, _ = anchors.shape
+    psi, phi, dist = frame.polar(anchors.reshape(-1, 3))
+    psi, phi, dist = (a.reshape(n_cand, n_anchor) for a in (psi, phi, dist))
+    f = np.arange(1, INTERMEDIATE + 1) / (INTERMEDIATE + 1)
+    pieces = []
+    for k in range(n_anchor - 1):
+        ipsi = psi[:, k, None] + f * sweeps[:, k, None]
+        iphi = phi[:, k, None] + f * (phi[:, k + 1, None] - phi[:, k, None])
+        idist = dist[:, k, None] + f * (dist[:, k + 1, None] - dist[:, k, None])
+        mids = frame.from_polar(ipsi.ravel(), iphi.ravel(), idist.ravel()).reshape(n_cand, INTERMEDIATE, 3)
+        pieces += [anchors[:, k : k + 1], mids]
+    pieces.append(anchors[:, -1:])
+    return np.concatenate(pieces, axis=1)
+
+
+def _sample_splines(controls: np.ndarray, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quintic B-splines through each row of control points, sampled uniformly in the parameter.
+
+    Returns samples (C, n, 3) and the parameter of every control point (P,) on [0, 1].
+    """
+    n_cand, n_ctrl, _ = controls.shape
+    knots_u = np.linspace(0.0, 1.0, n_ctrl)
+    spline = make_interp_spline(knots_u, controls.transpose(1, 0, 2).reshape(n_ctrl, -1),
+                                k=min(DEGREE, n_ctrl - 1))
+    u = np.linspace(0.0, 1.0, n_samples)
+    return spline(u).reshape(n_samples, n_cand, 3).transpose(1, 0, 2), knots_u
+
+
+def _view_offsets(frame: LandmarkFrame, anchors: np.ndarray, anchor_views: np.ndarray,
+                  anchor_u: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Heading and tilt along the samples: look at C_m, plus the anchors' own offsets blended.
+
+    A default key view looks at C_m (offset 0); a mandatory key view keeps the user's heading
+    and tilt exactly at its anchor. The result stays in the gimbal range.
+    """
+    n_cand, n_samp, _ = samples.shape
+    head, tilt = look_at(samples.reshape(-1, 3), frame.centroid)
+    head, tilt = head.reshape(n_cand, n_samp), tilt.reshape(n_cand, n_samp)
+    a_head, a_tilt = look_at(anchors.reshape(-1, 3), frame.centroid)
+    d_head = ((anchor_views[..., 0] - a_head.reshape(anchors.shape[:2]) + 180.0) % 360.0) - 180.0
+    d_tilt = anchor_views[..., 1] - a_tilt.reshape(anchors.shape[:2])
+    u = np.linspace(0.0, 1.0, n_samp)
+    off_h = np.stack([np.interp(u, anchor_u, row) for row in d_head])
+    off_t = np.stack([np.interp(u, anchor_u, row) for row in d_tilt])
+    heading = ((head + off_h + 180.0) % 360.0) - 180.0
+    return np.where(heading == -180.0, 180.0, heading), np.clip(tilt + off_t, -90.0, 0.0)
+
+
+def _candidate_anchors(keys: np.ndarray, n_fixed: int) -> np.ndarray:
+    """Anchor index rows of the candidate moves.
+
+    Without mandatory key views: every unordered pair of key views. With them: moves from an
+    automatic key view through the mandatory ones (in the user's order) to another, and moves
+    that start or end at the mandatory views.
+    """
+    n = len(keys)
+    auto = np.arange(n_fixed, n)
+    if n_fixed == 0:
+        a, b = np.triu_indices(n, 1)
+        return np.stack([a, b], axis=1)
+    fixed = list(range(n_fixed))
+    rows = [[i, *fixed, j] for i in auto for j in auto if i != j]
+    rows += [[*fixed, j] for j in auto] + [[i, *fixed] for i in auto]
+    if n_fixed > 1:
+        rows.append(fixed)
+    width = max(len(r) for r in rows)
+    return np.array([r + [-1] * (width - len(r)) for r in rows], np.int64)
+
+
+def _evaluate(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, keys: np.ndarray,
+              key_views: np.ndarray, rows: np.ndarray) -> list[dict]:
+    """Generate, check and score all candidate moves whose anchors are ``rows`` (same width)."""
+    anchors = keys[rows]  # (C, A, 3)
+    views = key_views[rows]  # (C, A, 2)
+    psi, _, _ = frame.polar(anchors.reshape(-1, 3))
+    psi = psi.reshape(anchors.shape[:2])
+    n_pieces = anchors.shape[1] - 1
+    # every combination of sweep directions over the pieces
+    combos = np.array(np.meshgrid(*[[0, 1]] * n_pieces, indexing="ij")).reshape(n_pieces, -1).T
+    sweeps_all = np.stack([_sweeps(psi[:, k], psi[:, k + 1]) for k in range(n_pieces)], axis=-1)
+    sweeps = sweeps_all[combos[:, None, :], np.arange(len(rows))[None, :, None],
+                        np.arange(n_pieces)[None, None, :]].reshape(-1, n_pieces)
+    anchors = np.tile(anchors, (len(combos), 1, 1))
+    views = np.tile(views, (len(combos), 1, 1))
+    controls = _control_poses(frame, anchors, sweeps)
+    chord = np.linalg.norm(np.diff(controls, axis=1), axis=2).sum(axis=1).max()
+    n_samples = int(np.clip(np.ceil(1.6 * chord / MAX_STEP_M), 64, 4000))
+    samples, ctrl_u = _sample_splines(controls, n_samples)
+    steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
+    if steps.max() > MAX_STEP_M:  # resample so the collision check sees every metre
+        n_samples = int(np.ceil(n_samples * steps.max() / MAX_STEP_M)) + 1
+        samples, ctrl_u = _sample_splines(controls, n_samples)
+        steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
+    anchor_u = ctrl_u[:: INTERMEDIATE + 1]
+    flat = samples.reshape(-1, 3)
+    ok = safety.flyable(flat).reshape(samples.shape[:2]).all(axis=1)
+    cells = frame.cells(samples)
+    n_cells = _count_distinct(cells)
+    n_regions = _count_distinct(frame.region_of(cells))
+    keep = ok & (n_cells >= MIN_CELLS)
+    out = []
+    if not keep.any():
+        return [{"collided": int((~ok).sum()), "considered": len(ok)}]
+    idx = np.flatnonzero(keep)
+    heading, tilt = _view_offsets(frame, anchors[idx], views[idx], anchor_u, samples[idx])
+    quality = field.sample(samples[idx].reshape(-1, 3)).reshape(len(idx), -1)
+    seg = steps[idx]
+    weights = np.concatenate([seg[:, :1], seg[:, :-1] + seg[:, 1:], seg[:, -1:]], axis=1) / 2.0
+    weights = np.maximum(weights, 1e-9)
+    arc = seg.sum(axis=1)
+    eq = e_quality(quality, weights)
+    ea = e_axis(samples[idx, 0], samples[idx, -1], frame.axis)
+    q_s = view_direction(heading[:, 0], tilt[:, 0])
+    q_e = view_direction(heading[:, -1], tilt[:, -1])
+    er = e_rot(q_s, q_e, arc)
+    for j, i in enumerate(idx):
+        out.append(dict(positions=samples[i], heading=heading[j], tilt=tilt[j], quality=quality[j],
+                        e_quality=float(eq[j]), e_axis=float(ea[j]), e_rot=float(er[j]),
+                        regions=int(n_regions[i]), cells=int(n_cells[i])))
+    out.append({"collided": int((~ok).sum()), "considered": len(ok)})
+    return out
+
+
+def _count_distinct(labels: np.ndarray) -> np.ndarray:
+    """Number of distinct non-negative labels per row."""
+    s = np.sort(labels, axis=1)
+    new = np.concatenate([s[:, :1] >= 0, (np.diff(s, axis=1) != 0) & (s[:, 1:] >= 0)], axis=1)
+    return new.sum(axis=1)
+
+
+def validate_key_view(scene: Scene, safety: Safety, kv: KeyView) -> None:
+    """Refuse a mandatory key view the drone cannot fly: in a no-fly zone, out of range."""
+    p = kv.pose.xyz
+    if not -90.0 <= kv.pose.tilt_deg <= 0.0:
+        raise RequestError(f'key view of "{kv.landmark}": tilt {kv.pose.tilt_deg:g}° is outside '
+                           "the gimbal range [-90°, 0°]")
+    zone = safety.zone_index(p[None])[0]
+    if zone >= 0:
+        raise RequestError(f'key view of "{kv.landmark}" at ({p[0]:.0f}, {p[1]:.0f}, {p[2]:.0f}) m '
+                           f"is inside the no-fly zone of {safety.structures[zone].label}")
+    if safety.out_of_altitude(p[None])[0]:
+        raise RequestError(f'key view of "{kv.landmark}" at {p[2]:.1f} m is outside the flight '
+                           f"altitudes [{safety.floor_m:g}, {safety.ceiling_m:g}] m")
+
+
+def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Safety,
+               keyviews: tuple[KeyView, ...] = ()) -> MoveSet:
+    """The top-K local camera moves of one landmark (K <= S + 1), through its mandatory key views."""
+    frame = LandmarkFrame.of(scene, landmark)
+    mine = tuple(k for k in keyviews if k.landmark == landmark)
+    for kv in mine:
+        validate_key_view(scene, safety, kv)
+    fixed = np.array([k.pose.xyz for k in mine], float).reshape(-1, 3)
+    keys, key_cells = select_key_views(frame, field, scene.settings.safety_radius_m, fixed)
+    if len(keys) < 2:
+        raise PlanningError(f'landmark "{landmark}" has no room for a camera move: its viewing '
+                            f"space holds {len(keys)} key view(s) (is it enclosed by taller buildings "
+                            "or above the ceiling?)")
+    key_views = np.zeros((len(keys), 2))
+    key_views[:, 0], key_views[:, 1] = look_at(keys, frame.centroid)
+    for i, kv in enumerate(mine):
+        key_views[i] = (kv.pose.heading_deg, kv.pose.tilt_deg)
+    rows = _candidate_anchors(keys, len(mine))
+    results, considered, collided = [], 0, 0
+    for width in sorted({int((r >= 0).sum()) for r in rows}):
+        group = np.array([r[:width] for r in rows if (r >= 0).sum() == width])
+        evaluated = _evaluate(frame, field, safety, keys, key_views, group)
+        considered += evaluated[-1]["considered"]
+        collided += evaluated[-1]["collided"]
+        results += evaluated[:-1]
+    if not results:
+        reason = (f"all {considered} candidate moves enter a no-fly zone or leave the flight altitudes"
+                  if collided == considered else
+                  f"none of the {considered} candidate moves crosses {MIN_CELLS} view cells")
+        raise PlanningError(f'landmark "{landmark}" admits no collision-free camera move: {reason}')
+    best: dict[int, dict] = {}
+    for r in results:
+        r["cost"] = r["e_quality"] + r["e_axis"] + r["e_rot"]  # eq. (2)
+        if r["regions"] not in best or r["cost"] < best[r["regions"]]["cost"]:
+            best[r["regions"]] = r
+    moves = tuple(
+        LocalMove(landmark=landmark, positions_m=r["positions"], heading_deg=r["heading"],
+                  tilt_deg=r["tilt"], cost=r["cost"], e_quality=r["e_quality"], e_axis=r["e_axis"],
+                  e_rot=r["e_rot"], regions=r["regions"], cells=r["cells"], quality=r["quality"])
+        for _, r in sorted(best.items())
+    )
+    return MoveSet(landmark=landmark, candidates=moves, key_positions_m=keys, key_cells=key_cells,
+                   considered=considered, collided=collided)

@@ -1,0 +1,277 @@
+"""The whole method, stage by stage, with caching by inputs (DESIGN §1).
+
+field -> moves -> transitions -> chain -> smoothing. A :class:`Planner` keeps every stage's
+results keyed by exactly what they depend on, so that after one key view moves only that
+landmark's moves and the transitions touching them are recomputed. Fields are also cached on
+disk by :mod:`planner.quality`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import shapely
+
+from planner.chain import ChainSolution, solve_set_tsp
+from planner.errors import PlanningError, RequestError
+from planner.moves import LocalMove, MoveSet, plan_moves
+from planner.quality import ViewQualityField, compute_field
+from planner.routes import RoutePlanner, ZoneGraphs
+from planner.safety import Safety
+from planner.scene import Role, Scene
+from planner.smoothing import SmoothingError, assemble
+from planner.trajectory import Trajectory
+from planner.transitions import Node, edge_pairs, transition_table
+
+Progress = Callable[[str, float], None]
+_RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
+
+
+@dataclass(frozen=True)
+class ChainInfo:
+    solver: str
+    optimal: bool
+    cost: float
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Everything a plan produced, for the CLI, the studio and the exporters."""
+
+    landmarks: tuple[str, ...]  # in visiting order
+    fields: dict[str, ViewQualityField]
+    moves: dict[str, MoveSet]
+    chosen: dict[str, int]  # landmark -> index into its candidates
+    reversed: dict[str, bool]  # landmark -> flown end to start
+    transitions: tuple[np.ndarray, ...]  # the chosen routes before smoothing, in flying order
+    trajectory: Trajectory
+    min_clearance_m: float
+    chain: ChainInfo
+    timings_s: dict[str, float]
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def candidates(self) -> dict[str, tuple[LocalMove, ...]]:
+        return {name: ms.candidates for name, ms in self.moves.items()}
+
+    @property
+    def length_m(self) -> float:
+        return self.trajectory.length_m
+
+
+def _digest(*parts: object) -> str:
+    h = hashlib.sha1()
+    for p in parts:
+        h.update(p.tobytes() if isinstance(p, np.ndarray) else repr(p).encode())
+    return h.hexdigest()
+
+
+def scene_key(scene: Scene) -> str:
+    """Hash of the geometry and settings every stage depends on (not the flight request)."""
+    parts = [(s.footprint.wkb, s.height_m, s.base_m, s.role.value, s.group) for s in scene.structures]
+    return _digest(parts, scene.settings)
+
+
+class Planner:
+    """Plans flights for successive edits of a scene, reusing what an edit did not change."""
+
+    def __init__(self, *, disk_cache: bool = True):
+        self.disk_cache = disk_cache
+        self._safety: dict[str, Safety] = {}
+        self._graphs: dict[str, ZoneGraphs] = {}
+        self._fields: dict[tuple[str, str], ViewQualityField] = {}
+        self._moves: dict[str, MoveSet] = {}
+        self._edges: dict[str, tuple[float, np.ndarray | None, tuple[float, float, float]]] = {}
+
+    def safety(self, scene: Scene) -> Safety:
+        key = scene_key(scene)
+        if key not in self._safety:
+            self._safety[key] = Safety.of(scene)
+        return self._safety[key]
+
+    def plan(self, scene: Scene, progress: Progress | None = None) -> PlanResult:
+        """Plan the scene's flight request; raises RequestError / PlanningError with a reason."""
+        report = progress or (lambda stage, fraction: None)
+        t_total = time.perf_counter()
+        timings: dict[str, float] = {}
+        req = scene.request
+        if req.start is None or req.end is None:
+            raise RequestError("the flight needs a start view and an end view")
+        names = [lm.name for lm in scene.landmarks]
+        if not names:
+            raise RequestError("the scene has no landmarks: mark at least one building as a landmark")
+        order = list(req.order) if req.order else None
+        if order is not None:
+            for n in order:
+                scene.landmark(n)
+            if sorted(order) != sorted(names):
+                missing = sorted(set(names) - set(order))
+                raise RequestError(f"the visiting order must name every landmark once (missing: {', '.join(missing) or 'none'}; "
+                                   f"given: {', '.join(order)})")
+        skey = scene_key(scene)
+        safety = self.safety(scene)
+        for label, pose in (("start", req.start), ("end", req.end)):
+            if not safety.flyable(pose.xyz[None])[0]:
+                zone = safety.zone_index(pose.xyz[None])[0]
+                why = f"inside the no-fly zone of {safety.structures[zone].label}" if zone >= 0 else \
+                    f"outside the flight altitudes [{safety.floor_m:g}, {safety.ceiling_m:g}] m"
+                raise RequestError(f"the {label} view is {why}")
+
+        t = time.perf_counter()
+        fields = {}
+        for i, name in enumerate(names):
+            report("field", i / len(names))
+            key = (skey, name)
+            if key not in self._fields:
+                self._fields[key] = compute_field(scene, name, safety, cache=self.disk_cache)
+            fields[name] = self._fields[key]
+        timings["field"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        moves = {}
+        for i, name in enumerate(names):
+            report("moves", i / len(names))
+            mine = tuple(k for k in req.keyviews if k.landmark == name)
+            key = _digest(skey, name, mine)
+            if key not in self._moves:
+                self._moves[key] = plan_moves(scene, name, fields[name], safety, mine)
+            moves[name] = self._moves[key]
+        timings["moves"] = time.perf_counter() - t
+
+        report("transitions", 0.0)
+        t = time.perf_counter()
+        nodes = [Node.of_pose(req.start), Node.of_pose(req.end)]
+        clusters = []
+        for name in names:
+            ids = []
+            for j, mv in enumerate(moves[name].candidates):
+                for rev in (False, True):
+                    ids.append(len(nodes))
+                    nodes.append(Node.of_move(mv, j, rev))
+            clusters.append(ids)
+        costs, routes = self._transitions(scene, skey, safety, nodes, fields, names)
+        timings["transitions"] = time.perf_counter() - t
+
+        report("chain", 0.0)
+        t = time.perf_counter()
+        node_costs = np.array([n.cost for n in nodes])
+        cluster_order = [names.index(n) for n in order] if order else None
+        warnings: list[str] = []
+        for _ in range(_RETRIES):
+            solution = self._solve(costs, clusters, cluster_order, node_costs, names, nodes)
+            chain_nodes = [nodes[i] for i in solution.path]
+            chain_routes = [routes[(a, b)] for a, b in zip(solution.path[:-1], solution.path[1:])]
+            try:
+                trajectory = assemble(chain_nodes, chain_routes, safety)
+                break
+            except SmoothingError as exc:
+                warnings.append(f"replanned: {exc}")
+                if exc.piece % 2 == 1:
+                    a, b = solution.path[exc.piece // 2], solution.path[exc.piece // 2 + 1]
+                    costs[a, b] = np.inf
+                else:
+                    bad = nodes[solution.path[exc.piece // 2]]
+                    for i, n in enumerate(nodes):
+                        if n.landmark == bad.landmark and n.move == bad.move:
+                            costs[i, :] = costs[:, i] = np.inf
+        else:
+            raise PlanningError("no safe smooth flight found: " + "; ".join(warnings[-2:]))
+        timings["chain"] = time.perf_counter() - t
+
+        report("clearance", 0.0)
+        t = time.perf_counter()
+        step = max(1, len(trajectory) // 2000)
+        clearance = float(safety.clearance(trajectory.positions_m[::step]).min())
+        timings["clearance"] = time.perf_counter() - t
+        timings["total"] = time.perf_counter() - t_total
+        visit = [nodes[i] for i in solution.path[1:-1]]
+        report("done", 1.0)
+        return PlanResult(
+            landmarks=tuple(n.landmark for n in visit),
+            fields=fields,
+            moves=moves,
+            chosen={n.landmark: n.move for n in visit},
+            reversed={n.landmark: n.reverse for n in visit},
+            transitions=tuple(r.points for r in chain_routes),
+            trajectory=trajectory,
+            min_clearance_m=clearance,
+            chain=ChainInfo(solution.solver, solution.optimal, solution.cost),
+            timings_s=timings,
+            warnings=tuple(warnings),
+        )
+
+    def _solve(self, costs, clusters, order, node_costs, names, nodes) -> ChainSolution:
+        try:
+            return solve_set_tsp(costs, clusters, start=0, end=1, order=order, node_costs=node_costs)
+        except PlanningError as exc:
+            unreachable = [n for n, ids in zip(names, clusters) if not np.isfinite(costs[:, ids]).any()]
+            if unreachable:
+                raise PlanningError(f"no safe route reaches landmark {', '.join(unreachable)} "
+                                    "from the others or from the start view") from exc
+            raise
+
+    def _transitions(self, scene: Scene, skey: str, safety: Safety, nodes: list[Node],
+                     fields: dict[str, ViewQualityField], names: list[str]):
+        """Cost matrix and routes of every chain edge, reusing edges whose ends did not change."""
+        keys = [_digest(n.landmark, n.positions_m, n.heading_deg, n.tilt_deg) for n in nodes]
+        pairs = edge_pairs(nodes)
+        todo = [(u, v) for u, v in pairs if f"{skey}|{keys[u]}|{keys[v]}" not in self._edges]
+        if todo:
+            graphs = self._zone_graphs(scene, skey, safety, fields)
+            points = np.array([nodes[u].exit for u in range(len(nodes))] +
+                              [nodes[v].entry for v in range(len(nodes))])
+            endpoint_of = {(i, "exit"): i for i in range(len(nodes))}
+            endpoint_of.update({(i, "entry"): len(nodes) + i for i in range(len(nodes))})
+            planner = RoutePlanner(graphs, points)
+            table = transition_table(nodes, fields, planner, endpoint_of, todo)
+            for u, v in todo:
+                route = table.routes.get((u, v))
+                self._edges[f"{skey}|{keys[u]}|{keys[v]}"] = (
+                    float(table.cost[u, v]), route,
+                    (table.e_quality[u, v], table.e_rot[u, v], table.e_turn[u, v]))
+        n = len(nodes)
+        costs = np.full((n, n), np.inf)
+        routes = {}
+        for u, v in pairs:
+            cost, route, _ = self._edges[f"{skey}|{keys[u]}|{keys[v]}"]
+            if route is not None:
+                costs[u, v] = cost
+                routes[(u, v)] = route
+        return costs, routes
+
+    def _zone_graphs(self, scene: Scene, skey: str, safety: Safety,
+                     fields: dict[str, ViewQualityField]) -> ZoneGraphs:
+        """Route graphs over the area around the landmarks' viewing spaces and the views."""
+        req = scene.request
+        pad = 300.0 + max((f.max_distance_m for f in fields.values()), default=0.0)
+        pts = [req.start.xyz[:2], req.end.xyz[:2]] + [f.centroid_m[:2] for f in fields.values()]
+        lo, hi = np.min(pts, axis=0) - pad, np.max(pts, axis=0) + pad
+        key = _digest(skey, np.round(lo, -1), np.round(hi, -1))
+        if key not in self._graphs:
+            self._graphs[key] = ZoneGraphs(safety, shapely.box(*np.round(lo, -1), *np.round(hi, -1)))
+        return self._graphs[key]
+
+
+def plan(scene: Scene, *, progress: Progress | None = None, planner: Planner | None = None) -> PlanResult:
+    """Plan a scene's flight request in one call (a fresh :class:`Planner` unless one is given)."""
+    return (planner or Planner()).plan(scene, progress)
+
+
+def without_landmarks(scene: Scene, keep: list[str]) -> Scene:
+    """The scene with only the named landmarks kept; the others become obstacles."""
+    for n in keep:
+        scene.landmark(n)
+    structures = tuple(
+        dataclasses.replace(s, role=Role.OBSTACLE, group="")
+        if s.role is Role.LANDMARK and (s.group or s.label) not in keep else s
+        for s in scene.structures
+    )
+    req = scene.request
+    order = tuple(n for n in req.order if n in keep) if req.order else None
+    return dataclasses.replace(scene, structures=structures, request=dataclasses.replace(
+        req, order=order, keyviews=tuple(k for k in req.keyviews if k.landmark in keep)))

@@ -1,0 +1,295 @@
+"""Shortest collision-free routes between many points, around the no-fly zones (paper §5.1).
+
+A 2.5D drone path either keeps between its endpoints' altitudes and goes around every zone that
+reaches that high, or climbs to a cruise level, goes around what is taller still, and descends.
+For each altitude level we build one visibility graph over the convex corners of the merged,
+slightly grown zones plus every route endpoint, and run Dijkstra from all endpoints at once:
+thousands of routes then cost one graph per level, not one search each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import cv2
+import numpy as np
+import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from shapely.geometry import Polygon
+
+from planner.safety import Safety
+
+LEVEL_STEP_M = 20.0  # altitude levels are multiples of this
+GRAPH_MARGIN_M = 4.0  # corners sit this far outside the zones, so smoothing has room
+
+
+@dataclass(frozen=True)
+class Route:
+    """A polyline route (P, 3) with its length, or None when no route exists at any level."""
+
+    points: np.ndarray
+    length_m: float
+    level_m: float
+    climbs: bool  # True when the route climbs to ``level_m`` and descends again
+
+
+class _LevelGraph:
+    """Visibility among the convex corners of the zones taller than one level, in a region.
+
+    Corner-to-corner sight lines do not depend on the route endpoints, so they are built once;
+    an endpoint's sight lines are cached by its coordinates.
+    """
+
+    def __init__(self, safety: Safety, level_m: float, region: Polygon):
+        tall = [i for i, (z, top) in enumerate(zip(safety.zones, safety.tops))
+                if top >= level_m and z.intersects(region)]
+        # Mitred corners: a box building keeps 4 corners, each outside the round zone.
+        grow = safety.radius_m + GRAPH_MARGIN_M
+        grown = shapely.union_all([
+            shapely.buffer(safety.structures[i].footprint, grow, join_style="mitre", mitre_limit=2.0)
+            for i in tall]) if tall else Polygon()
+        grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
+        self.raster = safety.raster
+        blocked = (safety.raster.touched >= level_m).astype(np.uint8)
+        # one cell of dilation covers sight lines that clip a cell between two samples
+        blocked = cv2.dilate(blocked, np.ones((3, 3), np.uint8))
+        # distance from a free cell to the nearest blocked one, less a cell's half-diagonal
+        # (the 5x5 mask overestimates true distances by under 2 %, hence the 0.97)
+        free = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5)
+        self.free_m = np.where(blocked == 1, 0.0, np.maximum(0.97 * free - 0.75, 1e-3) * self.raster.cell)
+        self.stub_m = 2.5 * self.raster.cell  # beyond the dilated cell next to an endpoint
+        self.corners = _convex_corners(grown)
+        i, j = np.triu_indices(len(self.corners), 1)
+        ok = self.visible(self.corners[i], self.corners[j])
+        self.corner_edges = (i[ok], j[ok])
+        self._sight: dict[bytes, np.ndarray] = {}
+
+    def visible(self, a: np.ndarray, b: np.ndarray, skip_a: np.ndarray | float = 0.0,
+                skip_b: np.ndarray | float = 0.0) -> np.ndarray:
+        """True where the sight line a-b meets no cell touched by a zone of this level.
+
+        Sphere tracing on the raster's distance-to-blocked: from a point with clearance c the
+        next c metres are free, so open stretches take one step; near zones the step falls to
+        under a cell's width, which the one-cell dilation makes conservative. The first
+        ``skip_a`` and last ``skip_b`` metres are not looked at: a route endpoint may sit right
+        beside a zone, and those stubs get the exact test instead.
+        """
+        n = len(a)
+        skip_a = np.broadcast_to(np.asarray(skip_a, float), (n,))
+        skip_b = np.broadcast_to(np.asarray(skip_b, float), (n,))
+        length = np.linalg.norm(b - a, axis=1)
+        direction = (b - a) / np.maximum(length, 1e-9)[:, None]
+        end = np.maximum(length - skip_b, 0.0)
+        t = np.minimum(skip_a, end)
+        visible = np.ones(n, dtype=bool)
+        active = np.arange(n)
+        min_step = 0.9 * self.raster.cell
+        while len(active):
+            c = self._clearance(a[active] + t[active, None] * direction[active])
+            blocked = c <= 0.0
+            visible[active[blocked]] = False
+            done = t[active] >= end[active]
+            active = active[~blocked & ~done]
+            c = c[~blocked & ~done]
+            t[active] = np.minimum(t[active] + np.maximum(c, min_step), end[active])
+        return visible
+
+    def _clearance(self, xy: np.ndarray) -> np.ndarray:
+        """Metres from each point's cell to the nearest blocked cell; 0 in a blocked cell."""
+        ci, cj, on = self.raster.cells_of(xy)
+        out = np.full(len(xy), np.inf)
+        out[on] = self.free_m[cj[on], ci[on]]
+        return out
+
+    def sight(self, point: np.ndarray) -> np.ndarray:
+        """Which corners a 2D point sees, cached by its coordinates."""
+        key = np.asarray(point, float).tobytes()
+        if key not in self._sight:
+            p = np.broadcast_to(point, self.corners.shape)
+            self._sight[key] = self.visible(p, self.corners, skip_a=self.stub_m)
+        return self._sight[key]
+
+    def shortest_paths(self, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Dijkstra from every endpoint over corners plus endpoints: (dist, pred, node points)."""
+        n_end, n_corner = len(ends), len(self.corners)
+        pts = np.vstack([ends, self.corners]) if n_corner else ends
+        ci, cj = self.corner_edges
+        rows, cols = [ci + n_end], [cj + n_end]
+        for k, e in enumerate(ends):
+            seen = np.flatnonzero(self.sight(e)) if n_corner else np.empty(0, int)
+            rows.append(np.full(len(seen), k))
+            cols.append(seen + n_end)
+        ei, ej = np.triu_indices(n_end, 1)
+        ok = self.visible(ends[ei], ends[ej], skip_a=self.stub_m, skip_b=self.stub_m)
+        rows.append(ei[ok])
+        cols.append(ej[ok])
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        w = np.linalg.norm(pts[r] - pts[c], axis=1)
+        graph = coo_matrix((np.r_[w, w], (np.r_[r, c], np.r_[c, r])), shape=(len(pts), len(pts))).tocsr()
+        dist, pred = dijkstra(graph, directed=False, indices=np.arange(n_end), return_predecessors=True)
+        return dist, pred, pts
+
+
+class ZoneGraphs:
+    """The level graphs of one scene region, built on first use and kept for later plans."""
+
+    def __init__(self, safety: Safety, region: Polygon):
+        self.safety = safety
+        self.region = region
+        self._levels: dict[float, _LevelGraph] = {}
+
+    def level(self, level_m: float) -> _LevelGraph:
+        if level_m not in self._levels:
+            self._levels[level_m] = _LevelGraph(self.safety, level_m, self.region)
+        return self._levels[level_m]
+
+
+class RoutePlanner:
+    """Routes between any two of a fixed set of 3D endpoints."""
+
+    def __init__(self, graphs: ZoneGraphs, endpoints: np.ndarray):
+        self.graphs = graphs
+        self.safety = graphs.safety
+        self.endpoints = np.asarray(endpoints, float).reshape(-1, 3)
+        self._paths: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def _path(self, level: float, a: int, b: int) -> np.ndarray | None:
+        """2D polyline from endpoint a to b at a level, or None when unreachable there."""
+        if level not in self._paths:
+            self._paths[level] = self.graphs.level(level).shortest_paths(self.endpoints[:, :2])
+        dist, pred, pts = self._paths[level]
+        if not np.isfinite(dist[a, b]):
+            return None
+        nodes = [b]
+        while nodes[-1] != a:
+            nodes.append(int(pred[a, nodes[-1]]))
+        return pts[nodes[::-1]]
+
+    @cached_property
+    def _climb_levels(self) -> np.ndarray:
+        top = self.safety.ceiling_m
+        return np.arange(LEVEL_STEP_M, top + 1e-9, LEVEL_STEP_M)
+
+    def routes(self, pairs: list[tuple[int, int]]) -> list[Route | None]:
+        """The shortest safe route for each endpoint pair (a, b) found among the levels.
+
+        First every pair tries the level of its lower endpoint, keeping between the two
+        altitudes; pairs with no such route, or one much longer than the straight line, also
+        try climbing to successive cruise levels. Candidates are verified in one batch.
+        """
+        best: list[Route | None] = [None] * len(pairs)
+        flat = []
+        for k, (a, b) in enumerate(pairs):
+            pa, pb = self.endpoints[a], self.endpoints[b]
+            low = float(np.floor(min(pa[2], pb[2]) / LEVEL_STEP_M) * LEVEL_STEP_M)
+            path = self._path(low, a, b)
+            if path is not None:
+                flat.append((k, _ramp(path, pa[2], pb[2]), low, False))
+        self._keep_best(best, flat)
+        pending = [k for k, (a, b) in enumerate(pairs)
+                   if best[k] is None
+                   or best[k].length_m > 1.05 * np.linalg.norm(self.endpoints[b] - self.endpoints[a])]
+        for level in self._climb_levels:
+            todo = [k for k in pending if level > self.endpoints[list(pairs[k])][:, 2].max()]
+            if not todo:
+                continue
+            climbs = []
+            for k in todo:
+                a, b = pairs[k]
+                path = self._path(float(level), a, b)
+                if path is not None:
+                    pts = np.vstack([self.endpoints[a], np.c_[path, np.full(len(path), level)],
+                                     self.endpoints[b]])
+                    climbs.append((k, pts, float(level), True))
+            done = self._keep_best(best, climbs)
+            pending = [k for k in pending if k not in done]  # higher levels only add climbing
+            if not pending:
+                break
+        return best
+
+    def _keep_best(self, best: list[Route | None], candidates: list) -> set[int]:
+        """Verify candidate polylines in one batch; keep each safe one if shorter.
+
+        Legs at or above the candidate's level are proven clear on that level's raster (every
+        zone lower than the level is below them); a climb's vertical legs get the exact test.
+        Returns the indices that got a safe candidate.
+        """
+        if not candidates:
+            return set()
+        polys = [_dedupe(c[1]) for c in candidates]
+        bad = np.array([bool(self.safety.out_of_altitude(p).any()) for p in polys])
+        by_level: dict[float, list[int]] = {}
+        for i, (_, _, level, _) in enumerate(candidates):
+            by_level.setdefault(level, []).append(i)
+        for level, ids in by_level.items():
+            legs = [(i, p[:-1], p[1:]) for i in ids for p in [polys[i]]]
+            owner = np.concatenate([np.full(len(a), i) for i, a, _ in legs])
+            a = np.concatenate([a for _, a, _ in legs])
+            b = np.concatenate([b for _, _, b in legs])
+            graph = self.graphs.level(level)
+            vertical = np.all(np.isclose(a[:, :2], b[:, :2]), axis=1)
+            ends = self.endpoints[:, :2]
+            at_a = _matches(a[:, :2], ends) & ~vertical
+            at_b = _matches(b[:, :2], ends) & ~vertical
+            length = np.linalg.norm(b - a, axis=1)
+            stub = np.minimum(graph.stub_m, length)
+            clear = np.ones(len(a), dtype=bool)
+            flat = ~vertical
+            clear[flat] = graph.visible(a[flat, :2], b[flat, :2], np.where(at_a, stub, 0.0)[flat],
+                                        np.where(at_b, stub, 0.0)[flat])
+            # exact tests: vertical legs, and the stubs next to route endpoints
+            direction = (b - a) / np.maximum(length, 1e-9)[:, None]
+            ex_a = [vertical, at_a, at_b]
+            ex_from = [a, a, b - direction * stub[:, None]]
+            ex_to = [b, a + direction * stub[:, None], b]
+            for sel, p0, p1 in zip(ex_a, ex_from, ex_to):
+                if sel.any():
+                    clear[sel] &= self.safety.segment_zone_index(p0[sel], p1[sel]) < 0
+            bad[owner[~clear]] = True
+        done = set()
+        for (k, _, level, climbs), pts, is_bad in zip(candidates, polys, bad):
+            if is_bad:
+                continue
+            length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+            if best[k] is None or length < best[k].length_m:
+                best[k] = Route(pts, length, level, climbs)
+            done.add(k)
+        return done
+
+
+def _ramp(path2d: np.ndarray, za: float, zb: float) -> np.ndarray:
+    """Give a 2D polyline an altitude changing linearly with distance from za to zb."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path2d, axis=0), axis=1))])
+    f = s / s[-1] if s[-1] > 0 else np.zeros_like(s)
+    return np.c_[path2d, za + f * (zb - za)]
+
+
+def _matches(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """True where a 2D point coincides with one of the targets."""
+    d = np.abs(points[:, None, :] - targets[None, :, :]).max(axis=2)
+    return (d < 1e-6).any(axis=1)
+
+
+def _dedupe(pts: np.ndarray) -> np.ndarray:
+    keep = np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6]
+    return pts[keep]
+
+
+def _convex_corners(geom) -> np.ndarray:
+    """Vertices where an outline turns outward: the only places a shortest path bends."""
+    out = []
+    polys = [geom] if isinstance(geom, Polygon) else list(getattr(geom, "geoms", []))
+    for poly in polys:
+        if poly.is_empty:
+            continue
+        # Courtyards (holes) are left out: a transition has no business inside one.
+        c = np.asarray(poly.exterior.coords)[:-1, :2]
+        if len(c) < 3:
+            continue
+        ccw = 1.0 if shapely.is_ccw(poly.exterior) else -1.0
+        prev, nxt = np.roll(c, 1, axis=0), np.roll(c, -1, axis=0)
+        cross = (c[:, 0] - prev[:, 0]) * (nxt[:, 1] - c[:, 1]) - (c[:, 1] - prev[:, 1]) * (nxt[:, 0] - c[:, 0])
+        out.append(c[cross * ccw > 0])
+    return np.vstack(out) if out else np.empty((0, 2))

@@ -1,0 +1,189 @@
+"""Transition trajectories between local moves and their cost (paper §5.1, eqs. 6–9).
+
+The chain graph has one node per (landmark, move, direction), plus the start and the end view.
+A transition joins the exit of one node to the entry of a node of another landmark along the
+shortest safe route (:mod:`planner.routes`). All routes of a plan are found together and costed
+as arrays; only the transitions the chain picks are smoothed (:mod:`planner.smoothing`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.camera import view_direction
+from planner.moves import LocalMove, e_rot
+from planner.quality import ViewQualityField
+from planner.routes import Route, RoutePlanner
+from planner.scene import Pose
+
+SIGMA_SOURCE = 0.05  # σ of eq. (7)
+SIGMA_DEST = 0.3  # σ' of eq. (7)
+SAMPLE_STEP_M = 4.0  # spacing of the samples the transition cost is averaged over
+
+
+@dataclass(frozen=True)
+class Node:
+    """A chain node: a landmark's move flown one way, or the start/end view (landmark None)."""
+
+    landmark: str | None
+    move: int  # index into the landmark's candidates; -1 for start/end
+    reverse: bool
+    positions_m: np.ndarray  # (N, 3) in flying order (a single pose for start/end)
+    heading_deg: np.ndarray
+    tilt_deg: np.ndarray
+    cost: float  # E_local of the move, 0 for start/end
+
+    @classmethod
+    def of_move(cls, move: LocalMove, index: int, reverse: bool) -> Node:
+        order = slice(None, None, -1) if reverse else slice(None)
+        return cls(move.landmark, index, reverse, move.positions_m[order], move.heading_deg[order],
+                   move.tilt_deg[order], move.cost)
+
+    @classmethod
+    def of_pose(cls, pose: Pose) -> Node:
+        return cls(None, -1, False, pose.xyz[None], np.array([pose.heading_deg]),
+                   np.array([pose.tilt_deg]), 0.0)
+
+    @property
+    def entry(self) -> np.ndarray:
+        return self.positions_m[0]
+
+    @property
+    def exit(self) -> np.ndarray:
+        return self.positions_m[-1]
+
+    @property
+    def middle(self) -> np.ndarray:
+        """The point halfway along the node's path (its entry/exit for a single pose)."""
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.positions_m, axis=0), axis=1))]
+        i = int(np.searchsorted(s, s[-1] / 2.0))
+        return self.positions_m[min(i, len(s) - 1)]
+
+    def direction_out(self) -> np.ndarray:
+        """d_m of eq. (9): middle to exit, or the camera's heading for a single pose."""
+        return _unit(self.exit - self.middle) if len(self.positions_m) > 1 else \
+            _horizontal(self.heading_deg[-1])
+
+    def direction_in(self) -> np.ndarray:
+        """d_m' of eq. (9): entry to middle, or the camera's heading for a single pose."""
+        return _unit(self.middle - self.entry) if len(self.positions_m) > 1 else \
+            _horizontal(self.heading_deg[0])
+
+
+@dataclass(frozen=True)
+class TransitionTable:
+    """Routes and E_trans for every ordered node pair; inf where no edge exists."""
+
+    routes: dict[tuple[int, int], Route]
+    cost: np.ndarray  # (n, n)
+    e_quality: np.ndarray
+    e_rot: np.ndarray
+    e_turn: np.ndarray
+
+
+def e_turn(d_m: np.ndarray, d_mt: np.ndarray, d_tm: np.ndarray, d_m2: np.ndarray) -> np.ndarray:
+    """Eq. (9): turning between the coarse four-segment polyline's pairs of unit vectors."""
+    return 0.25 * (2.0 - (d_m * d_mt).sum(-1) - (d_tm * d_m2).sum(-1))
+
+
+def joint_weights(points: np.ndarray, c_src: np.ndarray | None, c_dst: np.ndarray | None,
+                  span_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (7) weights w_m and w_m' for each point; a missing landmark gets weight 0."""
+    def w(c: np.ndarray | None, sigma: float) -> np.ndarray:
+        if c is None:
+            return np.zeros(len(points))
+        d2 = ((points - c) ** 2).sum(-1)
+        return np.exp(-d2 / (sigma**2 * span_m**2))
+    return w(c_src, SIGMA_SOURCE), w(c_dst, SIGMA_DEST)
+
+
+def edge_pairs(nodes: list[Node]) -> list[tuple[int, int]]:
+    """Ordered node pairs that are chain edges: different landmarks, none into start or out of end.
+
+    Node 0 is the start view and node 1 the end view.
+    """
+    pairs = []
+    for u, nu in enumerate(nodes):
+        if u == 1:
+            continue
+        for v, nv in enumerate(nodes):
+            if v == 0 or v == u or (nu.landmark is not None and nu.landmark == nv.landmark):
+                continue
+            if u == 0 and v == 1 and len(nodes) > 2:
+                continue
+            pairs.append((u, v))
+    return pairs
+
+
+def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
+                     planner: RoutePlanner, endpoint_of: dict[tuple[int, str], int],
+                     pairs: list[tuple[int, int]]) -> TransitionTable:
+    """Route and score every pair (u, v) from the exit of u to the entry of v (eqs. 6–9).
+
+    ``endpoint_of[(node, "exit"|"entry")]`` is the node's point index in ``planner``.
+    """
+    n = len(nodes)
+    cost = np.full((n, n), np.inf)
+    eq_m, er_m, et_m = (np.full((n, n), np.nan) for _ in range(3))
+    routes = planner.routes([(endpoint_of[(u, "exit")], endpoint_of[(v, "entry")]) for u, v in pairs])
+    found: dict[tuple[int, int], Route] = {}
+    chunks: list[tuple[int, int, np.ndarray]] = []  # (u, v, samples)
+    for (u, v), route in zip(pairs, routes):
+        if route is not None:
+            found[(u, v)] = route
+            chunks.append((u, v, _resample(route.points, SAMPLE_STEP_M)))
+    if not chunks:
+        return TransitionTable(found, cost, eq_m, er_m, et_m)
+    pts = np.concatenate([c[2] for c in chunks])
+    bounds = np.cumsum([0] + [len(c[2]) for c in chunks])
+    quality = {name: f.sample(pts) for name, f in fields.items()}
+    for k, (u, v, samples) in enumerate(chunks):
+        a, b = nodes[u], nodes[v]
+        sel = slice(bounds[k], bounds[k + 1])
+        c_src = fields[a.landmark].centroid_m if a.landmark else None
+        c_dst = fields[b.landmark].centroid_m if b.landmark else None
+        if c_src is not None and c_dst is not None:
+            span = float(np.linalg.norm(c_src - c_dst))
+        elif c_src is not None:  # to the end view: scale by the distance to it
+            span = float(np.linalg.norm(c_src - b.entry))
+        elif c_dst is not None:  # from the start view
+            span = float(np.linalg.norm(c_dst - a.exit))
+        else:
+            span = 1.0
+        w_src, w_dst = joint_weights(samples, c_src, c_dst, max(span, 1.0))
+        joint = np.zeros(len(samples))
+        if a.landmark:
+            joint += w_src * quality[a.landmark][sel]
+        if b.landmark:
+            joint += w_dst * quality[b.landmark][sel]
+        route = found[(u, v)]
+        q_s = view_direction(a.heading_deg[-1:], a.tilt_deg[-1:])[0]
+        q_e = view_direction(b.heading_deg[:1], b.tilt_deg[:1])[0]
+        mid = samples[len(samples) // 2]
+        eq = 1.0 - min(float(joint.mean()), 1.0)  # eq. (8)
+        er = float(e_rot(q_s, q_e, max(route.length_m, 1.0)))
+        et = float(e_turn(a.direction_out(), _unit(mid - a.exit), _unit(b.entry - mid), b.direction_in()))
+        eq_m[u, v], er_m[u, v], et_m[u, v] = eq, er, et
+        cost[u, v] = eq + er + et  # eq. (6)
+    return TransitionTable(found, cost, eq_m, er_m, et_m)
+
+
+def _resample(points: np.ndarray, step: float) -> np.ndarray:
+    """Points every ``step`` metres along a polyline, ends included."""
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    if s[-1] <= 0:
+        return points[:1]
+    t = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step)) + 1, 2))
+    return np.stack([np.interp(t, s, points[:, i]) for i in range(3)], axis=1)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-9 else np.zeros(3)
+
+
+def _horizontal(heading_deg: float) -> np.ndarray:
+    h = np.radians(heading_deg)
+    return np.array([np.sin(h), np.cos(h), 0.0])
