@@ -29,7 +29,8 @@ TOP_LAYERS = 2
 MIN_CELLS = 4  # a move must traverse at least this many cells
 INTERMEDIATE = 4  # poses between two key views (Fig. 7a)
 DEGREE = 5  # B-spline degree
-MAX_STEP_M = 1.0  # sample spacing of candidate moves for the collision check
+MAX_STEP_M = 1.0  # sample spacing of the moves we keep, for the collision check
+COARSE_STEP_M = 4.0  # sample spacing when scoring every candidate
 
 
 @dataclass(frozen=True)
@@ -288,58 +289,95 @@ def _candidate_anchors(keys: np.ndarray, n_fixed: int) -> np.ndarray:
     return np.array([r + [-1] * (width - len(r)) for r in rows], np.int64)
 
 
-def _evaluate(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, keys: np.ndarray,
-              key_views: np.ndarray, rows: np.ndarray) -> list[dict]:
-    """Generate, check and score all candidate moves whose anchors are ``rows`` (same width)."""
+@dataclass(frozen=True)
+class _Candidates:
+    """Candidate moves of one anchor count: spline controls, anchors and anchor views."""
+
+    controls: np.ndarray  # (C, P, 3)
+    anchors: np.ndarray  # (C, A, 3)
+    views: np.ndarray  # (C, A, 2) heading, tilt
+
+    def take(self, idx: np.ndarray) -> _Candidates:
+        return _Candidates(self.controls[idx], self.anchors[idx], self.views[idx])
+
+
+def _generate(frame: LandmarkFrame, keys: np.ndarray, key_views: np.ndarray,
+              rows: np.ndarray) -> _Candidates:
+    """Every candidate through the anchor rows (same width), each heading sweep combination."""
     anchors = keys[rows]  # (C, A, 3)
-    views = key_views[rows]  # (C, A, 2)
+    views = key_views[rows]
     psi, _, _ = frame.polar(anchors.reshape(-1, 3))
     psi = psi.reshape(anchors.shape[:2])
     n_pieces = anchors.shape[1] - 1
-    # every combination of sweep directions over the pieces
     combos = np.array(np.meshgrid(*[[0, 1]] * n_pieces, indexing="ij")).reshape(n_pieces, -1).T
     sweeps_all = np.stack([_sweeps(psi[:, k], psi[:, k + 1]) for k in range(n_pieces)], axis=-1)
     sweeps = sweeps_all[combos[:, None, :], np.arange(len(rows))[None, :, None],
                         np.arange(n_pieces)[None, None, :]].reshape(-1, n_pieces)
     anchors = np.tile(anchors, (len(combos), 1, 1))
     views = np.tile(views, (len(combos), 1, 1))
-    controls = _control_poses(frame, anchors, sweeps)
-    chord = np.linalg.norm(np.diff(controls, axis=1), axis=2).sum(axis=1).max()
-    n_samples = int(np.clip(np.ceil(1.6 * chord / MAX_STEP_M), 64, 4000))
-    samples, ctrl_u = _sample_splines(controls, n_samples)
+    return _Candidates(_control_poses(frame, anchors, sweeps), anchors, views)
+
+
+def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
+           max_step_m: float) -> dict[str, np.ndarray]:
+    """Sample candidates at most ``max_step_m`` apart; check, classify and cost them (eqs. 2–5)."""
+    chord = np.linalg.norm(np.diff(cand.controls, axis=1), axis=2).sum(axis=1).max()
+    n = int(np.clip(np.ceil(1.6 * chord / max_step_m), 32, 4000))
+    samples, ctrl_u = _sample_splines(cand.controls, n)
     steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
-    if steps.max() > MAX_STEP_M:  # resample so the collision check sees every metre
-        n_samples = int(np.ceil(n_samples * steps.max() / MAX_STEP_M)) + 1
-        samples, ctrl_u = _sample_splines(controls, n_samples)
+    if steps.max() > max_step_m:
+        n = int(np.ceil(n * steps.max() / max_step_m)) + 1
+        samples, ctrl_u = _sample_splines(cand.controls, n)
         steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
-    anchor_u = ctrl_u[:: INTERMEDIATE + 1]
-    flat = samples.reshape(-1, 3)
-    ok = safety.flyable(flat).reshape(samples.shape[:2]).all(axis=1)
+    flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
     cells = frame.cells(samples)
-    n_cells = _count_distinct(cells)
-    n_regions = _count_distinct(frame.region_of(cells))
-    keep = ok & (n_cells >= MIN_CELLS)
-    out = []
-    if not keep.any():
-        return [{"collided": int((~ok).sum()), "considered": len(ok)}]
-    idx = np.flatnonzero(keep)
-    heading, tilt = _view_offsets(frame, anchors[idx], views[idx], anchor_u, samples[idx])
-    quality = field.sample(samples[idx].reshape(-1, 3)).reshape(len(idx), -1)
-    seg = steps[idx]
-    weights = np.concatenate([seg[:, :1], seg[:, :-1] + seg[:, 1:], seg[:, -1:]], axis=1) / 2.0
-    weights = np.maximum(weights, 1e-9)
-    arc = seg.sum(axis=1)
+    heading, tilt = _view_offsets(frame, cand.anchors, cand.views, ctrl_u[:: INTERMEDIATE + 1], samples)
+    quality = field.sample(samples.reshape(-1, 3)).reshape(samples.shape[:2])
+    weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
+                                        axis=1) / 2.0, 1e-9)
     eq = e_quality(quality, weights)
-    ea = e_axis(samples[idx, 0], samples[idx, -1], frame.axis)
-    q_s = view_direction(heading[:, 0], tilt[:, 0])
-    q_e = view_direction(heading[:, -1], tilt[:, -1])
-    er = e_rot(q_s, q_e, arc)
-    for j, i in enumerate(idx):
-        out.append(dict(positions=samples[i], heading=heading[j], tilt=tilt[j], quality=quality[j],
-                        e_quality=float(eq[j]), e_axis=float(ea[j]), e_rot=float(er[j]),
-                        regions=int(n_regions[i]), cells=int(n_cells[i])))
-    out.append({"collided": int((~ok).sum()), "considered": len(ok)})
-    return out
+    ea = e_axis(samples[:, 0], samples[:, -1], frame.axis)
+    er = e_rot(view_direction(heading[:, 0], tilt[:, 0]), view_direction(heading[:, -1], tilt[:, -1]),
+               steps.sum(axis=1))
+    return dict(positions=samples, heading=heading, tilt=tilt, quality=quality, flyable=flyable,
+                cells=_count_distinct(cells), regions=_count_distinct(frame.region_of(cells)),
+                e_quality=eq, e_axis=ea, e_rot=er, cost=eq + ea + er)  # eq. (2)
+
+
+def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Safety,
+                       groups: list[_Candidates]) -> tuple[list[LocalMove], int, int]:
+    """The cheapest safe move of each regions-crossed category.
+
+    Every candidate is scored on samples every COARSE_STEP_M; then, category by category and
+    cheapest first, candidates are re-sampled every metre until one passes the safety check
+    there. Returns the moves, the number considered and the number found colliding.
+    """
+    coarse = [_score(frame, field, safety, g, COARSE_STEP_M) for g in groups]
+    considered = sum(len(c["cost"]) for c in coarse)
+    table = [(float(c["cost"][i]), int(c["regions"][i]), gi, i)
+             for gi, c in enumerate(coarse) for i in range(len(c["cost"]))
+             if c["flyable"][i] and c["cells"][i] >= MIN_CELLS]
+    collided = sum(int((~c["flyable"]).sum()) for c in coarse)
+    queue: dict[int, list[tuple[float, int, int]]] = {}
+    for cost, regions, gi, i in sorted(table):
+        queue.setdefault(regions, []).append((cost, gi, i))
+    moves: dict[int, LocalMove] = {}
+    while queue:
+        batch = {r: q.pop(0) for r, q in queue.items()}
+        queue = {r: q for r, q in queue.items() if q}
+        for regions, (_, gi, i) in batch.items():
+            fine = _score(frame, field, safety, groups[gi].take(np.array([i])), MAX_STEP_M)
+            if not fine["flyable"][0]:
+                collided += 1
+                continue
+            moves[regions] = LocalMove(
+                landmark=field.landmark, positions_m=fine["positions"][0], heading_deg=fine["heading"][0],
+                tilt_deg=fine["tilt"][0], cost=float(fine["cost"][0]),
+                e_quality=float(fine["e_quality"][0]), e_axis=float(fine["e_axis"][0]),
+                e_rot=float(fine["e_rot"][0]), regions=regions, cells=int(fine["cells"][0]),
+                quality=fine["quality"][0])
+            queue.pop(regions, None)
+    return [moves[r] for r in sorted(moves)], considered, collided
 
 
 def _count_distinct(labels: np.ndarray) -> np.ndarray:
@@ -382,28 +420,13 @@ def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Saf
     for i, kv in enumerate(mine):
         key_views[i] = (kv.pose.heading_deg, kv.pose.tilt_deg)
     rows = _candidate_anchors(keys, len(mine))
-    results, considered, collided = [], 0, 0
-    for width in sorted({int((r >= 0).sum()) for r in rows}):
-        group = np.array([r[:width] for r in rows if (r >= 0).sum() == width])
-        evaluated = _evaluate(frame, field, safety, keys, key_views, group)
-        considered += evaluated[-1]["considered"]
-        collided += evaluated[-1]["collided"]
-        results += evaluated[:-1]
-    if not results:
+    groups = [_generate(frame, keys, key_views, np.array([r[:w] for r in rows if (r >= 0).sum() == w]))
+              for w in sorted({int((r >= 0).sum()) for r in rows})]
+    moves, considered, collided = _best_per_category(frame, field, safety, groups)
+    if not moves:
         reason = (f"all {considered} candidate moves enter a no-fly zone or leave the flight altitudes"
-                  if collided == considered else
-                  f"none of the {considered} candidate moves crosses {MIN_CELLS} view cells")
+                  if collided >= considered else
+                  f"none of the {considered} candidate moves crosses {MIN_CELLS} view cells safely")
         raise PlanningError(f'landmark "{landmark}" admits no collision-free camera move: {reason}')
-    best: dict[int, dict] = {}
-    for r in results:
-        r["cost"] = r["e_quality"] + r["e_axis"] + r["e_rot"]  # eq. (2)
-        if r["regions"] not in best or r["cost"] < best[r["regions"]]["cost"]:
-            best[r["regions"]] = r
-    moves = tuple(
-        LocalMove(landmark=landmark, positions_m=r["positions"], heading_deg=r["heading"],
-                  tilt_deg=r["tilt"], cost=r["cost"], e_quality=r["e_quality"], e_axis=r["e_axis"],
-                  e_rot=r["e_rot"], regions=r["regions"], cells=r["cells"], quality=r["quality"])
-        for _, r in sorted(best.items())
-    )
-    return MoveSet(landmark=landmark, candidates=moves, key_positions_m=keys, key_cells=key_cells,
+    return MoveSet(landmark=landmark, candidates=tuple(moves), key_positions_m=keys, key_cells=key_cells,
                    considered=considered, collided=collided)

@@ -182,42 +182,57 @@ class Safety:
 
     # ---- clearance --------------------------------------------------------------------------
 
-    @cached_property
-    def _fcl_scene(self):
-        import fcl
-        import trimesh
+    def clearance(self, points: np.ndarray, reach_m: float = 150.0) -> np.ndarray:
+        """Distance (m) from each point to the nearest structure surface, via python-fcl (N,).
 
-        verts, faces, offset = [], [], 0
-        for s in self.structures:
-            for poly in _polygons(s.footprint):
-                mesh = trimesh.creation.extrude_polygon(poly, max(s.height_m - s.base_m, 0.1))
-                verts.append(np.asarray(mesh.vertices) + [0.0, 0.0, s.base_m])
-                faces.append(np.asarray(mesh.faces) + offset)
-                offset += len(mesh.vertices)
-        if not verts:
-            return None
-        model = fcl.BVHModel()
-        v, f = np.concatenate(verts), np.concatenate(faces)
-        model.beginModel(len(v), len(f))
-        model.addSubModel(v, f)
-        model.endModel()
-        return fcl.CollisionObject(model, fcl.Transform())
-
-    def clearance(self, points: np.ndarray) -> np.ndarray:
-        """Distance (m) from each point to the nearest structure surface, via python-fcl (N,)."""
+        Only structures within ``reach_m`` of the points' bounding box enter the collision
+        model; a point farther than that from all of them reports ``reach_m``.
+        """
         import fcl
 
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        scene = self._fcl_scene
-        if scene is None:
-            return np.full(len(pts), np.inf)
+        if len(pts) == 0:
+            return np.empty(0)
+        lo, hi = pts[:, :2].min(axis=0) - reach_m, pts[:, :2].max(axis=0) + reach_m
+        near = self.tree.query(shapely.box(*lo, *hi))
+        meshes = [_prism_mesh(poly, s.base_m, s.height_m)
+                  for s in (self.structures[i] for i in near) for poly in _polygons(s.footprint)]
+        if not meshes:
+            return np.full(len(pts), reach_m)
+        offsets = np.cumsum([0] + [len(v) for v, _ in meshes[:-1]])
+        verts = np.concatenate([v for v, _ in meshes])
+        faces = np.concatenate([f + o for (_, f), o in zip(meshes, offsets)])
+        model = fcl.BVHModel()
+        model.beginModel(len(verts), len(faces))
+        model.addSubModel(verts, faces)
+        model.endModel()
+        scene = fcl.CollisionObject(model, fcl.Transform())
         probe = fcl.CollisionObject(fcl.Sphere(1e-3), fcl.Transform())
         request, out = fcl.DistanceRequest(), np.empty(len(pts))
         for i, p in enumerate(pts):
             probe.setTranslation(p)
-            result = fcl.DistanceResult()
-            out[i] = fcl.distance(probe, scene, request, result) + 1e-3
-        return out
+            out[i] = fcl.distance(probe, scene, request, fcl.DistanceResult()) + 1e-3
+        return np.minimum(out, reach_m)
+
+
+def _prism_mesh(poly: Polygon, base: float, top: float) -> tuple[np.ndarray, np.ndarray]:
+    """Closed triangle mesh of a polygon extruded from ``base`` to ``top`` (walls and caps)."""
+    import mapbox_earcut
+
+    rings = [np.asarray(r.coords)[:-1, :2] for r in (poly.exterior, *poly.interiors)]
+    flat = np.concatenate(rings)
+    n = len(flat)
+    caps = mapbox_earcut.triangulate_float64(flat, np.cumsum([len(r) for r in rings]).astype(np.uint32))
+    caps = caps.reshape(-1, 3)
+    walls, start = [], 0
+    for r in rings:
+        i = np.arange(start, start + len(r))
+        j = np.roll(i, -1)
+        walls += [np.stack([i, j, j + n], 1), np.stack([i, j + n, i + n], 1)]
+        start += len(r)
+    verts = np.vstack([np.c_[flat, np.full(n, base)], np.c_[flat, np.full(n, top)]])
+    faces = np.vstack([caps[:, ::-1], caps + n, *walls]).astype(np.int64)
+    return verts, faces
 
 
 def _polygons(geom) -> list[Polygon]:
