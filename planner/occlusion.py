@@ -1,11 +1,11 @@
-"""Occlusion of a landmark's surface by the other structures, via horizon maps on a height field.
+"""Occlusion of a landmark's surface by structures, via horizon maps on a height field.
 
 The scene is 2.5D, so "is the segment from a surface point p to a viewer v blocked?" is a
-height-field question: does the segment pass below the roof of a structure somewhere between
-them? For each probe point p we march outwards along ``N_AZIMUTH`` compass directions through a
-height map of the occluders and keep the running maximum of the elevation slope
-(H(r) - z_p) / r: the horizon of p as a function of distance. A viewer at horizontal distance r
-and slope s from p sees p iff s exceeds the horizon slope of its direction just before r.
+height-field question: does the segment pass below a roof somewhere between them? For each probe
+point p we march outwards along ``N_AZIMUTH`` compass directions through a height map of the
+occluders and keep the running maximum of the elevation slope (H(r) - z_p) / r: the horizon of p
+as a function of distance. A viewer at horizontal distance r and slope s from p sees p iff s
+exceeds the horizon slope of its direction just before r.
 
 Building the maps costs (probes x azimuths x radii) look-ups once per landmark; a query costs
 one look-up per (viewer, probe) pair, which keeps occlusion cheap for thousands of voxels.
@@ -26,6 +26,26 @@ from planner.scene import Structure
 
 N_AZIMUTH = 180  # 2 degree sectors
 CELL_M = 2.0  # height map resolution; also the radial step of the horizon march
+_WALL_SECTORS = 8  # probes never mix wall samples whose normals differ by more than ~45 degrees
+
+
+def probe_clusters(points: np.ndarray, normals: np.ndarray, spacing_m: float,
+                   anchor_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Group surface samples into probes: cubes of ``spacing_m`` split by facing direction.
+
+    Returns the probes' mean positions (P,3), mean unit normals (P,3), and each sample's probe
+    (S,). Cubes are aligned on ``anchor_xy`` so that symmetric landmarks get symmetric probes.
+    """
+    cell = np.floor((points - np.array([*anchor_xy, 0.0])) / spacing_m).astype(np.int64)
+    sector = np.rint(np.arctan2(normals[:, 1], normals[:, 0]) / (2 * np.pi / _WALL_SECTORS)) % _WALL_SECTORS
+    facing = np.where(normals[:, 2] > 0.5, _WALL_SECTORS, sector).astype(np.int64)
+    _, probe = np.unique(np.column_stack([cell, facing]), axis=0, return_inverse=True)
+    probe = probe.ravel()
+    count = np.bincount(probe)[:, None]
+    centre = np.stack([np.bincount(probe, points[:, k]) for k in range(3)], axis=1) / count
+    normal = np.stack([np.bincount(probe, normals[:, k]) for k in range(3)], axis=1)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    return centre, normal, probe
 
 
 class HorizonOcclusion:
@@ -35,28 +55,29 @@ class HorizonOcclusion:
                  *, cell_m: float = CELL_M, n_azimuth: int = N_AZIMUTH):
         self.probes = np.asarray(probes, dtype=float).reshape(-1, 3)
         self.cell_m = float(cell_m)
-        self.n_azimuth = int(n_azimuth)
-        lo = self.probes[:, :2].min(axis=0) - reach_m
-        hi = self.probes[:, :2].max(axis=0) + reach_m
-        self.origin = lo
-        self.heights = _height_map(occluders, lo, hi, self.cell_m)
-        self.horizon = self._horizons(math.ceil(reach_m / self.cell_m))
+        n_radii = max(1, math.ceil(reach_m / self.cell_m))
+        margin = (n_radii + 2) * self.cell_m  # every march stays inside the map
+        self.origin = self.probes[:, :2].min(axis=0) - margin
+        heights = _height_map(occluders, self.origin, self.probes[:, :2].max(axis=0) + margin, self.cell_m)
+        self.horizon = self._horizons(heights, n_radii, n_azimuth)
 
-    def _lookup(self, xy: np.ndarray) -> np.ndarray:
-        """Height-map values at ground points (..., 2); 0 outside the map."""
-        ij = np.floor((xy - self.origin) / self.cell_m).astype(np.int64)
-        ny, nx = self.heights.shape
-        ok = (ij[..., 0] >= 0) & (ij[..., 0] < nx) & (ij[..., 1] >= 0) & (ij[..., 1] < ny)
-        return np.where(ok, self.heights[np.clip(ij[..., 1], 0, ny - 1), np.clip(ij[..., 0], 0, nx - 1)], 0.0)
+    def _horizons(self, heights: np.ndarray, n_radii: int, n_azimuth: int) -> np.ndarray:
+        """Running maximum of the occluders' elevation slope, (P, n_azimuth + 1, radii) float32.
 
-    def _horizons(self, n_radii: int) -> np.ndarray:
-        """Running maximum of the occluders' elevation slope, (P, azimuths, radii) float32."""
-        az = 2.0 * np.pi * np.arange(self.n_azimuth + 1) / self.n_azimuth - np.pi  # -pi..pi, both ends
+        Azimuths run from -pi to pi inclusive so that a query never wraps around. Each probe is
+        snapped to its height-map cell, so one march is a single gather at fixed cell offsets.
+        """
+        ny, nx = heights.shape
+        az = 2.0 * np.pi * np.arange(n_azimuth + 1) / n_azimuth - np.pi
         radii = self.cell_m * (np.arange(n_radii) + 1.0)
-        ray = np.stack([np.cos(az)[:, None] * radii, np.sin(az)[:, None] * radii], axis=-1)
+        steps = np.rint(np.stack([np.cos(az)[:, None] * radii, np.sin(az)[:, None] * radii]) / self.cell_m)
+        offsets = (steps[1] * nx + steps[0]).astype(np.int64)  # (azimuths, radii)
+        cells = np.floor((self.probes[:, :2] - self.origin) / self.cell_m).astype(np.int64)
+        flat = heights.ravel()
+        inv_r = (1.0 / radii).astype(np.float32)
         out = np.empty((len(self.probes), len(az), n_radii), dtype=np.float32)
-        for i, p in enumerate(self.probes):  # one (azimuths x radii) march per probe, ~100 probes
-            slope = (self._lookup(p[:2] + ray) - p[2]) / radii
+        for i, (cx, cy) in enumerate(cells):  # one gather per probe, ~100 probes
+            slope = (flat[cy * nx + cx + offsets] - np.float32(self.probes[i, 2])) * inv_r
             out[i] = np.maximum.accumulate(slope, axis=1)
         return out
 
@@ -67,7 +88,7 @@ class HorizonOcclusion:
         r = np.sqrt(dx * dx + dy * dy)
         n_probes, n_az, n_radii = self.horizon.shape
         turns = np.arctan2(dy, dx) * np.float32((n_az - 1) / (2.0 * np.pi)) + np.float32((n_az - 1) / 2.0 + 0.5)
-        sector = turns.astype(np.int32)  # nearest of the n_azimuth + 1 directions from -pi to pi
+        sector = turns.astype(np.int32)  # nearest of the azimuths from -pi to pi
         k = np.minimum((r * np.float32(1.0 / self.cell_m)).astype(np.int32) - 1, n_radii - 1)
         flat = (np.arange(n_probes) * n_az + sector) * n_radii + np.maximum(k, 0)
         horizon = self.horizon.ravel()[flat]  # last radius strictly before the viewer
@@ -78,7 +99,7 @@ def _height_map(structures: Sequence[Structure], lo: np.ndarray, hi: np.ndarray,
     """Max roof height per ground cell (rows = y, cols = x) of the structures, 0 where none."""
     nx, ny = (int(v) for v in np.ceil((hi - lo) / cell_m))
     heights = np.zeros((ny, nx), dtype=np.float32)
-    scale = 16  # cv2 sub-pixel shift of 4 bits
+    scale = 16  # cv2 sub-pixel coordinates with shift=4
     for s in sorted(structures, key=lambda s: s.height_m):  # taller roofs painted last win
         for poly in polygons(s.footprint):
             rings = [poly.exterior, *poly.interiors]

@@ -39,21 +39,20 @@ from functools import cached_property
 import numpy as np
 import shapely
 from scipy.ndimage import map_coordinates
-from scipy.spatial import cKDTree
 
 from planner import cache as disk_cache
 from planner.camera import Camera, look_at
 from planner.errors import PlanningError
-from planner.occlusion import CELL_M, HorizonOcclusion
-from planner.saliency import SalientSurface, landmark_saliency, landmark_size_m, landmark_structures, sample_surface
+from planner.occlusion import CELL_M, HorizonOcclusion, probe_clusters
+from planner.saliency import SalientSurface, landmark_saliency, landmark_size_m, landmark_structures
 from planner.safety import Safety
 from planner.scene import Role, Scene, Structure
 
 CODE_VERSION = "view-quality-1"  # bump whenever the field's values change for the same inputs
 FILL_FRACTION = 2.0 / 3.0
-TARGET_VOXELS = 14_000
+TARGET_VOXELS = 12_000
 RENDER_SIZE = (32, 18)
-PROBES = 96  # occlusion probes per landmark; each fine sample inherits its nearest probe's visibility
+PROBES = 64  # about this many occlusion probes per landmark (more where faces turn); samples inherit theirs
 CHUNK_PAIRS = 64_000  # (voxel, sample) pairs rendered at once: temporaries stay in the CPU cache
 WORKERS = min(4, os.cpu_count() or 1)
 NEAR_M = 1.0
@@ -210,44 +209,49 @@ class _Renderer:
         self.camera = setup.camera
         self.surface: SalientSurface = landmark_saliency(setup.scene, setup.landmark)
         s = self.surface
-        probe_spacing = s.spacing_m * math.sqrt(len(s.points) / PROBES)
-        coarse = sample_surface(setup.members, probe_spacing, setup.centroid[:2])
-        scale = np.array([1, 1, 1, probe_spacing, probe_spacing, probe_spacing])  # prefer the same face
-        tree = cKDTree(np.hstack([coarse.points, coarse.normals]) * scale)
-        self.probe_of = tree.query(np.hstack([s.points, s.normals]) * scale)[1]
-        reach = setup.max_distance + float(np.max(np.hypot(*(coarse.points[:, :2] - setup.centroid[:2]).T)))
-        self.occlusion = HorizonOcclusion(setup.nearby, coarse.points + CELL_M * coarse.normals, reach)
-        ones = np.ones(len(s.points))
-        self.homogeneous = np.vstack([s.points.T, ones]).astype(np.float32)  # (4,S)
-        self.planes = np.vstack([s.normals.T, -np.einsum("ij,ij->i", s.normals, s.points)]).astype(np.float32)
+        probe_spacing = math.sqrt(float(s.area_m2.sum()) / PROBES)
+        probes, normals, self.probe_of = probe_clusters(s.points, s.normals, probe_spacing, setup.centroid[:2])
+        reach = setup.max_distance + float(np.max(np.hypot(*(probes[:, :2] - setup.centroid[:2]).T)))
+        # probes sit one height-map cell off the surface, so the landmark itself occludes only
+        # what it really hides (the far wing of an L, a podium behind its tower)
+        self.occlusion = HorizonOcclusion(setup.nearby, probes + CELL_M * normals, reach)
+        homogeneous = np.vstack([s.points.T, np.ones(len(s.points))])  # (4,S)
+        planes = np.vstack([s.normals.T, -np.einsum("ij,ij->i", s.normals, s.points)])  # n . c - n . p
+        self.rhs = np.vstack([homogeneous, planes]).astype(np.float32)  # (8,S)
         self.value = (s.saliency * s.area_m2).astype(np.float32)  # per sample, before projection
         w, h, k = self.camera.width, self.camera.height, self.LUT
         gx, gy = np.meshgrid((np.arange(w * k) + 0.5) / (w * k), (np.arange(h * k) + 0.5) / (h * k))
         self.weights = composition_weights(gx, gy, self.camera.spec.aspect).astype(np.float32).ravel()
 
     def raw_quality(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
-        """Unnormalised Q (N,) of N poses, rendered in chunks to bound memory."""
+        """Unnormalised Q (N,) of N poses, rendered in chunks that keep temporaries in cache."""
         pos = np.asarray(positions, dtype=float).reshape(-1, 3)
-        heading = np.broadcast_to(np.asarray(heading_deg, dtype=float), len(pos))
-        tilt = np.broadcast_to(np.asarray(tilt_deg, dtype=float), len(pos))
+        ext = Camera.extrinsics(pos, heading_deg, tilt_deg)
         step = max(1, CHUNK_PAIRS // len(self.value))
-        starts = range(0, len(pos), step)
-        with ThreadPoolExecutor(WORKERS) as pool:  # numpy releases the GIL in the heavy loops
-            parts = pool.map(lambda a: self._render(pos[a:a + step], heading[a:a + step], tilt[a:a + step]), starts)
-            return np.concatenate([np.zeros(0), *parts])
+        chunks = [slice(a, a + step) for a in range(0, len(pos), step)]
 
-    def _render(self, pos: np.ndarray, heading: np.ndarray, tilt: np.ndarray) -> np.ndarray:
-        """Raw Q of V poses: cull, occlude, z-buffer at the render resolution, weight and sum."""
+        def render(c: slice) -> np.ndarray:
+            return self._render(pos[c], ext[c])
+
+        if WORKERS == 1 or len(chunks) == 1:
+            return np.concatenate([np.zeros(0), *map(render, chunks)])
+        with ThreadPoolExecutor(WORKERS) as pool:  # numpy releases the GIL in the heavy loops
+            return np.concatenate([np.zeros(0), *pool.map(render, chunks)])
+
+    def _render(self, pos: np.ndarray, ext: np.ndarray) -> np.ndarray:
+        """Raw Q of V poses (positions, extrinsics): cull, occlude, z-buffer, weight and sum."""
         cam, n_views, n_samples = self.camera, len(pos), len(self.value)
         w, h, k = cam.width, cam.height, self.LUT
         fx, fy = cam.focal_px
-        ext = Camera.extrinsics(pos, heading, tilt).transpose(1, 0, 2).reshape(-1, 4).astype(np.float32)
-        # einsum, not matmul: OpenBLAS threads on these thin (K = 4) products are slower than numpy's
-        # own loop, and catastrophically so when other processes share the cores
-        xyz = np.einsum("ij,jk->ik", ext, self.homogeneous)  # (3V,S) blocks: right, up, depth
-        x, y, z = xyz[:n_views], xyz[n_views:2 * n_views], xyz[2 * n_views:]
-        facing = np.einsum("ij,jk->ik", np.hstack([pos, np.ones((n_views, 1))]).astype(np.float32),
-                           self.planes)  # n . (c - p), > 0 on front faces
+        # one stacked (V,4,8) x (8,S) product gives right, up, depth and n . (c - p) per pair;
+        # stacked matmul stays single-threaded, where OpenBLAS threads on one flat thin product
+        # are slower than no threads at all, badly so when other processes share the cores
+        lhs = np.zeros((n_views, 4, 8), dtype=np.float32)
+        lhs[:, :3, :4] = ext
+        lhs[:, 3, 4:7] = pos
+        lhs[:, 3, 7] = 1.0
+        cam_xyzf = lhs @ self.rhs
+        x, y, z, facing = cam_xyzf[:, 0], cam_xyzf[:, 1], cam_xyzf[:, 2], cam_xyzf[:, 3]
         ok = (z > NEAR_M) & (facing > 0)
         ok &= np.abs(x) < z * np.float32(0.9999 * w / 2.0 / fx)  # strictly inside the frame
         ok &= np.abs(y) < z * np.float32(0.9999 * h / 2.0 / fy)
@@ -255,17 +259,19 @@ class _Renderer:
         flat = np.flatnonzero(ok)
         view = flat // n_samples
         sample = flat - view * n_samples
-        z = z.ravel()[flat]
+        at = flat + 3 * n_samples * view  # index of the pair's right coordinate in cam_xyzf
+        values = cam_xyzf.ravel()
+        z = values[at + 2 * n_samples]
         inv = np.float32(1.0) / z
-        col = ((x.ravel()[flat] * inv) * np.float32(fx * k) + np.float32(w * k / 2.0)).astype(np.int64)
-        row = ((y.ravel()[flat] * inv) * np.float32(-fy * k) + np.float32(h * k / 2.0)).astype(np.int64)
+        col = ((values[at] * inv) * np.float32(fx * k) + np.float32(w * k / 2.0)).astype(np.int64)
+        row = ((values[at + n_samples] * inv) * np.float32(-fy * k) + np.float32(h * k / 2.0)).astype(np.int64)
         pixel = (view * h + row // k) * w + col // k
         zbuf = np.full(n_views * w * h, np.inf, dtype=np.float32)
         np.minimum.at(zbuf, pixel, z)
         # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
         shown = z <= zbuf[pixel] * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
         # projected area a (n . (c - p)) fx fy / z^3, times saliency and I^w
-        contrib = facing.ravel()[flat] * (inv * inv * inv) * self.value[sample] * self.weights[row * (w * k) + col]
+        contrib = values[at + 3 * n_samples] * (inv * inv * inv) * self.value[sample] * self.weights[row * (w * k) + col]
         return np.bincount(view, contrib * shown, minlength=n_views) * (fx * fy / (w * h))
 
 

@@ -22,11 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
+from shapely.strtree import STRtree
 
 from planner.scene import Scene, Structure
 
-SAMPLES_PER_LANDMARK = 900  # target count; the render cost grows linearly with it
+SAMPLES_PER_LANDMARK = 500  # target count; the render cost grows linearly with it
 SHARP_TURN_DEG = 30.0  # a tessellated curve turns less per vertex; a building corner more
 SKELETON_EROSION = 0.75  # fraction of the roof's inradius eroded away to leave its medial region
 SIGMA_FRACTION = 0.08  # Gaussian decay width, as a fraction of the landmark's size
@@ -70,121 +72,145 @@ def landmark_size_m(structures: Sequence[Structure]) -> tuple[float, float]:
 def landmark_saliency(scene: Scene, landmark: str, *, samples: int = SAMPLES_PER_LANDMARK) -> SalientSurface:
     """Surface samples of ``landmark`` with saliency 1 on its features and Gaussian decay elsewhere."""
     structures = landmark_structures(scene, landmark)
-    total_area = sum(_surface_area(s) for s in structures)
-    spacing = math.sqrt(total_area / samples)
-    anchor = _anchor_xy(structures)
-    surface = sample_surface(structures, spacing, anchor)
+    prisms = _Prisms(structures)
+    surface, spacing = _sample_about(prisms, samples)
     diameter, height = landmark_size_m(structures)
     sigma = max(SIGMA_FRACTION * max(diameter, height), spacing)
-    dist = _feature_distance(surface.points, structures)
+    dist, _ = cKDTree(_feature_points(prisms, spacing / 3.0)).query(surface.points)
     saliency = np.exp(-0.5 * (dist / sigma) ** 2)
     return SalientSurface(surface.points, surface.normals, surface.area_m2, saliency, spacing, sigma)
 
 
-def sample_surface(structures: Sequence[Structure], spacing_m: float, anchor_xy: np.ndarray) -> Surface:
-    """Walls and roofs of ``structures`` sampled every ``spacing_m``, buried samples dropped.
+class _Prisms:
+    """The footprint polygons of a group of structures as flat arrays, with a spatial index."""
 
-    Roof grids are aligned on ``anchor_xy`` so that a symmetric landmark is sampled symmetrically.
-    """
-    parts = [(i, *part) for i, s in enumerate(structures)
-             for part in (_walls(s, spacing_m), _roof(s, spacing_m, anchor_xy)) if len(part[0])]
-    owner = np.concatenate([np.full(len(p[1]), p[0]) for p in parts])
-    pts, nrm, area = (np.concatenate([p[k] for p in parts]) for k in (1, 2, 3))
-    keep = ~_buried(pts + _BURIED_EPS_M * nrm, owner, structures)
+    def __init__(self, structures: Sequence[Structure]):
+        parts = [(p, s.base_m, s.height_m, i) for i, s in enumerate(structures) for p in polygons(s.footprint)]
+        self.polys = np.array([p[0] for p in parts], dtype=object)
+        self.base = np.array([p[1] for p in parts], dtype=float)
+        self.top = np.array([p[2] for p in parts], dtype=float)
+        self.owner = np.array([p[3] for p in parts], dtype=int)
+        self.rings = [[(r, _sharp(r)) for r in _rings(p)] for p in self.polys]  # with sharp corners
+        self.tree = STRtree(self.polys)
+        shapely.prepare(self.polys)
+        union = shapely.union_all(self.polys)
+        self.anchor = np.array(union.centroid.coords[0])  # roof grids align here: symmetric sampling
+        self.area = float(sum(p.area + p.length * max(t - b, 0.0)
+                              for p, b, t in zip(self.polys, self.base, self.top)))
+
+    def within(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(point, polygon) index pairs with the point strictly inside the polygon."""
+        pi, qi = self.tree.query(shapely.points(xy))  # bounding boxes, then exact on prepared polygons
+        inside = shapely.contains_xy(self.polys[qi], xy[pi, 0], xy[pi, 1])
+        return pi[inside], qi[inside]
+
+    def buried(self, points: np.ndarray, owner: np.ndarray) -> np.ndarray:
+        """True where a point lies in the prism of a structure other than its owner (N,)."""
+        pi, qi = self.within(points[:, :2])
+        z = points[pi, 2]
+        hit = (self.owner[qi] != owner[pi]) & (z >= self.base[qi]) & (z <= self.top[qi])
+        out = np.zeros(len(points), dtype=bool)
+        out[pi[hit]] = True
+        return out
+
+
+def _sample_about(prisms: _Prisms, samples: int) -> tuple[Surface, float]:
+    """Samples at the spacing that gives about ``samples`` of them once buried ones are dropped."""
+    spacing = math.sqrt(prisms.area / samples)
+    for _ in range(3):
+        surface = _sample(prisms, spacing)
+        ratio = len(surface.points) / samples
+        if 0.8 <= ratio <= 1.25:
+            break
+        spacing *= math.sqrt(ratio)
+    return surface, spacing
+
+
+def _sample(prisms: _Prisms, spacing: float) -> Surface:
+    """Walls and roofs sampled about every ``spacing``, samples buried in other prisms dropped."""
+    walls = [_walls(r, b, t, spacing) + (o,) for r, b, t, o in zip(prisms.rings, prisms.base, prisms.top, prisms.owner)]
+    walls = [w for w in walls if len(w[0])]
+    roof_pts, roof_area, roof_owner = _roofs(prisms, spacing)
+    pts = np.concatenate([w[0] for w in walls] + [roof_pts])
+    nrm = np.concatenate([w[1] for w in walls] + [np.tile([0.0, 0.0, 1.0], (len(roof_pts), 1))])
+    area = np.concatenate([w[2] for w in walls] + [roof_area])
+    owner = np.concatenate([np.full(len(w[0]), w[3]) for w in walls] + [roof_owner])
+    keep = ~prisms.buried(pts + _BURIED_EPS_M * nrm, owner)
     return Surface(pts[keep], nrm[keep], area[keep])
 
 
-def _anchor_xy(structures: Sequence[Structure]) -> np.ndarray:
-    union = shapely.union_all([s.footprint for s in structures])
-    c = union.centroid
-    return np.array([c.x, c.y])
-
-
-def _surface_area(s: Structure) -> float:
-    rise = max(s.height_m - s.base_m, 0.0)
-    return s.footprint.area + rise * s.footprint.length
-
-
 def _rings(poly: Polygon) -> list[np.ndarray]:
-    """Rings of a polygon as (n+1,2) closed coordinate arrays, exterior CCW and holes CW."""
+    """Rings as closed (n+1,2) arrays without repeated points, exterior CCW and holes CW."""
     poly = shapely.orient_polygons(poly)
-    return [np.asarray(r.coords)[:, :2] for r in (poly.exterior, *poly.interiors)]
-
-
-def _walls(s: Structure, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Wall samples on a grid of about ``spacing`` along each footprint edge and up its height."""
-    rise = s.height_m - s.base_m
-    if rise <= 0:
-        return np.empty((0, 3)), np.empty((0, 3)), np.empty(0)
-    a = np.concatenate([r[:-1] for p in polygons(s.footprint) for r in _rings(p)])
-    b = np.concatenate([r[1:] for p in polygons(s.footprint) for r in _rings(p)])
-    length = np.linalg.norm(b - a, axis=1)
-    a, b, length = a[length > 1e-9], b[length > 1e-9], length[length > 1e-9]
-    nu = np.maximum(1, np.ceil(length / spacing)).astype(int)
-    nz = max(1, math.ceil(rise / spacing))
-    edge = np.repeat(np.arange(len(a)), nu)
-    first = np.repeat(np.cumsum(nu) - nu, nu)
-    t = (np.arange(len(edge)) - first + 0.5) / nu[edge]
-    xy = a[edge] + t[:, None] * (b[edge] - a[edge])
-    z = s.base_m + (np.arange(nz) + 0.5) * rise / nz
-    pts = np.column_stack([np.repeat(xy, nz, axis=0), np.tile(z, len(xy))])
-    d = (b - a) / length[:, None]
-    normal = np.column_stack([d[:, 1], -d[:, 0], np.zeros(len(d))])  # right of a CCW exterior
-    area = length / nu * rise / nz
-    return pts, np.repeat(normal[edge], nz, axis=0), np.repeat(area[edge], nz)
-
-
-def _roof(s: Structure, spacing: float, anchor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Roof samples on a grid aligned with ``anchor``; each polygon's area shared among its samples."""
     out = []
-    for poly in polygons(s.footprint):
-        x0, y0, x1, y1 = poly.bounds
-        gx = anchor[0] + spacing * (np.arange(math.floor((x0 - anchor[0]) / spacing),
-                                              math.ceil((x1 - anchor[0]) / spacing)) + 0.5)
-        gy = anchor[1] + spacing * (np.arange(math.floor((y0 - anchor[1]) / spacing),
-                                              math.ceil((y1 - anchor[1]) / spacing)) + 0.5)
-        xx, yy = (g.ravel() for g in np.meshgrid(gx, gy))
-        inside = shapely.contains_xy(poly, xx, yy)
-        xy = np.column_stack([xx[inside], yy[inside]])
-        if len(xy) == 0:
-            rp = poly.representative_point()
-            xy = np.array([[rp.x, rp.y]])
-        out.append((xy, np.full(len(xy), poly.area / len(xy))))
-    xy = np.concatenate([o[0] for o in out])
-    area = np.concatenate([o[1] for o in out])
-    pts = np.column_stack([xy, np.full(len(xy), s.height_m)])
-    return pts, np.tile([0.0, 0.0, 1.0], (len(xy), 1)), area
-
-
-def _buried(points: np.ndarray, owner: np.ndarray, structures: Sequence[Structure]) -> np.ndarray:
-    """True where a point lies in the prism of a structure other than its owner (N,)."""
-    out = np.zeros(len(points), dtype=bool)
-    for i, s in enumerate(structures):
-        zin = (owner != i) & (points[:, 2] >= s.base_m) & (points[:, 2] <= s.height_m)
-        out |= zin & shapely.contains_xy(s.footprint, points[:, 0], points[:, 1])
+    for ring in (poly.exterior, *poly.interiors):
+        xy = np.asarray(ring.coords)[:-1, :2]
+        xy = xy[np.linalg.norm(xy - np.roll(xy, 1, axis=0), axis=1) > 1e-9]
+        if len(xy) >= 3:
+            out.append(np.vstack([xy, xy[:1]]))
     return out
 
 
-def _edges(structures: Sequence[Structure]) -> np.ndarray:
-    """Silhouette and sharp vertical edges (E,2,3) of all structures, buried ones dropped."""
-    per = [_structure_edges(s) for s in structures]
-    segs = np.concatenate(per)
-    owner = np.repeat(np.arange(len(per)), [len(e) for e in per])
-    return segs[~_buried(segs.mean(axis=1), owner, structures)]
+def _walls(rings: list[tuple[np.ndarray, np.ndarray]], base: float, top: float, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wall samples of one prism, about ``spacing`` apart along each ring and up its height."""
+    rise = top - base
+    if rise <= 0 or not rings:
+        return np.empty((0, 3)), np.empty((0, 3)), np.empty(0)
+    xy, normal, width = (np.concatenate(parts) for parts in zip(*(_ring_samples(r, sharp, spacing)
+                                                                  for r, sharp in rings)))
+    nz = max(1, math.ceil(rise / spacing))
+    z = base + (np.arange(nz) + 0.5) * rise / nz
+    pts = np.column_stack([np.repeat(xy, nz, axis=0), np.tile(z, len(xy))])
+    normals = np.column_stack([np.repeat(normal, nz, axis=0), np.zeros(len(pts))])
+    return pts, normals, np.repeat(width * rise / nz, nz)
 
 
-def _structure_edges(s: Structure) -> np.ndarray:
-    """Footprint outline at base and roof, and vertical edges at sharp corners, as (E,2,3)."""
-    def lift(xy: np.ndarray, z: float) -> np.ndarray:
-        return np.column_stack([xy, np.full(len(xy), z)])
+def _ring_samples(ring: np.ndarray, sharp: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points about ``spacing`` apart along a closed ring, with outward normals and widths.
 
-    segs = []
-    for poly in polygons(s.footprint):
-        for ring in _rings(poly):
-            segs += [np.stack([lift(ring[:-1], z), lift(ring[1:], z)], axis=1) for z in (s.base_m, s.height_m)]
-            corners = ring[:-1][_sharp(ring)]
-            segs.append(np.stack([lift(corners, s.base_m), lift(corners, s.height_m)], axis=1))
-    return np.concatenate(segs) if segs else np.empty((0, 2, 3))
+    Each side between two sharp corners is sampled evenly by arc length, so that the many short
+    edges of a curved or detailed outline do not each demand a sample, while the straight sides
+    of a box are sampled identically (symmetric boxes get symmetric samples).
+    """
+    shift = int(np.argmax(sharp)) if sharp.any() else 0
+    a = np.roll(ring[:-1], -shift, axis=0)
+    b = np.roll(ring[1:], -shift, axis=0)
+    sharp = np.roll(sharp, -shift)
+    sharp[0] = True
+    length = np.linalg.norm(b - a, axis=1)
+    end = np.cumsum(length)
+    side = np.cumsum(sharp) - 1
+    side_start = (end - length)[sharp]
+    side_len = np.bincount(side, length)
+    count = np.maximum(1, np.rint(side_len / spacing)).astype(int)
+    which = np.repeat(np.arange(len(count)), count)
+    j = np.arange(len(which)) - np.repeat(np.cumsum(count) - count, count)
+    arc = side_start[which] + (j + 0.5) * side_len[which] / count[which]
+    edge = np.minimum(np.searchsorted(end, arc), len(a) - 1)
+    t = (arc - (end[edge] - length[edge])) / length[edge]
+    d = (b - a) / length[:, None]
+    normal = np.column_stack([d[:, 1], -d[:, 0]])  # right of a CCW exterior / CW hole: outward
+    return a[edge] + t[:, None] * (b[edge] - a[edge]), normal[edge], (side_len / count)[which]
+
+
+def _roofs(prisms: _Prisms, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Roof samples on a grid aligned with the anchor; each polygon's area shared among its samples.
+
+    A polygon too small to hold a grid point gets one sample at a representative point.
+    """
+    x0, y0, x1, y1 = shapely.total_bounds(prisms.polys)
+    ax, ay = prisms.anchor
+    gx = ax + spacing * (np.arange(math.floor((x0 - ax) / spacing), math.ceil((x1 - ax) / spacing)) + 0.5)
+    gy = ay + spacing * (np.arange(math.floor((y0 - ay) / spacing), math.ceil((y1 - ay) / spacing)) + 0.5)
+    xx, yy = (g.ravel() for g in np.meshgrid(gx, gy))
+    pi, qi = prisms.within(np.column_stack([xx, yy]))
+    empty = np.setdiff1d(np.arange(len(prisms.polys)), qi)
+    rep = shapely.get_coordinates(shapely.point_on_surface(prisms.polys[empty]))
+    part = np.concatenate([qi, empty])
+    xy = np.vstack([np.column_stack([xx[pi], yy[pi]]), rep])
+    count = np.bincount(part, minlength=len(prisms.polys))
+    area = shapely.area(prisms.polys)[part] / count[part]
+    return np.column_stack([xy, prisms.top[part]]), area, prisms.owner[part]
 
 
 def _sharp(ring: np.ndarray) -> np.ndarray:
@@ -196,31 +222,53 @@ def _sharp(ring: np.ndarray) -> np.ndarray:
     return np.abs(np.degrees(np.arctan2(cross, dot))) > SHARP_TURN_DEG
 
 
-def _skeleton(s: Structure):
-    """The roof's skeletal region: its polygons eroded by SKELETON_EROSION x their inradius."""
-    parts = []
-    for poly in polygons(s.footprint):
-        circle = shapely.maximum_inscribed_circle(poly)
-        eroded = poly.buffer(-SKELETON_EROSION * circle.length)
-        parts.append(eroded if not eroded.is_empty else shapely.get_point(circle, 0))
-    return shapely.union_all(parts)
+def _feature_points(prisms: _Prisms, step: float) -> np.ndarray:
+    """Salient features as points about ``step`` apart (F,3), those buried in other prisms dropped.
+
+    Silhouettes are the outlines at base and roof, sharp edges the verticals at sharp corners,
+    and the skeletal region each roof eroded by SKELETON_EROSION x its inradius (filled).
+    """
+    pts, owner = [], []
+    for rings, base, top, o in zip(prisms.rings, prisms.base, prisms.top, prisms.owner):
+        for ring, sharp in rings:
+            line = _densify(ring, step)
+            corners = ring[:-1][sharp]
+            z = np.linspace(base, top, max(2, math.ceil((top - base) / step) + 1))
+            verticals = np.column_stack([np.repeat(corners, len(z), axis=0), np.tile(z, len(corners))])
+            found = [_at(line, base), _at(line, top), verticals]
+            pts += found
+            owner += [np.full(len(f), o) for f in found]
+    skeleton, sk_owner = _skeletons(prisms, step)
+    pts, owner = np.concatenate(pts + [skeleton]), np.concatenate(owner + [sk_owner])
+    return pts[~prisms.buried(pts, owner)]
 
 
-def _feature_distance(points: np.ndarray, structures: Sequence[Structure]) -> np.ndarray:
-    """Distance (S,) from each sample to the nearest salient edge or roof skeletal region."""
-    dist = _segment_distance(points, _edges(structures))
-    for s in structures:
-        flat = shapely.distance(_skeleton(s), shapely.points(points[:, :2]))
-        dist = np.minimum(dist, np.hypot(flat, points[:, 2] - s.height_m))
-    return dist
+def _skeletons(prisms: _Prisms, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Filled skeletal regions of all roofs as points (K,3), with their owners."""
+    circles = shapely.maximum_inscribed_circle(prisms.polys)
+    eroded = shapely.buffer(prisms.polys, -SKELETON_EROSION * shapely.length(circles))
+    centre = shapely.get_coordinates(shapely.get_point(circles, 0))
+    pts, idx = [centre], [np.arange(len(prisms.polys))]
+    for i in np.flatnonzero(~shapely.is_empty(eroded)):
+        edge = shapely.get_coordinates(shapely.segmentize(shapely.boundary(eroded[i]), step))
+        x0, y0, x1, y1 = eroded[i].bounds
+        xx, yy = (g.ravel() for g in np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step)))
+        inner = shapely.contains_xy(eroded[i], xx, yy)
+        found = np.vstack([edge, np.column_stack([xx[inner], yy[inner]])])
+        pts.append(found)
+        idx.append(np.full(len(found), i))
+    xy, idx = np.vstack(pts), np.concatenate(idx)
+    return np.column_stack([xy, prisms.top[idx]]), prisms.owner[idx]
 
 
-def _segment_distance(points: np.ndarray, segs: np.ndarray) -> np.ndarray:
-    """Distance (S,) from each point to the nearest of the segments (E,2,3)."""
-    if len(segs) == 0:
-        return np.full(len(points), np.inf)
-    a, ab = segs[:, 0], segs[:, 1] - segs[:, 0]
-    ap = points[:, None, :] - a[None]
-    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
-    t = np.clip(np.einsum("sej,ej->se", ap, ab) / denom, 0.0, 1.0)
-    return np.linalg.norm(ap - t[..., None] * ab[None], axis=2).min(axis=1)
+def _densify(ring: np.ndarray, step: float) -> np.ndarray:
+    """Points at most ``step`` apart along a closed ring (2D)."""
+    a, b = ring[:-1], ring[1:]
+    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step)).astype(int)
+    edge = np.repeat(np.arange(len(a)), n)
+    t = (np.arange(len(edge)) - np.repeat(np.cumsum(n) - n, n)) / n[edge]
+    return a[edge] + t[:, None] * (b[edge] - a[edge])
+
+
+def _at(xy: np.ndarray, z: float) -> np.ndarray:
+    return np.column_stack([xy, np.full(len(xy), z)])
