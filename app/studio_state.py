@@ -115,6 +115,15 @@ class Project:
         scene = self._edit(toggle, Change.LANDMARKS)
         return scene.structures[index].group or structure_name(scene, index)
 
+    def remove_landmark(self, name: str) -> None:
+        """Make every structure of landmark ``name`` an obstacle again."""
+        def apply(scene: Scene) -> Scene:
+            for i in scene.landmark(name).members:
+                scene = scene.with_landmark(i, None)
+            return scene
+
+        self._edit(apply, Change.LANDMARKS)
+
     def set_order_fixed(self, fixed: bool) -> None:
         """Fix the visiting order (as currently listed) or let the planner choose it."""
         def apply(scene: Scene) -> Scene:

@@ -1,0 +1,311 @@
+"""The studio: one viser server, one editing state, planning in a worker, a preview per tab.
+
+:class:`Studio` wires the parts together (DESIGN §9): the :class:`Project` holds every edit, the
+scene, view and panel modules draw it, the :class:`PlanRunner` plans it off the UI thread, and
+whatever the pipeline returns for the current revision is drawn; anything older is dropped.
+"""
+
+from __future__ import annotations
+
+import io
+import ipaddress
+import re
+import sys
+import tempfile
+import threading
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import viser
+
+from app.studio_autosave import Autosave, project_path
+from app.studio_dronecam import DroneCamera
+from app.studio_geometry import pose_from_camera
+from app.studio_notify import errors_to, notify, report
+from app.studio_overlays import Layer, Overlays
+from app.studio_panels import Panels, format_duration
+from app.studio_plan import Outcome, PlanRunner
+from app.studio_preview import Playback, Preview
+from app.studio_scene import SceneView
+from app.studio_state import Change, Project
+from app.studio_views import ViewsView, gizmo_scale
+from planner.errors import FlybyError, SceneError
+from planner.export import FORMAT_TARGET, FORMATS, write_missions
+from planner.flight import Flight, compute_flight
+from planner.io import load_scene, save_scene
+from planner.pipeline import Planner, PlanResult
+from planner.safety import Safety
+from planner.scene import Pose, Scene
+from planner.waypoints import sample_waypoints
+
+SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
+DEFAULT_SCENE = SCENES_DIR / "sea_world.geojson"
+MAX_UPLOAD_BYTES = 64 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Planned:
+    """What the worker hands back: the pipeline's result and its timed flight."""
+
+    result: PlanResult
+    flight: Flight
+
+
+def bundled_scenes() -> dict[str, Path]:
+    """Sample scenes shipped in ``scenes/``, by file stem."""
+    return {p.stem: p for p in sorted(SCENES_DIR.glob("*.geojson"))}
+
+
+class Studio:
+    """A running studio on ``host:port`` (port 0: any free port, see :attr:`port`)."""
+
+    def __init__(self, scene: Scene, *, host: str = "127.0.0.1", port: int = 8080,
+                 autosave_path: Path | None = None):
+        self.server = viser.ViserServer(host=host, port=port, label="Flyby Studio", verbose=False)
+        self.project = Project(scene)
+        self.planner = Planner()
+        self.planned: Planned | None = None
+        self.wants_plan = False  # after the first "Plan flight", every edit replans
+        self.timings: dict[str, float] = {}
+        self.previews: dict[int, Preview] = {}
+        self.playback: tuple[Playback, DroneCamera] | None = None  # what the previews play
+        self._draw_lock = threading.RLock()
+        self.scenes = bundled_scenes()
+        self.scene_view = SceneView(self.server, self._picked)
+        self.views = ViewsView(self.server, self._moved)
+        self.overlays = Overlays(self.server)
+        self.panels = Panels(self.server, self.project, self, bundled=list(self.scenes),
+                             formats=list(FORMATS))
+        self.autosave = Autosave(save_scene, autosave_path or project_path(),
+                                 on_error=lambda exc: report(self._clients(), exc))
+        self.runner: PlanRunner = PlanRunner(
+            self._run_pipeline, is_current=lambda rev: rev == self.project.revision,
+            on_progress=self.panels.set_progress, on_done=self._planned, on_error=self._plan_failed)
+        self.server.on_client_connect(self._connected)
+        self.server.on_client_disconnect(lambda c: self.previews.pop(c.client_id).close()
+                                         if c.client_id in self.previews else None)
+        self.project.subscribe(self._changed)
+        self._changed(*self.project.snapshot(), Change.SCENE)
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def stop(self) -> None:
+        self.autosave.flush()
+        self.server.stop()
+
+    def _clients(self) -> list[viser.ClientHandle]:
+        return list(self.server.get_clients().values())
+
+    # ---- project changes -> drawing --------------------------------------------------------
+
+    def _changed(self, scene: Scene, revision: int, change: Change) -> None:
+        with self._draw_lock:
+            if change is Change.SCENE:
+                self.scene_view.show(scene)
+                self.views.show(scene, rebuild=True)
+                self._forget_plan()
+            elif change is Change.LANDMARKS:
+                self.scene_view.update_roles(scene)
+                self.views.show(scene)
+            elif change is Change.VIEWS:
+                self.views.show(scene)
+            self.panels.refresh(scene)
+        self.autosave.schedule(scene)
+        if change is not Change.SCENE and self.wants_plan:
+            self.runner.request(scene, revision)
+
+    def _forget_plan(self) -> None:
+        self.planned = None
+        self.playback = None
+        self.wants_plan = False
+        self.overlays.clear()
+        self.panels.summary.content = "No flight planned yet."
+        self.panels.set_progress(None)
+        for preview in list(self.previews.values()):
+            preview.set_flight(None, None, self.project.scene.settings.camera, 20.0)
+
+    # ---- user actions (called by the panels) ------------------------------------------------
+
+    def open_bundled(self, client: viser.ClientHandle, name: str) -> None:
+        self.project.replace_scene(load_scene(self.scenes[name]))
+        notify([client], "Scene opened", name)
+
+    def open_upload(self, client: viser.ClientHandle, filename: str, content: bytes) -> None:
+        base = Path(filename).name or "upload.geojson"
+        if len(content) > MAX_UPLOAD_BYTES:
+            raise SceneError(f"the file is {len(content) / 2**20:.0f} MB; the studio opens scenes up to "
+                             f"{MAX_UPLOAD_BYTES // 2**20} MB (use `flyby plan` for larger ones)", path=base)
+        if not content:
+            raise SceneError("the file is empty", path=base)
+        with tempfile.TemporaryDirectory(prefix="flyby-upload-") as tmp:
+            path = Path(tmp) / base
+            path.write_bytes(content)
+            scene = load_scene(path)
+        self.project.replace_scene(scene)
+        notify([client], "Scene opened", base)
+
+    def save_scene(self, client: viser.ClientHandle) -> None:
+        scene = self.project.scene
+        with tempfile.TemporaryDirectory(prefix="flyby-save-") as tmp:
+            path = Path(tmp) / f"{slug(scene.name)}.geojson"
+            save_scene(scene, path)
+            client.send_file_download(path.name, path.read_bytes(), save_immediately=True)
+
+    def add_keyview(self, client: viser.ClientHandle) -> None:
+        cam = client.camera
+        key = self.project.add_keyview(pose_from_camera(cam.position, cam.wxyz))
+        notify([client], "Key view added", f"for {key.landmark}; drag its pink gizmo to adjust it.")
+
+    def plan(self, client: viser.ClientHandle | None) -> None:
+        self.wants_plan = True
+        self.panels.set_progress("starting", 0.0)
+        self.runner.request(*self.project.snapshot())
+
+    def download(self, client: viser.ClientHandle, fmt: str) -> None:
+        planned = self.planned
+        if planned is None:
+            raise FlybyError("plan a flight first: there is no mission to download yet")
+        scene = self.project.scene
+        files = mission_files(scene, planned.flight, fmt, self.planner.safety(scene))
+        if len(files) == 1:
+            (name, data), = files.items()
+        else:
+            name, data = f"{slug(scene.name)}-{fmt}.zip", zipped(files)
+        client.send_file_download(name, data, save_immediately=True)
+
+    def show_layer(self, layer: Layer, on: bool) -> None:
+        self.overlays.set_visible(layer, on)
+        if layer is Layer.FIELD and on:
+            self.show_field()
+
+    def show_field(self) -> None:
+        fields = self.planned.result.fields if self.planned else {}
+        name = self.panels.field_of.value
+        if name in fields:
+            self.overlays.show_field(fields[name], self.panels.threshold.value)
+
+    # ---- scene interaction -----------------------------------------------------------------
+
+    def _picked(self, client: viser.ClientHandle, index: int) -> None:
+        with errors_to(client, self.server):
+            self.project.toggle_landmark(index)
+
+    def _moved(self, client: viser.ClientHandle | None, view: str, pose: Pose) -> None:
+        with errors_to(client, self.server):
+            self.project.set_view(view, pose)
+
+    # ---- planning --------------------------------------------------------------------------
+
+    def _run_pipeline(self, scene: Scene, progress) -> Planned:
+        result = self.planner.plan(scene, progress)
+        progress("timing", 1.0)
+        return Planned(result, compute_flight(result.trajectory, scene.settings))
+
+    def _planned(self, outcome: Outcome[Planned]) -> None:
+        with self._draw_lock:
+            scene, revision = self.project.snapshot()
+            if outcome.revision != revision:
+                return
+            planned = self.planned = outcome.result
+            self.timings["last_plan_s"] = outcome.seconds
+            self.overlays.show_plan(planned.result)
+            self.show_field()
+            self.panels.set_progress(None)
+            self.panels.summary.content = summary_line(planned, outcome.seconds)
+            self.playback = (Playback.of(planned.flight), DroneCamera(scene))
+            for preview in list(self.previews.values()):
+                preview.set_flight(*self.playback, scene.settings.camera, gizmo_scale(scene))
+        notify(self._clients(), "Flight planned", summary_text(planned.flight))
+
+    def _plan_failed(self, exc: Exception) -> None:
+        self.panels.set_progress(None)
+        self.panels.summary.content = "Planning failed; see the message."
+        report(self._clients(), exc)
+
+    # ---- clients ---------------------------------------------------------------------------
+
+    def _connected(self, client: viser.ClientHandle) -> None:
+        preview = Preview(client, order=5)
+        self.previews[client.client_id] = preview
+        if self.playback is not None:
+            scene = self.project.scene
+            preview.set_flight(*self.playback, scene.settings.camera, gizmo_scale(scene))
+
+
+def summary_text(flight: Flight) -> str:
+    """``Flight: 1234 m, 3 min 05 s``."""
+    return f"Flight: {flight.distance_m:.0f} m, {format_duration(flight.duration_s)}"
+
+
+def summary_line(planned: Planned, seconds: float) -> str:
+    """The Plan panel's summary: length and duration, clearance, solver, warnings."""
+    result, chain = planned.result, planned.result.chain
+    solver = f"{chain.solver} ({'optimal' if chain.optimal else 'not proven optimal'})"
+    lines = [f"**{summary_text(planned.flight)}**",
+             f"Clearance {result.min_clearance_m:.1f} m · solver {solver} · planned in {seconds:.1f} s"]
+    lines += [f"⚠ {w}" for w in result.warnings + planned.flight.warnings]
+    return "  \n".join(lines)
+
+
+def slug(name: str) -> str:
+    """A file-name-safe version of a scene name."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name or "scene").strip("_.") or "scene"
+
+
+def mission_files(scene: Scene, flight: Flight, fmt: str, safety: Safety) -> dict[str, bytes]:
+    """The mission file(s) of a flight in ``fmt``, through the same safety gate as the CLI."""
+    if fmt not in FORMATS:
+        raise FlybyError(f'unknown mission format "{fmt}"')
+    missions = sample_waypoints(flight, safety, scene.origin, target=FORMAT_TARGET[fmt], name=slug(scene.name))
+    with tempfile.TemporaryDirectory(prefix="flyby-export-") as tmp:
+        return {p.name: p.read_bytes() for p in write_missions(missions, tmp, [fmt], safety)}
+
+
+def zipped(files: dict[str, bytes]) -> bytes:
+    """One zip archive of several files (a flight split into several missions)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def initial_scene(path: str | None) -> Scene:
+    """The scene the studio opens: the one asked for, else the autosaved project, else the default."""
+    if path:
+        return load_scene(Path(path))
+    saved = project_path()
+    if saved.exists():
+        try:
+            return load_scene(saved)
+        except FlybyError as exc:
+            print(f"warning: could not restore the last project ({exc}); opening the default scene",
+                  file=sys.stderr)
+    return load_scene(DEFAULT_SCENE)
+
+
+def run(scene_path: str | None, host: str, port: int) -> int:
+    """Serve the studio until interrupted; prints its URL."""
+    if not is_loopback(host):
+        print(f"warning: the studio is reachable from other machines on {host}; "
+              "it has no login, so anyone who can reach it can edit your project", file=sys.stderr)
+    studio = Studio(initial_scene(scene_path), host=host, port=port)
+    print(f"Flyby Studio running at http://{host}:{studio.port}  (Ctrl+C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    finally:
+        studio.stop()

@@ -1,0 +1,123 @@
+"""Drive the studio in a real headless Chromium (Debian's, no Playwright browser download).
+
+Used by the e2e tests and the README screenshot script: start a :class:`Studio` on a free
+loopback port, open it in a page, wait until the scene is there, and click world points by
+projecting them through the browser camera the studio reports.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import viser
+import viser.transforms as tf
+from playwright.sync_api import Browser, Page, Playwright
+
+from app.studio_scene import aim
+from app.studio_server import Studio
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+VIEWPORT = {"width": 1280, "height": 720}
+
+
+def launch(pw: Playwright) -> Browser:
+    return pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+
+
+def wait_for(predicate: Callable[[], object], timeout_s: float, what: str, step_s: float = 0.05):
+    """Poll ``predicate`` until it returns something truthy; AssertionError naming ``what``."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(step_s)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def has_node(page: Page, name: str) -> bool:
+    """Whether the browser's scene tree holds a node called ``name``."""
+    return page.evaluate(
+        "n => { const m = window.__viserMutable; return !!(m && m.nodeRefFromName && m.nodeRefFromName[n]); }",
+        name)
+
+
+class Session:
+    """One browser tab on a studio, with the studio's handle for that tab."""
+
+    def __init__(self, studio: Studio, browser: Browser, *, timeout_s: float = 60.0):
+        known = set(studio.server.get_clients())
+        self.studio = studio
+        self.context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+        self.page = self.context.new_page()
+        t0 = time.perf_counter()
+        self.page.goto(f"http://127.0.0.1:{studio.port}/", wait_until="domcontentloaded")
+        self.client: viser.ClientHandle = wait_for(
+            lambda: next((c for i, c in studio.server.get_clients().items() if i not in known), None),
+            timeout_s, "the page to connect")
+        wait_for(lambda: self.client.camera.update_timestamp, timeout_s, "the first camera report")
+        self.page.wait_for_function("() => !document.body.innerText.includes('Connecting')",
+                                    timeout=timeout_s * 1000)
+        self.page.wait_for_function(
+            "() => { const m = window.__viserMutable; return !!(m && m.nodeRefFromName && "
+            "Object.keys(m.nodeRefFromName).some(n => n.startsWith('/buildings/')) && "
+            "m.nodeRefFromName['/views/start']); }", timeout=timeout_s * 1000)
+        self.scene_visible_s = time.perf_counter() - t0
+        self.dismiss_notifications()
+
+    def close(self) -> None:
+        self.context.close()
+
+    def dismiss_notifications(self) -> None:
+        """Close toasts (the software-WebGL one swallows clicks in the top left)."""
+        buttons = self.page.locator(".mantine-Notification-root button")
+        for _ in range(buttons.count()):
+            try:
+                buttons.first.click(timeout=1000)
+            except Exception:  # noqa: BLE001 - a toast that closed itself meanwhile
+                pass
+
+    def aim(self, position, look_at, settle_s: float = 1.0) -> None:
+        """Point this tab's camera and wait until the browser reports the new pose."""
+        stamp = self.client.camera.update_timestamp
+        aim(self.client, np.asarray(position, float), np.asarray(look_at, float), 1e5)
+        wait_for(lambda: self.client.camera.update_timestamp > stamp, 10, "the camera to move")
+        time.sleep(settle_s)
+
+    def pixel(self, world) -> tuple[float, float]:
+        """Page coordinates of a world point, through the camera the browser reports."""
+        cam = self.client.camera
+        pc = tf.SO3(cam.wxyz).as_matrix().T @ (np.asarray(world, float) - cam.position)
+        assert pc[2] > 0, "point is behind the camera"
+        f = (cam.image_height / 2) / np.tan(cam.fov / 2)
+        box = self.page.locator("canvas").first.bounding_box()
+        return (box["x"] + cam.image_width / 2 + f * pc[0] / pc[2],
+                box["y"] + cam.image_height / 2 + f * pc[1] / pc[2])
+
+    def click_world(self, world) -> None:
+        x, y = self.pixel(world)
+        self.page.mouse.click(x, y)
+        time.sleep(0.35)  # clicks closer together get dropped by the client
+
+    def drag_world(self, start, end, steps: int = 15) -> None:
+        x0, y0 = self.pixel(start)
+        x1, y1 = self.pixel(end)
+        self.page.mouse.move(x0, y0)
+        self.page.mouse.down()
+        self.page.mouse.move(x1, y1, steps=steps)
+        self.page.mouse.up()
+
+    def button(self, name: str):
+        return self.page.get_by_role("button", name=name, exact=True)
+
+    def body_text(self) -> str:
+        return self.page.inner_text("body")
+
+    def screenshot(self, path: Path) -> None:
+        self.page.screenshot(path=str(path), timeout=90_000)
