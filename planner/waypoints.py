@@ -30,6 +30,8 @@ SPEED_RANGE_M_S = (1.0, 15.0)  # DJI WPML waypointSpeed range; sane for every ta
 WIDEN_STEPS = (1.0, 1.5, 2.0, 3.0, 5.0)  # tolerance factors tried before splitting a mission
 TRANSFER_MARGIN_M = 1.0  # clearance above the no-fly zones under a take-off or return leg
 _TRANSFER_SLOTS = 4  # at most two waypoints out to the first view and two back home
+FENCE_VERTEX_BUDGET = 400  # fits the polygon-fence storage of common autopilot boards
+FENCE_SIMPLIFY_M = 1.0  # the fence is a backstop: a metre off the zone outline is fine
 _LAT_LON_DECIMALS, _ALT_DECIMALS = 8, 3  # what every exporter writes (about 1 mm)
 
 
@@ -228,6 +230,10 @@ def _mission(name: str, target: str, origin: GeoOrigin, home: np.ndarray,
     back = back[::-1]
     xyz = np.vstack([out, path.pos[idx], back])
     xyz, lon, lat = _on_grid(origin, xyz)
+    fence, left_out = _geofence(safety, origin, home, xyz)
+    if left_out and target == "mavlink":  # only a .plan carries the fence
+        notes.append(f"{name}: the geofence holds the {len(fence)} no-fly zones nearest the "
+                     f"flight; {left_out} more are left out to fit autopilot fence storage")
     n_out, n_back = len(out), len(back)
     shot = np.r_[np.zeros(n_out, bool), np.ones(len(idx), bool), np.zeros(n_back, bool)]
 
@@ -249,7 +255,7 @@ def _mission(name: str, target: str, origin: GeoOrigin, home: np.ndarray,
                    heading_deg=wrap_heading(hold(path.heading)), tilt_deg=hold(path.tilt),
                    speed_m_s=np.r_[speed, speed[-1]], t_s=t, shot=shot,
                    returns_home=returns,
-                   geofence=_geofence(safety, origin, home, xyz), warnings=tuple(notes))
+                   geofence=fence, warnings=tuple(notes))
 
 
 def _transfer(safety: Safety, home: np.ndarray, view: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -282,19 +288,27 @@ def _above(p: np.ndarray, home: np.ndarray) -> bool:
 
 
 def _geofence(safety: Safety, origin: GeoOrigin, home: np.ndarray,
-              xyz: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Clockwise lon/lat rings of the zones near the flight that it never flies over."""
+              xyz: np.ndarray) -> tuple[tuple[np.ndarray, ...], int]:
+    """Clockwise lon/lat rings of the zones near the flight that it never flies over.
+
+    Nearest zones first, simplified, until the vertex budget is spent; also returns how many
+    zones near the flight were left out for the budget.
+    """
     track = LineString(np.vstack([home, xyz[:, :2], home]))
-    near = safety.tree.query(track, predicate="dwithin", distance=2 * safety.radius_m)
-    over = set(safety.tree.query(track, predicate="intersects").tolist())
-    rings = []
-    for zi in sorted(set(near.tolist()) - over):
-        for poly in shapely.get_parts(safety.zones[zi].simplify(0.5)):
-            if isinstance(poly, Polygon) and not poly.is_empty:
-                x, y = np.asarray(orient(poly, sign=-1.0).exterior.coords)[:-1].T
-                lon, lat = to_geographic(origin, x, y)
-                rings.append(np.column_stack([lon, lat]).round(_LAT_LON_DECIMALS))
-    return tuple(rings)
+    near = safety.tree.query(track, predicate="dwithin", distance=safety.radius_m)
+    parts = shapely.get_parts(shapely.simplify(np.array(safety.zones)[near], FENCE_SIMPLIFY_M))
+    polys = [p for p in parts
+             if isinstance(p, Polygon) and not p.is_empty and not track.intersects(p)]
+    polys.sort(key=track.distance)
+    rings, budget = [], FENCE_VERTEX_BUDGET
+    for n, poly in enumerate(polys):
+        x, y = np.asarray(orient(poly, sign=-1.0).exterior.coords)[:-1].T
+        budget -= len(x)
+        if budget < 0:
+            return tuple(rings), len(polys) - n
+        lon, lat = to_geographic(origin, x, y)
+        rings.append(np.column_stack([lon, lat]).round(_LAT_LON_DECIMALS))
+    return tuple(rings), 0
 
 
 def _on_grid(origin: GeoOrigin, xyz) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -92,8 +92,8 @@ def test_legs_hugging_a_zone_are_split_until_clear():
     assert len(m) > 8  # tolerance alone would allow a handful of waypoints
 
 
-def test_dji_limit_widens_then_splits():
-    """A long wiggly flight needs too many waypoints for one 99-waypoint DJI mission."""
+def test_dji_and_litchi_limit_widens_then_splits():
+    """A long wiggly flight needs too many waypoints for one 99-waypoint DJI or Litchi mission."""
     scene = Scene((), ORIGIN, settings=Settings())
     safety = Safety.of(scene)
     y = np.linspace(0, 2000, 8000)
@@ -104,6 +104,7 @@ def test_dji_limit_widens_then_splits():
     plenty = sample_waypoints(flight, safety, ORIGIN, target="mavlink")
     assert len(plenty) == 1 and len(plenty[0]) > 99
 
+    assert len(sample_waypoints(flight, safety, ORIGIN, target="litchi")) > 1
     missions = sample_waypoints(flight, safety, ORIGIN, target="dji", name="long")
     assert len(missions) > 1 and all(len(m) <= 99 for m in missions)
     count = len(missions)
