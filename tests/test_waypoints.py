@@ -13,7 +13,9 @@ from planner.flight import compute_flight
 from planner.safety import Safety
 from planner.scene import Role, Scene, Settings, Structure, wrap_heading
 from planner.trajectory import Trajectory
-from planner.waypoints import MIN_SPACING_M, SPEED_RANGE_M_S, Mission, sample_waypoints
+from planner.geodesy import to_local
+from planner.waypoints import (FENCE_VERTEX_BUDGET, MIN_SPACING_M, SPEED_RANGE_M_S, Mission,
+                                sample_waypoints)
 from tests.flight_fixtures import (ORIGIN, box_scene, helix, look_at, threading_path,
                                    two_towers_scene)
 
@@ -168,3 +170,19 @@ def test_no_way_home_ends_hovering_with_a_warning():
     path = FlownPath((m.home_lon, m.home_lat), np.column_stack([m.lon, m.lat, m.z]), True)
     with pytest.raises(UnsafeMissionError, match="return home crosses the no-fly zone of West"):
         check_flown_path(path, safety, m.origin, m.name)
+
+
+def test_geofence_keeps_the_nearest_zones_within_the_vertex_budget():
+    """A street lined with buildings: the fence holds the closest ones, within autopilot storage."""
+    houses = tuple(Structure(box(x - 5, y - 5, x + 5, y + 5), 15.0, name=f"house {x}/{y}")
+                   for x in (-44.0, 44.0, -60.0) for y in np.arange(-200.0, 201.0, 15.0))
+    scene = Scene(houses, ORIGIN, settings=Settings())
+    safety = Safety.of(scene)
+    y = np.linspace(-200, 200, 400)
+    pos = np.column_stack([np.zeros_like(y), y, np.full_like(y, 30.0)])
+    traj = Trajectory(pos, np.zeros_like(y), np.full_like(y, -10.0), np.full(len(y), "move:A"))
+    (m,) = sample_waypoints(compute_flight(traj, scene.settings), safety, ORIGIN)
+    assert 0 < sum(len(r) for r in m.geofence) <= FENCE_VERTEX_BUDGET
+    assert any("left out to fit autopilot fence storage" in w for w in m.warnings)
+    x, _ = to_local(ORIGIN, np.concatenate(m.geofence)[:, 0], np.concatenate(m.geofence)[:, 1])
+    assert np.abs(x).min() > 15 and np.abs(x).max() < 44 + 5 + 21  # the street-side rows only
