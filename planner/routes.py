@@ -219,7 +219,9 @@ class RoutePlanner:
         if not candidates:
             return set()
         polys = [_dedupe(c[1]) for c in candidates]
-        bad = np.array([bool(self.safety.out_of_altitude(p).any()) for p in polys])
+        vertex_owner = np.repeat(np.arange(len(polys)), [len(p) for p in polys])
+        bad = np.zeros(len(polys), dtype=bool)
+        bad[vertex_owner[self.safety.out_of_altitude(np.concatenate(polys))]] = True
         by_level: dict[float, list[int]] = {}
         for i, (_, _, level, _) in enumerate(candidates):
             by_level.setdefault(level, []).append(i)

@@ -88,17 +88,6 @@ def e_turn(d_m: np.ndarray, d_mt: np.ndarray, d_tm: np.ndarray, d_m2: np.ndarray
     return 0.25 * (2.0 - (d_m * d_mt).sum(-1) - (d_tm * d_m2).sum(-1))
 
 
-def joint_weights(points: np.ndarray, c_src: np.ndarray | None, c_dst: np.ndarray | None,
-                  span_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (7) weights w_m and w_m' for each point; a missing landmark gets weight 0."""
-    def w(c: np.ndarray | None, sigma: float) -> np.ndarray:
-        if c is None:
-            return np.zeros(len(points))
-        d2 = ((points - c) ** 2).sum(-1)
-        return np.exp(-d2 / (sigma**2 * span_m**2))
-    return w(c_src, SIGMA_SOURCE), w(c_dst, SIGMA_DEST)
-
-
 def edge_pairs(nodes: list[Node]) -> list[tuple[int, int]]:
     """Ordered node pairs that are chain edges: different landmarks, none into start or out of end.
 
@@ -122,51 +111,55 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
                      pairs: list[tuple[int, int]]) -> TransitionTable:
     """Route and score every pair (u, v) from the exit of u to the entry of v (eqs. 6–9).
 
-    ``endpoint_of[(node, "exit"|"entry")]`` is the node's point index in ``planner``.
+    ``endpoint_of[(node, "exit"|"entry")]`` is the node's point index in ``planner``. Routes
+    are resampled every SAMPLE_STEP_M and all pairs are scored together as arrays.
     """
     n = len(nodes)
     cost = np.full((n, n), np.inf)
     eq_m, er_m, et_m = (np.full((n, n), np.nan) for _ in range(3))
     routes = planner.routes([(endpoint_of[(u, "exit")], endpoint_of[(v, "entry")]) for u, v in pairs])
-    found: dict[tuple[int, int], Route] = {}
-    chunks: list[tuple[int, int, np.ndarray]] = []  # (u, v, samples)
-    for (u, v), route in zip(pairs, routes):
-        if route is not None:
-            found[(u, v)] = route
-            chunks.append((u, v, _resample(route.points, SAMPLE_STEP_M)))
-    if not chunks:
+    found = {pair: r for pair, r in zip(pairs, routes) if r is not None}
+    if not found:
         return TransitionTable(found, cost, eq_m, er_m, et_m)
-    pts = np.concatenate([c[2] for c in chunks])
-    bounds = np.cumsum([0] + [len(c[2]) for c in chunks])
-    quality = {name: f.sample(pts) for name, f in fields.items()}
-    for k, (u, v, samples) in enumerate(chunks):
-        a, b = nodes[u], nodes[v]
-        sel = slice(bounds[k], bounds[k + 1])
-        c_src = fields[a.landmark].centroid_m if a.landmark else None
-        c_dst = fields[b.landmark].centroid_m if b.landmark else None
-        if c_src is not None and c_dst is not None:
-            span = float(np.linalg.norm(c_src - c_dst))
-        elif c_src is not None:  # to the end view: scale by the distance to it
-            span = float(np.linalg.norm(c_src - b.entry))
-        elif c_dst is not None:  # from the start view
-            span = float(np.linalg.norm(c_dst - a.exit))
-        else:
-            span = 1.0
-        w_src, w_dst = joint_weights(samples, c_src, c_dst, max(span, 1.0))
-        joint = np.zeros(len(samples))
-        if a.landmark:
-            joint += w_src * quality[a.landmark][sel]
-        if b.landmark:
-            joint += w_dst * quality[b.landmark][sel]
-        route = found[(u, v)]
-        q_s = view_direction(a.heading_deg[-1:], a.tilt_deg[-1:])[0]
-        q_e = view_direction(b.heading_deg[:1], b.tilt_deg[:1])[0]
-        mid = samples[len(samples) // 2]
-        eq = 1.0 - min(float(joint.mean()), 1.0)  # eq. (8)
-        er = float(e_rot(q_s, q_e, max(route.length_m, 1.0)))
-        et = float(e_turn(a.direction_out(), _unit(mid - a.exit), _unit(b.entry - mid), b.direction_in()))
-        eq_m[u, v], er_m[u, v], et_m[u, v] = eq, er, et
-        cost[u, v] = eq + er + et  # eq. (6)
+    names = sorted(fields)
+    lm_index = np.array([names.index(nd.landmark) if nd.landmark else -1 for nd in nodes])
+    centroids = np.array([fields[name].centroid_m for name in names])
+    exit_pt = np.array([nd.exit for nd in nodes])
+    entry_pt = np.array([nd.entry for nd in nodes])
+    d_out = np.array([nd.direction_out() for nd in nodes])
+    d_in = np.array([nd.direction_in() for nd in nodes])
+    q_exit = view_direction(np.array([nd.heading_deg[-1] for nd in nodes]),
+                            np.array([nd.tilt_deg[-1] for nd in nodes]))
+    q_entry = view_direction(np.array([nd.heading_deg[0] for nd in nodes]),
+                             np.array([nd.tilt_deg[0] for nd in nodes]))
+
+    u, v = (np.array(x) for x in zip(*found))
+    samples = [_resample(r.points, SAMPLE_STEP_M) for r in found.values()]
+    counts = np.array([len(s) for s in samples])
+    pts = np.concatenate(samples)
+    owner = np.repeat(np.arange(len(samples)), counts)
+    quality = np.stack([fields[name].sample(pts) for name in names])  # (landmarks, samples)
+    src, dst = lm_index[u], lm_index[v]
+    # eq. (7) span d(m, m'); from the start view or to the end view, the distance to that view
+    span = np.where((src >= 0) & (dst >= 0),
+                    np.linalg.norm(centroids[src] - centroids[dst], axis=1),
+                    np.where(src >= 0, np.linalg.norm(centroids[src] - entry_pt[v], axis=1),
+                             np.linalg.norm(centroids[dst] - exit_pt[u], axis=1)))
+    span = np.maximum(span, 1.0)
+    joint = np.zeros(len(pts))
+    for lm, sigma in ((src, SIGMA_SOURCE), (dst, SIGMA_DEST)):
+        has = lm[owner] >= 0
+        k = owner[has]
+        d2 = ((pts[has] - centroids[lm[k]]) ** 2).sum(axis=1)
+        joint[has] += np.exp(-d2 / (sigma**2 * span[k] ** 2)) * quality[lm[k], np.flatnonzero(has)]
+    mean_q = np.bincount(owner, weights=joint) / counts
+    length = np.array([r.length_m for r in found.values()])
+    mid = pts[np.r_[0, np.cumsum(counts)[:-1]] + counts // 2]
+    eq = 1.0 - np.minimum(mean_q, 1.0)  # eq. (8)
+    er = e_rot(q_exit[u], q_entry[v], np.maximum(length, 1.0))  # eq. (5)
+    et = e_turn(d_out[u], _units(mid - exit_pt[u]), _units(entry_pt[v] - mid), d_in[v])  # eq. (9)
+    eq_m[u, v], er_m[u, v], et_m[u, v] = eq, er, et
+    cost[u, v] = eq + er + et  # eq. (6)
     return TransitionTable(found, cost, eq_m, er_m, et_m)
 
 
@@ -180,8 +173,13 @@ def _resample(points: np.ndarray, step: float) -> np.ndarray:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v)
-    return v / n if n > 1e-9 else np.zeros(3)
+    return _units(v[None])[0]
+
+
+def _units(v: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length; zero rows stay zero."""
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return np.where(n > 1e-9, v / np.maximum(n, 1e-9), 0.0)
 
 
 def _horizontal(heading_deg: float) -> np.ndarray:

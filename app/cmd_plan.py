@@ -1,0 +1,197 @@
+"""``flyby plan``: plan a flight headless and write plan.json, overview.png and the missions."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app.overview import render_overview
+from planner.errors import RequestError
+from planner.geodesy import to_local
+from planner.io import load_scene, validate_request
+from planner.missions import ALL_FORMATS, fly, mission_files
+from planner.pipeline import PlanResult, Planner, without_landmarks
+from planner.scene import KeyView, Pose, Scene
+
+STAGES = ("field", "moves", "transitions", "chain", "clearance")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "plan", help="plan a flight and write plan.json, overview.png and mission files",
+        description="Plan one smooth, collision-free flight through the scene's landmarks. Options "
+        "override the scene file's own flight request. Positions are LAT,LON,ALT_M with the "
+        "altitude above the ground; headings are compass degrees, tilts gimbal pitch in [-90, 0].")
+    p.add_argument("scene", metavar="SCENE", help="a .geojson, .city.json, .osm or .osm.pbf file")
+    p.add_argument("--landmarks", metavar="A,B,...", help="plan only these landmarks")
+    p.add_argument("--order", metavar="A,B,...", help="visit the landmarks in this order")
+    p.add_argument("--start", metavar="LAT,LON,ALT_M[,HEADING_DEG,TILT_DEG]", help="start view")
+    p.add_argument("--end", metavar="LAT,LON,ALT_M[,HEADING_DEG,TILT_DEG]", help="end view")
+    p.add_argument("--keyview", metavar="LANDMARK:LAT,LON,ALT_M,HEADING_DEG,TILT_DEG", action="append",
+                   default=[], help="a mandatory view of a landmark (repeatable)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: ./<scene>-plan)")
+    p.add_argument("--format", metavar="F,...", default=",".join(ALL_FORMATS),
+                   help=f"mission formats to write (default: all of {','.join(ALL_FORMATS)})")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    scene = load_scene(args.scene)
+    scene = apply_options(scene, args)
+    formats = tuple(f for f in args.format.split(",") if f)
+    out = Path(args.out or f"{Path(args.scene).name.split('.')[0]}-plan")
+    progress = None if args.quiet else _Progress()
+    planner = Planner()
+    result = planner.plan(scene, progress)
+    if progress:
+        progress.finish()
+    safety = planner.safety(scene)
+    flight = fly(scene, result.trajectory)
+    missions = mission_files(flight, safety, scene, formats)
+    doc = plan_document(scene, result, flight.trajectory.t_s, flight.duration_s, missions)
+    ok, png = cv2.imencode(".png", render_overview(scene, result))
+    files = {"plan.json": json.dumps(doc).encode(), "overview.png": png.tobytes(), **missions.files}
+    write_all(out, files)
+    length, duration = result.length_m, flight.duration_s
+    print(f"Flight: {length:.0f} m, {_clock(duration)} ({' -> '.join(result.landmarks)}); "
+          f"min clearance {result.min_clearance_m:.1f} m; chain {result.chain.solver}"
+          f"{' (optimal)' if result.chain.optimal else ''}; planned in {result.timings_s['total']:.1f} s")
+    for w in result.warnings + missions.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"wrote {', '.join(sorted(files))} to {out}")
+    return 0
+
+
+def apply_options(scene: Scene, args: argparse.Namespace) -> Scene:
+    """The scene with the command line's landmarks, order and views in place of the file's."""
+    if args.landmarks:
+        scene = without_landmarks(scene, _names(args.landmarks))
+    req = scene.request
+    if args.order:
+        order = tuple(_names(args.order))
+        for n in order:
+            scene.landmark(n)
+        req = dataclasses.replace(req, order=order)
+    if args.start:
+        req = dataclasses.replace(req, start=parse_pose(scene, args.start, "--start"))
+    if args.end:
+        req = dataclasses.replace(req, end=parse_pose(scene, args.end, "--end"))
+    if args.keyview:
+        views = []
+        for text in args.keyview:
+            name, sep, pose = text.partition(":")
+            if not sep:
+                raise RequestError(f'--keyview "{text}": expected LANDMARK:LAT,LON,ALT_M,HEADING_DEG,TILT_DEG')
+            scene.landmark(name)
+            views.append(KeyView(name, parse_pose(scene, pose, f"--keyview {name}", full=True)))
+        req = dataclasses.replace(req, keyviews=tuple(views))
+    scene = scene.with_request(req)
+    validate_request(scene, "command line")
+    return scene
+
+
+def parse_pose(scene: Scene, text: str, option: str, *, full: bool = False) -> Pose:
+    """LAT,LON,ALT_M[,HEADING_DEG,TILT_DEG] to a local pose."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in ((5,) if full else (3, 5)) or not np.isfinite(values).all():
+        shape = "LAT,LON,ALT_M,HEADING_DEG,TILT_DEG" if full else "LAT,LON,ALT_M[,HEADING_DEG,TILT_DEG]"
+        raise RequestError(f'{option} "{text}": expected {shape} as numbers')
+    lat, lon, alt = values[:3]
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise RequestError(f"{option}: latitude {lat:g} / longitude {lon:g} out of range")
+    heading, tilt = values[3:5] if len(values) == 5 else (0.0, -15.0)
+    x, y = to_local(scene.origin, np.array([lon]), np.array([lat]))
+    return Pose((float(x[0]), float(y[0]), alt), heading, tilt)
+
+
+def plan_document(scene: Scene, result: PlanResult, t_s: np.ndarray, duration_s: float,
+                  missions) -> dict:
+    """What plan.json holds (documented in the README)."""
+    traj = result.trajectory
+    return {
+        "scene": scene.name,
+        "origin": {"lat": scene.origin.lat, "lon": scene.origin.lon, "alt_m": scene.origin.alt_m},
+        "landmarks": list(result.landmarks),
+        "candidates": {
+            name: [{"cost": m.cost, "e_quality": m.e_quality, "e_axis": m.e_axis, "e_rot": m.e_rot,
+                    "regions": m.regions, "length_m": m.length_m, "positions_m": _round(m.positions_m)}
+                   for m in ms.candidates]
+            for name, ms in result.moves.items()},
+        "chosen": result.chosen,
+        "reversed": result.reversed,
+        "trajectory": {"positions_m": _round(traj.positions_m), "heading_deg": _round(traj.heading_deg),
+                       "tilt_deg": _round(traj.tilt_deg), "segment": [str(s) for s in traj.segment],
+                       "t_s": _round(t_s)},
+        "length_m": result.length_m,
+        "duration_s": duration_s,
+        "min_clearance_m": result.min_clearance_m,
+        "chain": {"solver": result.chain.solver, "optimal": result.chain.optimal, "cost": result.chain.cost},
+        "timings_s": result.timings_s,
+        "missions": {target: [{"name": m.name, "waypoints": len(m)} for m in ms]
+                     for target, ms in missions.missions.items()},
+        "warnings": list(result.warnings + missions.warnings),
+    }
+
+
+def write_all(out: Path, files: dict[str, bytes]) -> None:
+    """Write every file atomically (temporary name, then rename): no half-written file."""
+    out.mkdir(parents=True, exist_ok=True)
+    for name, data in files.items():
+        fd, tmp = tempfile.mkstemp(dir=out, prefix=f".{name}.", suffix=".part")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, out / name)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+def _names(text: str) -> list[str]:
+    return [n.strip() for n in text.split(",") if n.strip()]
+
+
+def _round(a: np.ndarray) -> list:
+    return np.round(np.asarray(a, float), 3).tolist()
+
+
+def _clock(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m} min {s:02d} s"
+
+
+class _Progress:
+    """One status line on stderr through the stages."""
+
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if stage == "done":
+            return
+        k = STAGES.index(stage) if stage in STAGES else len(STAGES) - 1
+        bar = "#" * (k + 1) + "-" * (len(STAGES) - k - 1)
+        line = f"[{bar}] {stage} {fraction:4.0%}  {time.perf_counter() - self.t0:5.1f} s"
+        if self.tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif fraction == 0.0:
+            print(line, file=sys.stderr, flush=True)
+
+    def finish(self) -> None:
+        if self.tty:
+            print(file=sys.stderr)
