@@ -121,14 +121,8 @@ def sample_waypoints(flight: Flight, safety: Safety, origin: GeoOrigin, *, targe
                  np.asarray(traj.t_s, float), traj.arc_length())
 
     warnings: list[str] = []
-    for factor in WIDEN_STEPS:
-        idx, loose = _split(path, safety, tolerance_m * factor, angle_tolerance_deg * factor)
-        if limit is None or len(idx) + _TRANSFER_SLOTS <= limit:
-            break
-    else:
-        factor = None
+    factor, idx, loose = _fit(path, safety, tolerance_m, angle_tolerance_deg, limit)
     if factor is None:
-        idx, loose = _split(path, safety, tolerance_m, angle_tolerance_deg)
         parts = _chunks(idx, limit - _TRANSFER_SLOTS)
         warnings.append(f"the flight needs {len(idx)} waypoints, more than a {target} mission "
                         f"holds ({limit}) even with {WIDEN_STEPS[-1]:g}x the tolerance: it is "
@@ -156,8 +150,23 @@ class _Path:
     s: np.ndarray
 
 
+def _fit(path: _Path, safety: Safety, tol_m: float, tol_deg: float,
+         limit: int | None) -> tuple[float | None, np.ndarray, int]:
+    """The smallest widening of the tolerances whose waypoints fit ``limit``, and the waypoints.
+
+    (None, waypoints at the given tolerances, ...) when even the widest does not fit.
+    """
+    first = None
+    for factor in WIDEN_STEPS:
+        idx, loose = _split(path, safety, tol_m * factor, tol_deg * factor)
+        first = first or (idx, loose)
+        if limit is None or len(idx) + _TRANSFER_SLOTS <= limit:
+            return factor, idx, loose
+    return None, *first
+
+
 def _split(path: _Path, safety: Safety, tol_m: float, tol_deg: float) -> tuple[np.ndarray, int]:
-    """Indices of the waypoints, and how many stretches could not meet the angle tolerance.
+    """Indices of the waypoints, and how many short stretches could not meet the tolerances.
 
     Iterative Douglas-Peucker: a leg (i, j) is split at the sample that deviates most (position
     over ``tol_m``, heading and tilt from their linear interpolation over ``tol_deg``) when that
