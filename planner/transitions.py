@@ -138,7 +138,6 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
     counts = np.array([len(s) for s in samples])
     pts = np.concatenate(samples)
     owner = np.repeat(np.arange(len(samples)), counts)
-    quality = np.stack([fields[name].sample(pts) for name in names])  # (landmarks, samples)
     src, dst = lm_index[u], lm_index[v]
     # eq. (7) span d(m, m'); from the start view or to the end view, the distance to that view
     span = np.where((src >= 0) & (dst >= 0),
@@ -148,10 +147,13 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
     span = np.maximum(span, 1.0)
     joint = np.zeros(len(pts))
     for lm, sigma in ((src, SIGMA_SOURCE), (dst, SIGMA_DEST)):
-        has = lm[owner] >= 0
-        k = owner[has]
-        d2 = ((pts[has] - centroids[lm[k]]) ** 2).sum(axis=1)
-        joint[has] += np.exp(-d2 / (sigma**2 * span[k] ** 2)) * quality[lm[k], np.flatnonzero(has)]
+        which = lm[owner]
+        has = np.flatnonzero(which >= 0)
+        d2 = ((pts[has] - centroids[which[has]]) ** 2).sum(axis=1)
+        weight = np.exp(-d2 / (sigma**2 * span[owner[has]] ** 2))
+        for i, name in enumerate(names):  # the field is only looked up where its weight counts
+            sel = (which[has] == i) & (weight > 1e-4)
+            joint[has[sel]] += weight[sel] * fields[name].sample(pts[has[sel]])
     mean_q = np.bincount(owner, weights=joint) / counts
     length = np.array([r.length_m for r in found.values()])
     mid = pts[np.r_[0, np.cumsum(counts)[:-1]] + counts // 2]
