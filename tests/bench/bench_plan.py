@@ -1,0 +1,75 @@
+"""Benchmark of the whole planner on every sample scene: cold, fields cached, and one key view moved.
+
+Run: ``python -m tests.bench.bench_plan [SCENE ...]``. Prints one table; the paper's Table 1
+(field 5–10 min, local moves 15–50 s, global 10–38 s per scene) is the comparison.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
+
+
+def _moved_keyview(scene, result):
+    """A key view on the first landmark's chosen move, moved 5 m outwards (a gizmo drag)."""
+    from planner.scene import KeyView, Pose
+
+    name = result.landmarks[0]
+    move = result.moves[name].candidates[result.chosen[name]]
+    i = len(move.positions_m) // 2
+    p = move.positions_m[i].copy()
+    centre = result.fields[name].centroid_m
+    out = p[:2] - centre[:2]
+    p[:2] += 5.0 * out / max(np.linalg.norm(out), 1e-9)
+    pose = Pose(tuple(p), float(move.heading_deg[i]), float(move.tilt_deg[i]))
+    return [scene.with_request(dataclasses.replace(scene.request, keyviews=(KeyView(name, pose),))),
+            pose]
+
+
+def run(paths: list[Path]) -> None:
+    from planner.io import load_scene
+    from planner.pipeline import Planner
+
+    header = (f"{'scene':24} {'lm':>3} {'bldg':>5} {'field':>6} {'moves':>6} {'trans':>6} {'chain':>6} "
+              f"{'cold':>6} {'cached':>7} {'keyview':>8} {'length':>7} {'clear':>6}  solver")
+    print(header)
+    print("-" * len(header))
+    for path in paths:
+        with tempfile.TemporaryDirectory() as cache:
+            os.environ["FLYBY_CACHE_DIR"] = cache
+            scene = load_scene(path)
+            t = time.perf_counter()
+            result = Planner().plan(scene)
+            cold = time.perf_counter() - t
+            t = time.perf_counter()
+            planner = Planner()
+            planner.plan(scene)  # fields from the disk cache
+            cached = time.perf_counter() - t
+            try:
+                moved, _ = _moved_keyview(scene, result)
+                t = time.perf_counter()
+                planner.plan(moved)
+                keyview = f"{time.perf_counter() - t:8.2f}"
+            except Exception as exc:  # a moved view may land somewhere unflyable: say so
+                keyview = f"{'n/a':>8}"
+                print(f"  ({path.stem}: key view replan failed: {exc})", file=sys.stderr)
+        ts = result.timings_s
+        print(f"{path.stem:24} {len(result.landmarks):3d} {len(scene.structures):5d} {ts['field']:6.2f} "
+              f"{ts['moves']:6.2f} {ts['transitions']:6.2f} {ts['chain']:6.2f} {cold:6.2f} {cached:7.2f} "
+              f"{keyview} {result.length_m:7.0f} {result.min_clearance_m:6.1f}  {result.chain.solver}")
+    print("\nseconds; 'cold' = empty cache, 'cached' = fields on disk, 'keyview' = replan after one key "
+          "view moved.\nPaper (Table 1): field 5-10 min, local moves 15-50 s, global 10-38 s per scene.")
+
+
+if __name__ == "__main__":
+    names = sys.argv[1:]
+    chosen = [SCENES / f"{n}.geojson" for n in names] if names else sorted(SCENES.glob("*.geojson"))
+    run(chosen)
