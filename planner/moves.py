@@ -117,14 +117,15 @@ class LandmarkFrame:
         axis_heading = float(np.degrees(np.arctan2(axis[0], axis[1])))
         safety = Safety(tuple(scene.structures[i] for i in lm.members), radius_m=r_s,
                         floor_m=floor, ceiling_m=scene.settings.ceiling_m)
+        zones, tops = _height_bands(safety.zones, safety.tops)
         return cls(
             centroid=np.array([c.x, c.y, height / 2.0]),
             axis=axis,
             axis_heading_deg=axis_heading,
             floor_m=floor,
             layer_m=max(floor, (height + r_s) / LAYERS),
-            zones=tuple(safety.zones),
-            tops=safety.tops,
+            zones=zones,
+            tops=tops,
         )
 
     def cells(self, points: np.ndarray) -> np.ndarray:
@@ -169,14 +170,30 @@ class LandmarkFrame:
         """
         psi_r, phi_r = np.radians(psi), np.radians(phi)
         u = np.stack([np.sin(psi_r) * np.cos(phi_r), np.cos(psi_r) * np.cos(phi_r), np.sin(phi_r)], -1)
-        reach = np.max([np.ptp(np.asarray(z.exterior.coords), axis=0).max() for z in self.zones])
+        bounds = shapely.bounds(np.array(self.zones, dtype=object))
+        reach = float(np.max(bounds[:, 2:] - bounds[:, :2]))
         lo = np.zeros(len(psi))
         hi = np.full(len(psi), reach + self.tops.max()) + dist
-        for _ in range(40):
+        for _ in range(24):  # to reach / 2^24: well under a millimetre
             mid = 0.5 * (lo + hi)
             below = self.surface_distance(self.centroid + mid[:, None] * u) < dist
             lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
         return self.centroid + (0.5 * (lo + hi))[:, None] * u
+
+
+def _height_bands(zones: list, tops: np.ndarray, band_m: float = 5.0) -> tuple[tuple, np.ndarray]:
+    """Merge a landmark's zones into bands of similar top height (each at the band's highest top).
+
+    A cathedral of a hundred parts then costs a few distance queries, not a hundred; the merged
+    surface is never below a part's own, so distances to it err on the safe side.
+    """
+    band = np.floor(tops / band_m)
+    merged, merged_tops = [], []
+    for b in np.unique(band):
+        sel = np.flatnonzero(band == b)
+        merged.append(shapely.union_all([zones[i] for i in sel]))
+        merged_tops.append(tops[sel].max())
+    return tuple(merged), np.array(merged_tops)
 
 
 # ---- key views -----------------------------------------------------------------------------
