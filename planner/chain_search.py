@@ -207,11 +207,12 @@ class _Space:
         return seq
 
     def double_bridge(self, seq: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """A B C D -> A C B D on the inner order (a segment swap; no edge is reversed)."""
+        """A B C D -> A C B D on the inner order (a segment swap; no edge is reversed).
+
+        A may be empty, so the first cluster can move too.
+        """
         inner = seq[1:-1]
-        if len(inner) < 3:
-            return np.concatenate([seq[:1], inner[::-1], seq[-1:]])
-        a, b, c = np.sort(rng.choice(np.arange(1, len(inner) + 1), size=3, replace=False))
+        a, b, c = np.sort(rng.choice(len(inner) + 1, size=3, replace=False))
         inner = np.concatenate([inner[:a], inner[b:c], inner[a:b], inner[c:]])
         return np.concatenate([seq[:1], inner, seq[-1:]])
 

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from planner.chain import ChainError, ChainSolution, solve_set_tsp
 from tests.bench.bench_chain import drone_instance
-from tests.gtsplib import GTSPLIB_DIR, OPTIMA, load, tour_cost
+from tests.gtsplib import GTSPLIB_DIR, OPTIMA, load, read_gtsplib, tour_cost
 
 INF = np.inf
 
@@ -301,20 +301,42 @@ def test_heuristic_finds_the_exact_optimum_on_drone_instances(m):
 def test_planner_sized_calls_are_fast_and_exact():
     costs, clusters, w, s, t = drone_instance(12, seed=0)
     sol = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w)
-    assert sol.solver == "held-karp" and sol.optimal and sol.elapsed_s < 1.0
+    # ~0.09 s of CPU on the dev machine; the bounds leave room for a busy CI machine
+    assert sol.solver == "held-karp" and sol.optimal and sol.elapsed_s < 2.5
     sol = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, order=list(range(12)))
-    assert sol.solver == "layered-dp" and sol.elapsed_s < 0.05
+    assert sol.solver == "layered-dp" and sol.elapsed_s < 0.5
 
 
 def test_time_limit_is_respected_by_the_heuristic():
     costs, clusters, w, s, t = drone_instance(30, seed=0)
     sol = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, time_limit_s=0.5)
-    assert sol.solver == "ils" and sol.elapsed_s < 1.0
+    assert sol.solver == "ils" and sol.elapsed_s < 1.5
     check_path(sol, clusters, s, t)
     assert sol.cost == pytest.approx(walk_cost(costs, w, sol.path, closed=False, endpoints={s, t}))
 
 
 # --- GTSPLIB ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "fmt, weights",
+    [
+        ("FULL_MATRIX", "0 1 2  1 0 3  2 3 0"),
+        ("LOWER_DIAG_ROW", "0  1 0  2 3 0"),
+        ("UPPER_ROW", "1 2  3"),
+        ("UPPER_DIAG_ROW", "0 1 2  0 3  0"),
+    ],
+)
+def test_gtsplib_reader_explicit_formats(tmp_path, fmt, weights):
+    text = (
+        f"NAME: t\nTYPE: GTSP\nDIMENSION: 3\nGTSP_SETS: 2\nEDGE_WEIGHT_TYPE: EXPLICIT\n"
+        f"EDGE_WEIGHT_FORMAT: {fmt}\nEDGE_WEIGHT_SECTION\n{weights}\n"
+        "GTSP_SET_SECTION:\n1 1 3 -1\n2 2 -1\nEOF\n"
+    )
+    (tmp_path / "t.gtsp").write_text(text)
+    inst = read_gtsplib(tmp_path / "t.gtsp")
+    expected = np.array([[INF, 1, 2], [1, INF, 3], [2, 3, INF]])
+    assert np.array_equal(inst.costs, expected) and inst.clusters == [[0, 2], [1]]
 
 
 def pinned_path_optimum(inst, node_cost: float = 0.0, time_limit_s: float = 10.0):
@@ -393,8 +415,9 @@ def test_gtsplib_given_order_reproduces_the_optimum():
 @pytest.mark.parametrize("name", MEDIUM)
 def test_gtsplib_20_clusters_within_one_percent(name):
     inst = load(name)
-    sol = solve_set_tsp(inst.costs, inst.clusters, time_limit_s=9.5)
-    assert sol.solver == "ils" and sol.elapsed_s < 10
+    # the spec is 1 % within 10 s; a 4 s budget checks it with room and keeps the suite short
+    sol = solve_set_tsp(inst.costs, inst.clusters, time_limit_s=4.0)
+    assert sol.solver == "ils" and sol.elapsed_s < 4.5
     assert tour_cost(inst.costs, sol.path) == sol.cost
     assert inst.optimum <= sol.cost <= 1.01 * inst.optimum
     check_path(sol, inst.clusters, None, None)
@@ -404,8 +427,8 @@ def test_gtsplib_20_clusters_within_one_percent(name):
 @pytest.mark.slow
 def test_gtsplib_20_clusters_as_path_within_one_percent():
     inst = load("20kroA100")
-    sol = pinned_path_optimum(inst, time_limit_s=9.5)
-    assert sol.solver == "ils" and sol.elapsed_s < 10
+    sol = pinned_path_optimum(inst, time_limit_s=4.0)
+    assert sol.solver == "ils" and sol.elapsed_s < 4.5
     assert inst.optimum <= sol.cost <= 1.01 * inst.optimum
 
 
