@@ -19,11 +19,12 @@ Quality. Each voxel is rendered with its default view (at C_m when above it, els
 it): the landmark's saliency-carrying surface samples (:mod:`planner.saliency`) are projected,
 back faces culled, samples whose line of sight is blocked by any structure (other buildings and
 the landmark itself, :mod:`planner.occlusion`) dropped, and the rest z-buffered at the render
-resolution so that hidden samples do not count. A sample adds saliency x composition weight x
-its projected area in pixels (a x (n . (c - p)) f_x f_y / z^3), i.e. the sum over pixels of
-I_m(v) . I^w (eq. 1) without the holes of point splatting; the weight map is evaluated at each
-sample's exact image position. Q is divided by the frame's pixel count and normalised by the
-best voxel of the field.
+resolution so that hidden samples do not count. Each visible sample adds saliency x composition
+weight x the solid angle it subtends, a (n . (c - p)) / |c - p|^3: the sum over pixels of
+I_m(v) . I^w (eq. 1) with every pixel weighted by its solid angle, so that neither the holes of
+point splatting nor the rectilinear lens' stretching of the frame's borders count as content.
+The weight map is tabulated finer than the render. Q is scaled to a fraction of the frame (in
+centre-pixel units) and normalised by the best voxel of the field.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from scipy.ndimage import map_coordinates
 
 from planner import cache as disk_cache
 from planner.camera import Camera, look_at
-from planner.errors import PlanningError
+from planner.errors import PlanningError, RequestError
 from planner.occlusion import CELL_M, HorizonOcclusion, probe_clusters
 from planner.saliency import SalientSurface, landmark_saliency, landmark_size_m, landmark_structures
 from planner.safety import Safety
@@ -51,6 +52,7 @@ from planner.scene import Role, Scene, Structure
 CODE_VERSION = "view-quality-1"  # bump whenever the field's values change for the same inputs
 FILL_FRACTION = 2.0 / 3.0
 TARGET_VOXELS = 12_000
+MAX_GRID_CELLS = 4_000_000  # a requested voxel size giving a bigger grid is refused (memory, time)
 RENDER_SIZE = (32, 18)
 PROBES = 64  # about this many occlusion probes per landmark (more where faces turn); samples inherit theirs
 CHUNK_PAIRS = 64_000  # (voxel, sample) pairs rendered at once: temporaries stay in the CPU cache
@@ -165,7 +167,14 @@ class _Setup:
         union = shapely.union_all([s.footprint for s in members])
         reach = shapely.hausdorff_distance(shapely.points(centroid[:2]), union)
         d_max = max(max_viewing_distance(diameter, height, camera), reach + 2.0 * st.safety_radius_m)
-        voxel = float(voxel_m) if voxel_m else auto_voxel_m(centroid[2], d_max, st.floor_m, st.ceiling_m)
+        if voxel_m is None:
+            voxel = auto_voxel_m(centroid[2], d_max, st.floor_m, st.ceiling_m)
+        elif not voxel_m > 0 or (2.0 * d_max / voxel_m) ** 3 > MAX_GRID_CELLS:
+            least = 2.0 * d_max / MAX_GRID_CELLS ** (1.0 / 3.0)
+            raise RequestError(f'voxel size {voxel_m:g} m does not fit landmark "{landmark}" (max viewing '
+                               f"distance {d_max:.0f} m): use at least {least:.1f} m, or the automatic size")
+        else:
+            voxel = float(voxel_m)
         return cls(scene, landmark, camera, members, _nearby(scene, centroid, d_max + 1.1 * st.safety_radius_m),
                    centroid, d_max, voxel)
 
@@ -262,16 +271,19 @@ class _Renderer:
         at = flat + 3 * n_samples * view  # index of the pair's right coordinate in cam_xyzf
         values = cam_xyzf.ravel()
         z = values[at + 2 * n_samples]
+        right, up = values[at], values[at + n_samples]
         inv = np.float32(1.0) / z
-        col = ((values[at] * inv) * np.float32(fx * k) + np.float32(w * k / 2.0)).astype(np.int64)
-        row = ((values[at + n_samples] * inv) * np.float32(-fy * k) + np.float32(h * k / 2.0)).astype(np.int64)
+        col = ((right * inv) * np.float32(fx * k) + np.float32(w * k / 2.0)).astype(np.int64)
+        row = ((up * inv) * np.float32(-fy * k) + np.float32(h * k / 2.0)).astype(np.int64)
         pixel = (view * h + row // k) * w + col // k
         zbuf = np.full(n_views * w * h, np.inf, dtype=np.float32)
         np.minimum.at(zbuf, pixel, z)
         # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
         shown = z <= zbuf[pixel] * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
-        # projected area a (n . (c - p)) fx fy / z^3, times saliency and I^w
-        contrib = values[at + 3 * n_samples] * (inv * inv * inv) * self.value[sample] * self.weights[row * (w * k) + col]
+        # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
+        dist2 = right * right + up * up + z * z
+        solid = values[at + 3 * n_samples] / (dist2 * np.sqrt(dist2))
+        contrib = solid * self.value[sample] * self.weights[row * (w * k) + col]
         return np.bincount(view, contrib * shown, minlength=n_views) * (fx * fy / (w * h))
 
 
