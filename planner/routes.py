@@ -97,9 +97,17 @@ class _LevelGraph:
         return visible
 
     def _clearance(self, xy: np.ndarray) -> np.ndarray:
-        """Metres from each point's cell to the nearest blocked cell; 0 in a blocked cell."""
+        """Metres from each point's cell to the nearest blocked cell; 0 in a blocked cell.
+
+        Every blocked cell lies on the grid, so a point off it is at least its distance to the
+        grid's rectangle away (not infinitely: the sight line may cross the grid further on).
+        """
         ci, cj, on = self.raster.cells_of(xy)
-        out = np.full(len(xy), np.inf)
+        r = self.raster
+        ny, nx = r.covered.shape
+        dx = np.maximum.reduce([r.x0 - xy[:, 0], xy[:, 0] - (r.x0 + nx * r.cell), np.zeros(len(xy))])
+        dy = np.maximum.reduce([r.y0 - xy[:, 1], xy[:, 1] - (r.y0 + ny * r.cell), np.zeros(len(xy))])
+        out = np.maximum(np.hypot(dx, dy), 1e-3)  # off the grid is never blocked
         out[on] = self.free_m[cj[on], ci[on]]
         return out
 
