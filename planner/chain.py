@@ -79,6 +79,7 @@ class Reduced:
     exit: np.ndarray  # (N, B) node u -> sink b
     direct: np.ndarray  # (B,) cost when there is no free cluster
     offsets: np.ndarray  # (M + 1,) free cluster j holds nodes offsets[j]:offsets[j + 1]
+    ids: np.ndarray  # (N,) input node index of each packed node
 
     @property
     def m(self) -> int:
@@ -120,16 +121,18 @@ def solve_set_tsp(
     red = _reduce(c, groups, w, start, end, pinned, free)
 
     if not free:
-        solver, optimal, seq = "trivial", True, []
+        solver, optimal = "trivial", True
+        value, b, picks = _layered(red, [])
     elif order is not None:
-        solver, optimal, seq = "layered-dp", True, list(range(len(free)))
+        solver, optimal = "layered-dp", True
+        value, b, picks = _layered(red, list(range(len(free))))
     elif _held_karp_fits(red, time_limit_s):
-        solver, optimal, seq = "held-karp", True, None
+        solver, optimal = "held-karp", True
+        value, b, picks = _held_karp(red)
     else:
-        rng = np.random.default_rng(seed)
         solver, optimal = "ils", False
-        seq = search_order(red, rng, deadline=t0 + time_limit_s)
-    value, b, picks = _held_karp(red) if seq is None else _layered(red, seq)
+        rng = np.random.default_rng(seed)
+        value, b, picks = _layered(red, search_order(red, rng, deadline=t0 + time_limit_s))
     if not np.isfinite(value):
         raise ChainError(
             f"no finite path visits every cluster ({len(groups)} clusters, start={start}, "
@@ -137,16 +140,15 @@ def solve_set_tsp(
             + ("" if optimal else "; the heuristic search found none within the time limit")
         )
 
-    packed = np.concatenate([groups[k] for k in free]) if free else np.zeros(0, int)
-    owner = np.repeat(free, [len(groups[k]) for k in free])
-    chosen = [int(packed[p]) for p in picks]
+    owner = np.repeat(free, np.diff(red.offsets))
+    chosen = [int(red.ids[p]) for p in picks]
     if closed:
         path = [int(groups[pinned][b])] + chosen
     else:
         path = ([start] if start is not None else []) + chosen + ([end] if end is not None else [])
     return ChainSolution(
         path=[int(v) for v in path],
-        cost=path_cost(c, w, path, closed=closed, endpoints={start, end} - {None}),
+        cost=_path_cost(c, w, path, closed=closed, endpoints={start, end} - {None}),
         optimal=optimal,
         solver=solver,
         order=([pinned] if closed else []) + [int(owner[p]) for p in picks],
@@ -154,7 +156,7 @@ def solve_set_tsp(
     )
 
 
-def path_cost(
+def _path_cost(
     costs: np.ndarray, node_costs: np.ndarray, path: list[int], *, closed: bool, endpoints: set[int]
 ) -> float:
     """Edges plus node costs of ``path`` in float64; tours add the closing edge."""
@@ -166,6 +168,7 @@ def path_cost(
 
 
 def _validate(costs, clusters, start, end, order, node_costs, time_limit_s):
+    """Checked float64 copies of the inputs (diagonal set to inf), or ValueError."""
     c = np.array(costs, dtype=np.float64)
     if c.ndim != 2 or c.shape[0] != c.shape[1]:
         raise ValueError(f"costs must be a square (n, n) matrix, got shape {c.shape}")
@@ -212,6 +215,7 @@ def _validate(costs, clusters, start, end, order, node_costs, time_limit_s):
 
 
 def _reduce(c, groups, w, start, end, pinned, free) -> Reduced:
+    """Pack the free clusters' nodes and fold node costs into the arcs that enter them."""
     nodes = np.concatenate([groups[k] for k in free]).astype(int) if free else np.zeros(0, int)
     offsets = np.concatenate([[0], np.cumsum([len(groups[k]) for k in free])]).astype(int)
     D = c[np.ix_(nodes, nodes)] + w[nodes][None, :]
@@ -228,7 +232,7 @@ def _reduce(c, groups, w, start, end, pinned, free) -> Reduced:
         exit_ = (c[nodes, end] if end is not None else np.zeros(n_free))[:, None]
         linked = start is not None and end is not None and start != end
         direct = np.array([c[start, end] if linked else 0.0])
-    return Reduced(D=D, entry=entry, exit=exit_, direct=direct, offsets=offsets)
+    return Reduced(D=D, entry=entry, exit=exit_, direct=direct, offsets=offsets, ids=nodes)
 
 
 def _layered(red: Reduced, seq: list[int]) -> tuple[float, int, list[int]]:

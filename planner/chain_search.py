@@ -131,17 +131,19 @@ class _Space:
         reduced[p - 1] with cluster seq[p] inserted after its position g.
         """
         m, E = self.m, self.E
+        bypass = E[seq[:-2], seq[2:]]  # bypass[p - 1]: the edge that skips position p
+        bypass_f, bypass_b = _step(F[:-2], bypass), _back(bypass, G[2:])
         FP = np.empty((m, m + 1) + self.ident.shape)  # forward values of each reduced sequence
         GP = np.empty_like(FP)
         for j in range(m + 1):
             FP[j:, j] = F[j]
             if j >= 1:
-                FP[j - 1, j] = _step(F[j - 1], E[seq[j - 1], seq[j + 1]])
+                FP[j - 1, j] = bypass_f[j - 1]
                 FP[: j - 1, j] = _step(FP[: j - 1, j - 1], E[seq[j], seq[j + 1]])
         for j in range(m, -1, -1):
             GP[:j, j] = G[j + 1]
             if j <= m - 1:
-                GP[j, j] = _back(E[seq[j], seq[j + 2]], G[j + 2])
+                GP[j, j] = bypass_b[j]
                 GP[j + 1 :, j] = _back(E[seq[j], seq[j + 1]], GP[j + 1 :, j + 1])
         pos = np.arange(m + 1)
         removed = np.arange(1, m + 1)
