@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from collections import OrderedDict
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -164,8 +165,8 @@ class _Setup:
         camera = Camera(st.camera, *RENDER_SIZE)
         centroid = landmark_centroid(members)
         diameter, height = landmark_size_m(members)
-        union = shapely.union_all([s.footprint for s in members])
-        reach = shapely.hausdorff_distance(shapely.points(centroid[:2]), union)
+        corners = shapely.get_coordinates([s.footprint for s in members])
+        reach = float(np.max(np.hypot(*(corners - centroid[:2]).T)))  # farthest footprint point
         d_max = max(max_viewing_distance(diameter, height, camera), reach + 2.0 * st.safety_radius_m)
         if voxel_m is None:
             voxel = auto_voxel_m(centroid[2], d_max, st.floor_m, st.ceiling_m)
@@ -184,8 +185,8 @@ class _Setup:
         parts = [CODE_VERSION, self.landmark, repr((st.safety_radius_m, st.floor_m, st.ceiling_m)),
                  repr((st.camera.fov_diag_deg, st.camera.aspect, RENDER_SIZE)), repr(self.voxel)]
         for tag, group in (("landmark", self.members), ("nearby", self.nearby)):
-            parts.append(tag)
-            parts += [shapely.to_wkb(s.footprint) + np.array([s.height_m, s.base_m]).tobytes() for s in group]
+            parts += [tag, np.array([(s.height_m, s.base_m) for s in group]).tobytes()]
+            parts += list(shapely.to_wkb(np.array([s.footprint for s in group], dtype=object)))
         return "field-" + disk_cache.digest(parts)[:32]
 
     def grid(self) -> tuple[np.ndarray, tuple[int, int, int]]:
@@ -288,16 +289,22 @@ class _Renderer:
 
 
 _RENDERERS: OrderedDict[str, _Renderer] = OrderedDict()
+_RENDERERS_LOCK = threading.Lock()  # the studio plans in a worker thread
 
 
 def _renderer(setup: _Setup) -> _Renderer:
     """The renderer of ``setup``, memoised for a few landmarks so view_quality calls stay cheap."""
-    if setup.key not in _RENDERERS:
-        _RENDERERS[setup.key] = _Renderer(setup)
+    with _RENDERERS_LOCK:
+        found = _RENDERERS.get(setup.key)
+        if found is not None:
+            _RENDERERS.move_to_end(setup.key)
+            return found
+    made = _Renderer(setup)
+    with _RENDERERS_LOCK:
+        _RENDERERS[setup.key] = made
         while len(_RENDERERS) > 8:
             _RENDERERS.popitem(last=False)
-    _RENDERERS.move_to_end(setup.key)
-    return _RENDERERS[setup.key]
+    return made
 
 
 def compute_field(scene: Scene, landmark: str, safety: Safety | None = None, *, voxel_m: float | None = None,

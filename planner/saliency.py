@@ -65,8 +65,8 @@ def landmark_structures(scene: Scene, landmark: str) -> tuple[Structure, ...]:
 
 def landmark_size_m(structures: Sequence[Structure]) -> tuple[float, float]:
     """(footprint diameter, height of the top above ground) of a group of structures."""
-    union = shapely.union_all([s.footprint for s in structures])
-    return 2.0 * float(shapely.minimum_bounding_radius(union)), max(s.height_m for s in structures)
+    corners = shapely.multipoints(shapely.get_coordinates([s.footprint for s in structures]))
+    return 2.0 * float(shapely.minimum_bounding_radius(corners)), max(s.height_m for s in structures)
 
 
 def landmark_saliency(scene: Scene, landmark: str, *, samples: int = SAMPLES_PER_LANDMARK) -> SalientSurface:

@@ -83,9 +83,9 @@ def test_max_viewing_distance_lets_the_landmark_fill_two_thirds_of_the_frame(tow
 
 def test_small_landmark_keeps_a_shell_of_flyable_space() -> None:
     kiosk = Structure(box(-5, -5, 5, 5), 10.0, role=Role.LANDMARK, group="Kiosk", name="Kiosk")
-    field = compute_field(scene_of(kiosk), "Kiosk", cache=False)
+    field = compute_field(scene_of(kiosk), "Kiosk", cache=False, voxel_m=5.0)
     assert field.max_distance_m == pytest.approx(5 * math.sqrt(2) + 2 * 20.0)
-    assert field.inside.sum() > 1000
+    assert field.inside.sum() > 500
 
 
 def test_default_views_aim_at_the_centroid_or_level_towards_it(tower) -> None:
@@ -241,11 +241,11 @@ def _geojson_tower(path: Path) -> Path:
 
 def test_cli_writes_points_quality_and_a_picture(tmp_path, capsys) -> None:
     scene_file = _geojson_tower(tmp_path / "tower.geojson")
-    assert flyby(["field", str(scene_file), "--landmark", "Tower", "--out", str(tmp_path / "out")]) == 0
+    assert flyby(["field", str(scene_file), "--landmark", "Tower", "--out", str(tmp_path / "out"), "--voxel", "8"]) == 0
     printed = capsys.readouterr().out
     assert "voxels" in printed and " s" in printed
     data = np.load(tmp_path / "out" / "field.npz")
-    assert data["points_m"].shape == (len(data["quality"]), 3) and len(data["quality"]) > 1000
+    assert data["points_m"].shape == (len(data["quality"]), 3) and len(data["quality"]) > 2000
     assert data["quality"].min() >= 0 and data["quality"].max() == pytest.approx(1.0)
     picture = cv2.imread(str(tmp_path / "out" / "field.png"))
     assert picture is not None and picture.shape[1] > 1000 and picture.std() > 20
