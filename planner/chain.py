@@ -57,6 +57,8 @@ class ChainError(PlanningError, ValueError):
 
 @dataclass(frozen=True)
 class ChainSolution:
+    """The chosen chain; ``cost`` is recomputed from the inputs, not taken from the solver."""
+
     path: list[int]  # [start,] one node per cluster in visiting order [, end]; tour: each once
     cost: float  # edges + node costs, re-evaluated in float64 on the input matrix
     optimal: bool  # True only when the method proves optimality

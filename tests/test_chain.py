@@ -291,8 +291,13 @@ def test_heuristic_finds_the_exact_optimum_on_drone_instances(m):
     exact = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w)
     assert exact.optimal and exact.solver == "held-karp"
     with heuristic_only():
-        found = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, seed=1)
-        again = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, seed=1)
+        # a roomy limit so both runs stop on patience, never on the clock
+        found = solve_set_tsp(
+            costs, clusters, start=s, end=t, node_costs=w, seed=1, time_limit_s=60
+        )
+        again = solve_set_tsp(
+            costs, clusters, start=s, end=t, node_costs=w, seed=1, time_limit_s=60
+        )
     assert found.cost == pytest.approx(exact.cost) and not found.optimal
     assert found.path == again.path  # deterministic for a seed (it stopped on patience)
     check_path(found, clusters, s, t)

@@ -7,6 +7,7 @@ marked "ils*" force the heuristic on instances the exact DP also solves, to show
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 from unittest import mock
 
@@ -53,34 +54,43 @@ def drone_instance(m: int, seed: int = 0, moves: int = 5):
     return costs, clusters, node_costs, n - 2, n - 1
 
 
-def _row(name, clusters, nodes, sol, known):
+def _timed(*args, **kwargs):
+    """Solve, and also return the CPU seconds (wall time alone misleads on a shared machine)."""
+    t0 = time.process_time()
+    sol = solve_set_tsp(*args, **kwargs)
+    return sol, time.process_time() - t0
+
+
+def _row(name, clusters, nodes, result, known):
+    sol, cpu_s = result
     gap = "" if known is None else f"{round(100 * (sol.cost / known - 1), 2) + 0.0:.2f}"
     known_s = "" if known is None else f"{known:.2f}"
-    cost, time_s = f"{sol.cost:.2f}", f"{sol.elapsed_s:.3f}"
-    cells = [name, clusters, nodes, sol.solver, cost, known_s, gap, time_s]
+    cost, time_s, cpu = f"{sol.cost:.2f}", f"{sol.elapsed_s:.3f}", f"{cpu_s:.3f}"
+    cells = [name, clusters, nodes, sol.solver, cost, known_s, gap, time_s, cpu]
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
 
 def main() -> None:
     from tests.gtsplib import GTSPLIB_DIR, OPTIMA, load
 
-    print("| instance | clusters | nodes | solver | cost | known opt | gap % | time s |")
-    print("|---|---:|---:|---|---:|---:|---:|---:|")
+    print("| instance | clusters | nodes | solver | cost | known opt | gap % | time s | cpu s |")
+    print("|---|---:|---:|---|---:|---:|---:|---:|---:|")
     if GTSPLIB_DIR.is_dir():
         for name in OPTIMA:  # listed by cluster count
             inst = load(name)
-            sol = solve_set_tsp(inst.costs, inst.clusters)
-            print(_row(name, len(inst.clusters), len(inst.costs), sol, inst.optimum), flush=True)
+            result = _timed(inst.costs, inst.clusters)
+            print(_row(name, len(inst.clusters), len(inst.costs), result, inst.optimum), flush=True)
     else:
         print(f"(GTSPLIB not found at {GTSPLIB_DIR}; skipped)")
     for m in (4, 8, 12, 16, 20):
         costs, clusters, w, s, t = drone_instance(m, seed=0)
-        sol = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w)
+        result = _timed(costs, clusters, start=s, end=t, node_costs=w)
+        sol = result[0]
         known = sol.cost if sol.optimal else (DRONE_20_OPTIMUM if m == 20 else None)
-        print(_row(f"drone{m}", m, len(costs), sol, known), flush=True)
+        print(_row(f"drone{m}", m, len(costs), result, known), flush=True)
         if sol.optimal:
             with mock.patch("planner.chain._held_karp_fits", return_value=False):
-                ils = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w)
+                ils = _timed(costs, clusters, start=s, end=t, node_costs=w)
             print(_row(f"drone{m} ils*", m, len(costs), ils, known), flush=True)
 
 
