@@ -40,7 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from planner.io import load_scene  # the readers pull in pyosmium and pyproj: load them only here
+    from planner.io import (
+        load_scene,  # the readers pull in pyosmium and pyproj: load them only here
+    )
 
     if args.voxel is not None and not args.voxel > 0:
         raise RequestError(f"--voxel must be a positive number of metres, not {args.voxel:g}")
@@ -113,7 +115,7 @@ def _scale_bar(width: int, px_per_m: float) -> np.ndarray:
     """A strip with a bar of a round length in metres."""
     strip = np.full((26, width, 3), 255, np.uint8)
     metres = next(m for m in (10, 20, 50, 100, 200, 500, 1000, 2000) if m * px_per_m >= width / 5)
-    length = int(round(metres * px_per_m))
+    length = round(metres * px_per_m)
     cv2.line(strip, (4, 8), (4 + length, 8), (0, 0, 0), 2)
     cv2.putText(strip, f"{metres} m", (8 + length, 14), _FONT, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
     return strip
@@ -126,7 +128,7 @@ def _colour_bar(height: int) -> np.ndarray:
     ramp = np.linspace(255, 0, bottom - top).astype(np.uint8)[:, None].repeat(20, axis=1)
     bar[top:bottom, 10:30] = cv2.applyColorMap(ramp, cv2.COLORMAP_VIRIDIS)
     for value in (0.0, 0.5, 1.0):
-        y = int(round(bottom - value * (bottom - top)))
+        y = round(bottom - value * (bottom - top))
         cv2.putText(bar, f"{value:g}", (36, y + 5), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(bar, "quality", (8, top - 14), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     return bar

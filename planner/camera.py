@@ -8,7 +8,7 @@ pixels with u to the right and v downwards, (0, 0) the top-left corner of the fr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -62,7 +62,7 @@ def fov_deg(spec: CameraSpec) -> tuple[float, float]:
 class Camera:
     """The drone camera of a :class:`CameraSpec`, rendered at ``width`` x ``height`` pixels."""
 
-    spec: CameraSpec = CameraSpec()
+    spec: CameraSpec = field(default_factory=CameraSpec)
     width: int = 32
     height: int = 18
 

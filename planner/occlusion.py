@@ -67,7 +67,7 @@ class HorizonOcclusion:
         Azimuths run from -pi to pi inclusive so that a query never wraps around. Each probe is
         snapped to its height-map cell, so one march is a single gather at fixed cell offsets.
         """
-        ny, nx = heights.shape
+        nx = heights.shape[1]
         az = 2.0 * np.pi * np.arange(n_azimuth + 1) / n_azimuth - np.pi
         radii = self.cell_m * (np.arange(n_radii) + 1.0)
         steps = np.rint(np.stack([np.cos(az)[:, None] * radii, np.sin(az)[:, None] * radii]) / self.cell_m)

@@ -1,7 +1,8 @@
 """Saliency on a landmark's surface (paper §4.1 "Salient features", Fig. 4).
 
 The surface of every structure of the landmark (walls and flat roofs of the extruded footprints)
-is sampled on a regular grid; each sample carries its outward normal and the area it stands for.
+is sampled about every ``spacing`` metres, a spacing chosen to give ``SAMPLES_PER_LANDMARK``
+samples; each carries its outward normal and the area it stands for.
 Salient features get saliency 1 and the rest decays as a Gaussian of the distance to the nearest
 feature. The features are
 
@@ -151,7 +152,10 @@ def _rings(poly: Polygon) -> list[np.ndarray]:
     return out
 
 
-def _walls(rings: list[tuple[np.ndarray, np.ndarray]], base: float, top: float, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+_Samples = tuple[np.ndarray, np.ndarray, np.ndarray]  # points, normals, areas
+
+
+def _walls(rings: list[tuple[np.ndarray, np.ndarray]], base: float, top: float, spacing: float) -> _Samples:
     """Wall samples of one prism, about ``spacing`` apart along each ring and up its height."""
     rise = top - base
     if rise <= 0 or not rings:
@@ -165,7 +169,7 @@ def _walls(rings: list[tuple[np.ndarray, np.ndarray]], base: float, top: float, 
     return pts, normals, np.repeat(width * rise / nz, nz)
 
 
-def _ring_samples(ring: np.ndarray, sharp: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _ring_samples(ring: np.ndarray, sharp: np.ndarray, spacing: float) -> _Samples:
     """Points about ``spacing`` apart along a closed ring, with outward normals and widths.
 
     Each side between two sharp corners is sampled evenly by arc length, so that the many short
@@ -194,9 +198,10 @@ def _ring_samples(ring: np.ndarray, sharp: np.ndarray, spacing: float) -> tuple[
 
 
 def _roofs(prisms: _Prisms, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Roof samples on a grid aligned with the anchor; each polygon's area shared among its samples.
+    """Roof samples (points, areas, owners) on a grid aligned with the anchor.
 
-    A polygon too small to hold a grid point gets one sample at a representative point.
+    Each polygon's area is shared among its samples; a polygon too small to hold a grid point
+    gets one sample at a representative point.
     """
     x0, y0, x1, y1 = shapely.total_bounds(prisms.polys)
     ax, ay = prisms.anchor

@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-import planner.quality as quality
 from app.cli import main as flyby
+from planner import quality
 from planner.camera import Camera, look_at, view_direction
 from planner.errors import RequestError
 from planner.occlusion import HorizonOcclusion
-from planner.quality import compute_field, composition_weights, max_viewing_distance, view_quality
+from planner.quality import compute_field, max_viewing_distance, view_quality
+from planner.render import BASE_WEIGHT, composition_weights
 from planner.safety import Safety
 from planner.scene import GeoOrigin, Role, Scene, Settings, Structure
 
@@ -151,7 +152,7 @@ def test_hidden_parts_of_the_landmark_do_not_count(occlusion, monkeypatch) -> No
         monkeypatch.setattr(HorizonOcclusion, "visible", lambda self, v: np.ones((len(v), len(self.probes)), bool))
     front = Structure(box(-30, -20, -20, 20), 40.0, role=Role.LANDMARK, group="Pair", name="Front")
     back = Structure(box(20, -20, 30, 20), 40.0, role=Role.LANDMARK, group="Pair", name="Back")
-    renderer = quality._Renderer(quality._Setup.of(scene_of(front, back), "Pair", None))
+    renderer = quality.make_renderer(quality._Setup.of(scene_of(front, back), "Pair", None))
     pos = np.array([[-110.0, 0.0, 25.0], [0.0, -110.0, 25.0]])
     heading, tilt = look_at(pos, np.array([0.0, 0.0, 20.0]))
     both = renderer.raw_quality(pos, heading, tilt)
@@ -165,14 +166,15 @@ def test_composition_weights_favour_centre_and_thirds() -> None:
     aspect = 16 / 9
     w = composition_weights(np.array([0.5, 1 / 3, 0.5, 0.05, 0.2]), np.array([0.5, 0.8, 2 / 3, 0.05, 0.1]), aspect)
     assert w[0] == pytest.approx(1.0) and w[1] == pytest.approx(1.0) and w[2] == pytest.approx(1.0)
-    assert w[3] == pytest.approx(quality.BASE_WEIGHT) and w[4] < 0.5
+    assert w[3] == pytest.approx(BASE_WEIGHT) and w[4] < 0.5
 
 
 def test_view_quality_at_voxels_matches_the_field(tower) -> None:
     scene, field = tower
     pts = field.points()[::97]
     heading, tilt = field.default_views(pts)
-    np.testing.assert_allclose(view_quality(scene, "Tower", pts, heading, tilt), field.sample(pts), rtol=1e-4, atol=1e-6)
+    q = view_quality(scene, "Tower", pts, heading, tilt)
+    np.testing.assert_allclose(q, field.sample(pts), rtol=1e-4, atol=1e-6)
 
 
 def test_sample_interpolates_inside_and_is_zero_outside(tower) -> None:

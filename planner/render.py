@@ -1,0 +1,132 @@
+"""Low-resolution renders of a landmark's saliency, scored by composition (paper §4.1, eq. 1, Fig. 5).
+
+For many camera poses at once, the landmark's saliency-carrying surface samples
+(:mod:`planner.saliency`) are projected, back faces culled, samples whose line of sight is
+blocked by any structure (other buildings and the landmark itself, :mod:`planner.occlusion`)
+dropped, and the rest z-buffered at the render resolution so that hidden samples do not count.
+Each visible sample adds saliency x composition weight x the solid angle it subtends,
+a (n . (c - p)) / |c - p|^3: the sum over pixels of I_m(v) . I^w (eq. 1) with every pixel
+weighted by its solid angle, so that neither the holes of point splatting nor the rectilinear
+lens' stretching of the frame's borders count as content. The result is a fraction of the frame
+in centre-pixel units ("raw Q"); :mod:`planner.quality` normalises it over a field.
+
+Everything is vectorised over (pose, sample) pairs, in chunks small enough for the CPU cache.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from planner.camera import Camera
+from planner.occlusion import CELL_M, HorizonOcclusion, probe_clusters
+from planner.saliency import SalientSurface
+from planner.scene import Structure
+
+PROBES = 64  # about this many occlusion probes per landmark (more where faces turn)
+CHUNK_PAIRS = 64_000  # (pose, sample) pairs rendered at once: temporaries stay in the CPU cache
+WORKERS = min(4, os.cpu_count() or 1)
+NEAR_M = 1.0
+WEIGHT_LUT = 8  # composition weights tabulated at 8x the render resolution
+BASE_WEIGHT = 0.1  # composition weight anywhere in the frame, so "in frame" beats "out of frame"
+CENTRE_SIGMA = 0.15  # centre blob of I^w, in frame heights
+LINE_SIGMA = 0.05  # rule-of-thirds lines of I^w, in frame heights
+
+
+def composition_weights(x: np.ndarray, y: np.ndarray, aspect: float) -> np.ndarray:
+    """Composition weight map I^w (Fig. 5 top) at normalised image coordinates x, y in [0, 1].
+
+    A Gaussian blob at the centre and Gaussian ridges on the rule-of-thirds lines, distances in
+    frame heights so that the blob is round; BASE_WEIGHT elsewhere in the frame.
+    """
+    dx, dy = (x - 0.5) * aspect, y - 0.5
+    w = np.exp(-(dx * dx + dy * dy) / (2.0 * CENTRE_SIGMA**2))
+    for third in (1.0 / 3.0, 2.0 / 3.0):
+        w = np.maximum(w, np.exp(-((x - third) * aspect) ** 2 / (2.0 * LINE_SIGMA**2)))
+        w = np.maximum(w, np.exp(-((y - third) ** 2) / (2.0 * LINE_SIGMA**2)))
+    return np.maximum(w, BASE_WEIGHT)
+
+
+class SaliencyRenderer:
+    """Raw Q (eq. 1) of a landmark's ``surface`` seen by ``camera`` among ``occluders``.
+
+    ``occluders`` must include the landmark's own structures; occlusion horizons reach
+    ``reach_m`` from the landmark, and occlusion probes are aligned on ``anchor_xy``.
+    """
+
+    def __init__(self, surface: SalientSurface, camera: Camera, occluders: Sequence[Structure],
+                 anchor_xy: np.ndarray, reach_m: float):
+        self.camera = camera
+        self.surface = surface
+        s = surface
+        probe_spacing = math.sqrt(float(s.area_m2.sum()) / PROBES)
+        probes, normals, self.probe_of = probe_clusters(s.points, s.normals, probe_spacing, anchor_xy)
+        # probes sit one height-map cell off the surface, so the landmark itself occludes only
+        # what it really hides (the far wing of an L, a podium behind its tower)
+        self.occlusion = HorizonOcclusion(occluders, probes + CELL_M * normals, reach_m)
+        homogeneous = np.vstack([s.points.T, np.ones(len(s.points))])  # (4,S)
+        planes = np.vstack([s.normals.T, -np.einsum("ij,ij->i", s.normals, s.points)])  # n . c - n . p
+        self.rhs = np.vstack([homogeneous, planes]).astype(np.float32)  # (8,S)
+        self.value = (s.saliency * s.area_m2).astype(np.float32)  # per sample, before projection
+        w, h, k = camera.width, camera.height, WEIGHT_LUT
+        gx, gy = np.meshgrid((np.arange(w * k) + 0.5) / (w * k), (np.arange(h * k) + 0.5) / (h * k))
+        self.weights = composition_weights(gx, gy, camera.spec.aspect).astype(np.float32).ravel()
+
+    def raw_quality(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
+        """Unnormalised Q (N,) of N poses, rendered chunk by chunk on all cores."""
+        pos = np.asarray(positions, dtype=float).reshape(-1, 3)
+        if len(pos) == 0:
+            return np.zeros(0)
+        ext = Camera.extrinsics(pos, heading_deg, tilt_deg)
+        step = max(1, CHUNK_PAIRS // len(self.value))
+        chunks = [slice(a, a + step) for a in range(0, len(pos), step)]
+
+        def render(c: slice) -> np.ndarray:
+            return self._render(pos[c], ext[c])
+
+        if WORKERS == 1 or len(chunks) == 1:
+            return np.concatenate(list(map(render, chunks)))
+        with ThreadPoolExecutor(WORKERS) as pool:  # numpy releases the GIL in the heavy loops
+            return np.concatenate(list(pool.map(render, chunks)))
+
+    def _render(self, pos: np.ndarray, ext: np.ndarray) -> np.ndarray:
+        """Raw Q of V poses (positions, extrinsics): cull, occlude, z-buffer, weight and sum."""
+        cam, n_views, n_samples = self.camera, len(pos), len(self.value)
+        w, h, k = cam.width, cam.height, WEIGHT_LUT
+        fx, fy = cam.focal_px
+        # one stacked (V,4,8) x (8,S) product gives right, up, depth and n . (c - p) per pair;
+        # stacked matmul stays single-threaded, where OpenBLAS threads on one flat thin product
+        # are slower than no threads at all, badly so when other processes share the cores
+        lhs = np.zeros((n_views, 4, 8), dtype=np.float32)
+        lhs[:, :3, :4] = ext
+        lhs[:, 3, 4:7] = pos
+        lhs[:, 3, 7] = 1.0
+        cam_xyzf = lhs @ self.rhs
+        x, y, z, facing = cam_xyzf[:, 0], cam_xyzf[:, 1], cam_xyzf[:, 2], cam_xyzf[:, 3]
+        ok = (z > NEAR_M) & (facing > 0)
+        ok &= np.abs(x) < z * np.float32(0.9999 * w / 2.0 / fx)  # strictly inside the frame
+        ok &= np.abs(y) < z * np.float32(0.9999 * h / 2.0 / fy)
+        ok &= self.occlusion.visible(pos)[:, self.probe_of]
+        flat = np.flatnonzero(ok)
+        view = flat // n_samples
+        sample = flat - view * n_samples
+        at = flat + 3 * n_samples * view  # index of the pair's right coordinate in cam_xyzf
+        values = cam_xyzf.ravel()
+        right, up, z = values[at], values[at + n_samples], values[at + 2 * n_samples]
+        inv = np.float32(1.0) / z
+        col = ((right * inv) * np.float32(fx * k) + np.float32(w * k / 2.0)).astype(np.int64)
+        row = ((up * inv) * np.float32(-fy * k) + np.float32(h * k / 2.0)).astype(np.int64)
+        pixel = (view * h + row // k) * w + col // k
+        zbuf = np.full(n_views * w * h, np.inf, dtype=np.float32)
+        np.minimum.at(zbuf, pixel, z)
+        # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
+        shown = z <= zbuf[pixel] * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
+        # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
+        dist2 = right * right + up * up + z * z
+        solid = values[at + 3 * n_samples] / (dist2 * np.sqrt(dist2))
+        contrib = solid * self.value[sample] * self.weights[row * (w * k) + col]
+        return np.bincount(view, contrib * shown, minlength=n_views) * (fx * fy / (w * h))
