@@ -54,7 +54,8 @@ class Safety:
             shapely.buffer(s.footprint, grow, quad_segs=_QUAD_SEGS) for s in kept
         ]
         self.tops = np.array([s.height_m + self.radius_m for s in kept], dtype=float)
-        self.bottoms = np.array([max(0.0, s.base_m - self.radius_m) if s.base_m > 0 else -np.inf
+        # A zone whose bottom is at or below the ground is a grounded prism: -inf, the fast case.
+        self.bottoms = np.array([s.base_m - self.radius_m if s.base_m > self.radius_m else -np.inf
                                  for s in kept], dtype=float)
         self._zone_array = np.array(self.zones, dtype=object)
         self.tree = STRtree(self.zones)
@@ -246,18 +247,15 @@ class HeightRaster:
 
     A point with z at most the covered top of its cell is inside a zone; one above the crossed
     top (and the covered top) is outside every zone; anything between needs the exact test.
-    Zones that do not reach the ground (parts on stilts) always take the exact test for points;
-    ``touched`` (the highest top of any zone meeting a cell) includes them, for route planning.
+    Zones that do not reach the ground (parts on stilts) keep the lowest bottom and highest top
+    of those meeting each cell: a point between the two takes the exact test. ``touched`` (the
+    highest top of any zone meeting a cell) includes them, for route planning.
     """
 
     def __init__(self, zones: list[Polygon], tops: np.ndarray, bottoms: np.ndarray):
         import cv2
 
         grounded = ~np.isfinite(bottoms)
-        self.lifted = np.flatnonzero(np.isfinite(bottoms))
-        self.lifted_bounds = shapely.bounds(np.array(zones, dtype=object)[self.lifted]) \
-            if len(self.lifted) else np.empty((0, 4))
-        self.lifted_top = tops[self.lifted]
         x0, y0, x1, y1 = shapely.total_bounds(zones)
         self.cell = max(1.0, max(x1 - x0, y1 - y0) / 2048.0)
         self.x0, self.y0 = x0 - 2 * self.cell, y0 - 2 * self.cell
@@ -266,6 +264,8 @@ class HeightRaster:
         self.covered = np.full((ny, nx), -np.inf, dtype=np.float64)
         self.crossed = np.full((ny, nx), -np.inf, dtype=np.float64)
         self.touched = np.full((ny, nx), -np.inf, dtype=np.float64)
+        self.lifted_low = np.full((ny, nx), np.inf, dtype=np.float64)
+        self.lifted_high = np.full((ny, nx), -np.inf, dtype=np.float64)
         shift = 4  # sub-pixel bits for OpenCV's rasteriser
         for zi in range(len(zones)):
             zone = zones[zi]
@@ -281,9 +281,14 @@ class HeightRaster:
             edge = np.zeros_like(fill)
             cv2.fillPoly(fill, rings, 1, lineType=cv2.LINE_8, shift=shift)
             cv2.polylines(edge, rings, True, 1, thickness=3, lineType=cv2.LINE_8, shift=shift)
+            meets = (fill == 1) | (edge == 1)
             win = self.touched[j0:j1, i0:i1]
-            np.maximum(win, np.where((fill == 1) | (edge == 1), tops[zi], -np.inf), out=win)
+            np.maximum(win, np.where(meets, tops[zi], -np.inf), out=win)
             if not grounded[zi]:
+                win = self.lifted_low[j0:j1, i0:i1]
+                np.minimum(win, np.where(meets, bottoms[zi], np.inf), out=win)
+                win = self.lifted_high[j0:j1, i0:i1]
+                np.maximum(win, np.where(meets, tops[zi], -np.inf), out=win)
                 continue
             win = self.covered[j0:j1, i0:i1]
             np.maximum(win, np.where((fill == 1) & (edge == 0), tops[zi], -np.inf), out=win)
@@ -309,11 +314,11 @@ class HeightRaster:
         return inside, unsure
 
     def needs_exact(self, pts: np.ndarray) -> np.ndarray:
-        """Points within the bounding box of a lifted zone, below its top."""
+        """Points between the lowest bottom and the highest top of the lifted zones at their cell."""
+        i, j, ok = self.cells_of(pts)
         out = np.zeros(len(pts), dtype=bool)
-        for (bx0, by0, bx1, by1), top in zip(self.lifted_bounds, self.lifted_top):
-            out |= ((pts[:, 0] >= bx0) & (pts[:, 0] <= bx1) & (pts[:, 1] >= by0)
-                    & (pts[:, 1] <= by1) & (pts[:, 2] <= top))
+        z = pts[ok, 2]
+        out[ok] = (z >= self.lifted_low[j[ok], i[ok]]) & (z <= self.lifted_high[j[ok], i[ok]])
         return out
 
 
