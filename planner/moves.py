@@ -64,6 +64,7 @@ class MoveSet:
     key_cells: np.ndarray  # (k,) cell index of each key view
     considered: int  # candidate trajectories generated
     collided: int  # of those, discarded for entering a no-fly zone or leaving [h_min, ceiling]
+    warnings: tuple[str, ...] = ()
 
 
 # ---- cost terms (eqs. 3–5) -------------------------------------------------------------------
@@ -447,5 +448,10 @@ def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Saf
                   if collided >= considered else
                   f"none of the {considered} candidate moves crosses {MIN_CELLS} view cells safely")
         raise PlanningError(f'landmark "{landmark}" admits no collision-free camera move: {reason}')
-    return MoveSet(landmark=landmark, candidates=tuple(moves), key_positions_m=keys, key_cells=key_cells,
+    warnings = ()
+    top = frame.floor_m + (LAYERS + TOP_LAYERS) * frame.layer_m
+    if top > scene.settings.ceiling_m:
+        warnings = (f'view cells of "{landmark}" above the {scene.settings.ceiling_m:g} m ceiling '
+                    f"(up to {top:.0f} m) are left out",)
+    return MoveSet(landmark=landmark, candidates=tuple(moves), warnings=warnings, key_positions_m=keys, key_cells=key_cells,
                    considered=considered, collided=collided)

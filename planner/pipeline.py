@@ -142,6 +142,7 @@ class Planner:
                 self._moves[key] = plan_moves(scene, name, fields[name], safety, mine)
             moves[name] = self._moves[key]
         timings["moves"] = time.perf_counter() - t
+        warnings: list[str] = [w for name in names for w in moves[name].warnings]
 
         report("transitions", 0.0)
         t = time.perf_counter()
@@ -161,7 +162,6 @@ class Planner:
         t = time.perf_counter()
         node_costs = np.array([n.cost for n in nodes])
         cluster_order = [names.index(n) for n in order] if order else None
-        warnings: list[str] = []
         for _ in range(_RETRIES):
             solution = self._solve(costs, clusters, cluster_order, node_costs, names, nodes)
             chain_nodes = [nodes[i] for i in solution.path]
