@@ -7,8 +7,10 @@ dropped, and the rest z-buffered at the render resolution so that hidden samples
 Each visible sample adds saliency x composition weight x the solid angle it subtends,
 a (n . (c - p)) / |c - p|^3: the sum over pixels of I_m(v) . I^w (eq. 1) with every pixel
 weighted by its solid angle, so that neither the holes of point splatting nor the rectilinear
-lens' stretching of the frame's borders count as content. The result is a fraction of the frame
-in centre-pixel units ("raw Q"); :mod:`planner.quality` normalises it over a field.
+lens' stretching of the frame's borders count as content. The weight map is read from tables
+blurred to each sample's projected footprint (mip levels) and reaching past the frame border,
+so that a sample crossing a thirds line or the border changes the score smoothly. The result is
+a fraction of the frame in centre-pixel units ("raw Q"); :mod:`planner.quality` normalises it.
 
 Everything is vectorised over (pose, sample) pairs, in chunks small enough for the CPU cache.
 """
@@ -20,6 +22,7 @@ import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
+import cv2
 import numpy as np
 
 from planner.camera import Camera
@@ -32,6 +35,8 @@ CHUNK_PAIRS = 64_000  # (pose, sample) pairs rendered at once: temporaries stay 
 WORKERS = min(4, os.cpu_count() or 1)
 NEAR_M = 1.0
 WEIGHT_LUT = 8  # composition weights tabulated at 8x the render resolution
+MARGIN = 0.25  # the tables reach this far (in frame sizes) beyond the frame, where the weight is 0
+BLUR_LEVELS = (0.0125, 0.025, 0.05, 0.1, 0.2)  # blur of each table, in frame heights (mip levels)
 BASE_WEIGHT = 0.1  # composition weight anywhere in the frame, so "in frame" beats "out of frame"
 CENTRE_SIGMA = 0.15  # centre blob of I^w, in frame heights
 LINE_SIGMA = 0.05  # rule-of-thirds lines of I^w, in frame heights
@@ -72,9 +77,7 @@ class SaliencyRenderer:
         planes = np.vstack([s.normals.T, -np.einsum("ij,ij->i", s.normals, s.points)])  # n . c - n . p
         self.rhs = np.vstack([homogeneous, planes]).astype(np.float32)  # (8,S)
         self.value = (s.saliency * s.area_m2).astype(np.float32)  # per sample, before projection
-        w, h, k = camera.width, camera.height, WEIGHT_LUT
-        gx, gy = np.meshgrid((np.arange(w * k) + 0.5) / (w * k), (np.arange(h * k) + 0.5) / (h * k))
-        self.weights = composition_weights(gx, gy, camera.spec.aspect).astype(np.float32).ravel()
+        self.weights = _weight_tables(camera)
 
     def raw_quality(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
         """Unnormalised Q (N,) of N poses, rendered chunk by chunk on all cores."""
@@ -107,9 +110,10 @@ class SaliencyRenderer:
         lhs[:, 3, 7] = 1.0
         cam_xyzf = lhs @ self.rhs
         x, y, z, facing = cam_xyzf[:, 0], cam_xyzf[:, 1], cam_xyzf[:, 2], cam_xyzf[:, 3]
+        reach = 1.0 + 2.0 * MARGIN  # the frame and its margin, in frame sizes
         ok = (z > NEAR_M) & (facing > 0)
-        ok &= np.abs(x) < z * np.float32(0.9999 * w / 2.0 / fx)  # strictly inside the frame
-        ok &= np.abs(y) < z * np.float32(0.9999 * h / 2.0 / fy)
+        ok &= np.abs(x) < z * np.float32(0.9999 * reach * w / 2.0 / fx)
+        ok &= np.abs(y) < z * np.float32(0.9999 * reach * h / 2.0 / fy)
         ok &= self.occlusion.visible(pos)[:, self.probe_of]
         flat = np.flatnonzero(ok)
         view = flat // n_samples
@@ -118,9 +122,15 @@ class SaliencyRenderer:
         values = cam_xyzf.ravel()
         right, up, z = values[at], values[at + n_samples], values[at + 2 * n_samples]
         inv = np.float32(1.0) / z
-        col = ((right * inv) * np.float32(fx * k) + np.float32(w * k / 2.0)).astype(np.int64)
-        row = ((up * inv) * np.float32(-fy * k) + np.float32(h * k / 2.0)).astype(np.int64)
-        pixel = (view * h + row // k) * w + col // k
+        u = (right * inv) * np.float32(fx / w) + np.float32(0.5)  # frame coordinates, [0, 1] inside
+        v = (up * inv) * np.float32(-fy / h) + np.float32(0.5)
+        pixel = (view * h + np.clip((v * h).astype(np.int64), 0, h - 1)) * w + np.clip((u * w).astype(np.int64), 0, w - 1)
+        # the sample's footprint (a box of side spacing, sigma = side / sqrt(12)) picks the table
+        # blurred as much, so that narrow thirds lines and the frame border do not alias
+        level = np.searchsorted(_LEVEL_EDGES, inv * np.float32(0.29 * self.surface.spacing_m * fy / h))
+        lut_h, lut_w = self.weights.shape[1:]
+        col = ((u + np.float32(MARGIN)) * np.float32(w * k)).astype(np.int64)
+        row = ((v + np.float32(MARGIN)) * np.float32(h * k)).astype(np.int64)
         zbuf = np.full(n_views * w * h, np.inf, dtype=np.float32)
         np.minimum.at(zbuf, pixel, z)
         # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
@@ -128,5 +138,20 @@ class SaliencyRenderer:
         # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
         dist2 = right * right + up * up + z * z
         solid = values[at + 3 * n_samples] / (dist2 * np.sqrt(dist2))
-        contrib = solid * self.value[sample] * self.weights[row * (w * k) + col]
+        contrib = solid * self.value[sample] * self.weights.ravel()[(level * lut_h + row) * lut_w + col]
         return np.bincount(view, contrib * shown, minlength=n_views) * (fx * fy / (w * h))
+
+
+_LEVEL_EDGES = np.sqrt(np.array(BLUR_LEVELS[:-1]) * np.array(BLUR_LEVELS[1:]))  # geometric midpoints
+
+
+def _weight_tables(camera: Camera) -> np.ndarray:
+    """I^w tabulated over the frame plus MARGIN, once per blur level: (levels, rows, cols) float32."""
+    w, h, k = camera.width, camera.height, WEIGHT_LUT
+    cols, rows = round(w * k * (1 + 2 * MARGIN)), round(h * k * (1 + 2 * MARGIN))
+    gx, gy = np.meshgrid((np.arange(cols) + 0.5) / (w * k) - MARGIN, (np.arange(rows) + 0.5) / (h * k) - MARGIN)
+    frame = (gx >= 0) & (gx <= 1) & (gy >= 0) & (gy <= 1)
+    base = np.where(frame, composition_weights(gx, gy, camera.spec.aspect), 0.0).astype(np.float32)
+    px_per_height = h * k
+    return np.stack([cv2.GaussianBlur(base, (0, 0), s * px_per_height, borderType=cv2.BORDER_CONSTANT)
+                     for s in BLUR_LEVELS])
