@@ -186,7 +186,7 @@ def _height_bands(zones: list, tops: np.ndarray, band_m: float = 5.0) -> tuple[t
     """Merge a landmark's zones into bands of similar top height (each at the band's highest top).
 
     A cathedral of a hundred parts then costs a few distance queries on simple outlines (grown
-    by a metre, then simplified within it), not a hundred; the merged surface is never inside a
+    by 2 m, then simplified within that), not a hundred; the merged surface is never inside a
     part's own, so distances to it err on the safe side.
     """
     band = np.floor(tops / max(band_m, np.ptp(tops) / 4.0))  # at most five bands
@@ -194,7 +194,7 @@ def _height_bands(zones: list, tops: np.ndarray, band_m: float = 5.0) -> tuple[t
     for b in np.unique(band):
         sel = np.flatnonzero(band == b)
         union = shapely.union_all([zones[i] for i in sel])
-        merged.append(shapely.simplify(shapely.buffer(union, 1.0, quad_segs=2), 0.9))
+        merged.append(shapely.simplify(shapely.buffer(union, 2.0, quad_segs=2), 1.9))
         merged_tops.append(tops[sel].max())
     return tuple(merged), np.array(merged_tops)
 

@@ -58,6 +58,7 @@ class Safety:
         self.bottoms = np.array([s.base_m - self.radius_m if s.base_m > self.radius_m else -np.inf
                                  for s in kept], dtype=float)
         self._zone_array = np.array(self.zones, dtype=object)
+        self._meshes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.tree = STRtree(self.zones)
         for z in self.zones:
             shapely.prepare(z)
@@ -80,9 +81,11 @@ class Safety:
         if len(cand) == 0:
             return out
         geoms = shapely.points(pts[cand, 0], pts[cand, 1])
-        pi, zi = self.tree.query(geoms, predicate="intersects")
+        pi, zi = self.tree.query(geoms)  # bounding boxes only; the exact test follows
         z = pts[cand[pi], 2]
-        hit = (z <= self.tops[zi]) & (z >= self.bottoms[zi])
+        live = (z <= self.tops[zi]) & (z >= self.bottoms[zi])
+        pi, zi = pi[live], zi[live]
+        hit = shapely.intersects_xy(self._zone_array[zi], pts[cand[pi], 0], pts[cand[pi], 1])
         out[cand[pi[hit]]] = zi[hit]
         return out
 
@@ -183,21 +186,22 @@ class Safety:
 
     # ---- clearance --------------------------------------------------------------------------
 
-    def clearance(self, points: np.ndarray, reach_m: float = 150.0) -> np.ndarray:
+    def clearance(self, points: np.ndarray, reach_m: float = 60.0) -> np.ndarray:
         """Distance (m) from each point to the nearest structure surface, via python-fcl (N,).
 
-        Only structures within ``reach_m`` of the points' bounding box enter the collision
-        model; a point farther than that from all of them reports ``reach_m``.
+        Only structures within ``reach_m`` of the points enter the collision model (their meshes
+        are kept for the next call); a point farther than that from all of them reports
+        ``reach_m``.
         """
         import fcl
 
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
             return np.empty(0)
-        lo, hi = pts[:, :2].min(axis=0) - reach_m, pts[:, :2].max(axis=0) + reach_m
-        near = self.tree.query(shapely.box(*lo, *hi))
-        meshes = [_prism_mesh(poly, s.base_m, s.height_m)
-                  for s in (self.structures[i] for i in near) for poly in _polygons(s.footprint)]
+        near_pts = shapely.buffer(shapely.multipoints(pts[:, :2]), max(reach_m - self.radius_m, 1.0))
+        near = self.tree.query(near_pts, predicate="intersects")
+        meshes = [self._mesh(i) for i in near]
+        meshes = [m for m in meshes if len(m[0])]
         if not meshes:
             return np.full(len(pts), reach_m)
         offsets = np.cumsum([0] + [len(v) for v, _ in meshes[:-1]])
@@ -214,6 +218,18 @@ class Safety:
             probe.setTranslation(p)
             out[i] = fcl.distance(probe, scene, request, fcl.DistanceResult()) + 1e-3
         return np.minimum(out, reach_m)
+
+    def _mesh(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Closed mesh of structure ``index`` (all its polygons), built once."""
+        if index not in self._meshes:
+            s = self.structures[index]
+            parts = [_prism_mesh(poly, s.base_m, s.height_m) for poly in _polygons(s.footprint)]
+            offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+            self._meshes[index] = (
+                np.concatenate([v for v, _ in parts]) if parts else np.empty((0, 3)),
+                np.concatenate([f + o for (_, f), o in zip(parts, offsets)]) if parts
+                else np.empty((0, 3), np.int64))
+        return self._meshes[index]
 
 
 def _prism_mesh(poly: Polygon, base: float, top: float) -> tuple[np.ndarray, np.ndarray]:
