@@ -35,7 +35,7 @@ CHUNK_PAIRS = 64_000  # (pose, sample) pairs rendered at once: temporaries stay 
 WORKERS = min(4, os.cpu_count() or 1)
 NEAR_M = 1.0
 WEIGHT_LUT = 8  # composition weights tabulated at 8x the render resolution
-MARGIN = 0.25  # the tables reach this far (in frame sizes) beyond the frame, where the weight is 0
+MARGIN_PX = 3  # render and tables reach this many pixels beyond the frame, where the weight is 0
 BLUR_LEVELS = (0.0125, 0.025, 0.05, 0.1, 0.2)  # blur of each table, in frame heights (mip levels)
 BASE_WEIGHT = 0.1  # composition weight anywhere in the frame, so "in frame" beats "out of frame"
 CENTRE_SIGMA = 0.15  # centre blob of I^w, in frame heights
@@ -110,10 +110,10 @@ class SaliencyRenderer:
         lhs[:, 3, 7] = 1.0
         cam_xyzf = lhs @ self.rhs
         x, y, z, facing = cam_xyzf[:, 0], cam_xyzf[:, 1], cam_xyzf[:, 2], cam_xyzf[:, 3]
-        reach = 1.0 + 2.0 * MARGIN  # the frame and its margin, in frame sizes
+        wide, high = w + 2 * MARGIN_PX, h + 2 * MARGIN_PX  # the render with its margin
         ok = (z > NEAR_M) & (facing > 0)
-        ok &= np.abs(x) < z * np.float32(0.9999 * reach * w / 2.0 / fx)
-        ok &= np.abs(y) < z * np.float32(0.9999 * reach * h / 2.0 / fy)
+        ok &= np.abs(x) < z * np.float32(0.9999 * wide / 2.0 / fx)
+        ok &= np.abs(y) < z * np.float32(0.9999 * high / 2.0 / fy)
         ok &= self.occlusion.visible(pos)[:, self.probe_of]
         flat = np.flatnonzero(ok)
         view = flat // n_samples
@@ -122,23 +122,24 @@ class SaliencyRenderer:
         values = cam_xyzf.ravel()
         right, up, z = values[at], values[at + n_samples], values[at + 2 * n_samples]
         inv = np.float32(1.0) / z
-        u = (right * inv) * np.float32(fx / w) + np.float32(0.5)  # frame coordinates, [0, 1] inside
-        v = (up * inv) * np.float32(-fy / h) + np.float32(0.5)
-        pixel = (view * h + np.clip((v * h).astype(np.int64), 0, h - 1)) * w + np.clip((u * w).astype(np.int64), 0, w - 1)
-        # the sample's footprint (a box of side spacing, sigma = side / sqrt(12)) picks the table
-        # blurred as much, so that narrow thirds lines and the frame border do not alias
-        level = np.searchsorted(_LEVEL_EDGES, inv * np.float32(0.29 * self.surface.spacing_m * fy / h))
-        lut_h, lut_w = self.weights.shape[1:]
-        col = ((u + np.float32(MARGIN)) * np.float32(w * k)).astype(np.int64)
-        row = ((v + np.float32(MARGIN)) * np.float32(h * k)).astype(np.int64)
-        zbuf = np.full(n_views * w * h, np.inf, dtype=np.float32)
+        col = ((right * inv) * np.float32(fx * k) + np.float32(wide * k / 2.0)).astype(np.int64)  # table cell
+        row = ((up * inv) * np.float32(-fy * k) + np.float32(high * k / 2.0)).astype(np.int64)
+        pixel = (view * high + row // k) * wide + col // k
+        # the sample's footprint (a box of side spacing: sigma = side / sqrt(12), in frame heights
+        # 0.29 spacing fy / (h z)) picks the table blurred as much, so that narrow thirds lines
+        # and the frame border do not alias; footprints shrink with depth, hence depth thresholds
+        level = np.zeros(len(z), dtype=np.int64)
+        for edge in _LEVEL_EDGES:
+            level += z < np.float32(0.29 * self.surface.spacing_m * fy / h / edge)
+        zbuf = np.full(n_views * wide * high, np.inf, dtype=np.float32)
         np.minimum.at(zbuf, pixel, z)
         # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
         shown = z <= zbuf[pixel] * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
         # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
         dist2 = right * right + up * up + z * z
         solid = values[at + 3 * n_samples] / (dist2 * np.sqrt(dist2))
-        contrib = solid * self.value[sample] * self.weights.ravel()[(level * lut_h + row) * lut_w + col]
+        table = self.weights
+        contrib = solid * self.value[sample] * table.ravel()[(level * table.shape[1] + row) * table.shape[2] + col]
         return np.bincount(view, contrib * shown, minlength=n_views) * (fx * fy / (w * h))
 
 
@@ -146,12 +147,13 @@ _LEVEL_EDGES = np.sqrt(np.array(BLUR_LEVELS[:-1]) * np.array(BLUR_LEVELS[1:]))  
 
 
 def _weight_tables(camera: Camera) -> np.ndarray:
-    """I^w tabulated over the frame plus MARGIN, once per blur level: (levels, rows, cols) float32."""
+    """I^w tabulated over the frame plus MARGIN_PX, once per blur level: (levels, rows, cols) float32."""
     w, h, k = camera.width, camera.height, WEIGHT_LUT
-    cols, rows = round(w * k * (1 + 2 * MARGIN)), round(h * k * (1 + 2 * MARGIN))
-    gx, gy = np.meshgrid((np.arange(cols) + 0.5) / (w * k) - MARGIN, (np.arange(rows) + 0.5) / (h * k) - MARGIN)
+    cols, rows = (w + 2 * MARGIN_PX) * k, (h + 2 * MARGIN_PX) * k
+    gx = ((np.arange(cols) + 0.5) / k - MARGIN_PX) / w
+    gy = ((np.arange(rows) + 0.5) / k - MARGIN_PX) / h
+    gx, gy = np.meshgrid(gx, gy)
     frame = (gx >= 0) & (gx <= 1) & (gy >= 0) & (gy <= 1)
     base = np.where(frame, composition_weights(gx, gy, camera.spec.aspect), 0.0).astype(np.float32)
-    px_per_height = h * k
-    return np.stack([cv2.GaussianBlur(base, (0, 0), s * px_per_height, borderType=cv2.BORDER_CONSTANT)
+    return np.stack([cv2.GaussianBlur(base, (0, 0), s * h * k, borderType=cv2.BORDER_CONSTANT)
                      for s in BLUR_LEVELS])
