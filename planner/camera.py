@@ -95,12 +95,10 @@ class Camera:
                   tilt_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Camera-frame coordinates (right, up, depth), each (V,P), of P points seen from V poses.
 
-        One (3V,4) x (4,P) product, so that thousands of poses cost a single BLAS call.
+        One stacked (V,3,4) x (4,P) product for all poses.
         """
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        ext = self.extrinsics(positions, heading_deg, tilt_deg)
-        cam = ext.reshape(-1, 4) @ np.vstack([pts.T, np.ones(len(pts))])
-        cam = cam.reshape(len(ext), 3, len(pts))
+        cam = self.extrinsics(positions, heading_deg, tilt_deg) @ np.vstack([pts.T, np.ones(len(pts))])
         return cam[:, 0], cam[:, 1], cam[:, 2]
 
     def project(self, points: np.ndarray, positions: np.ndarray, heading_deg: np.ndarray,
