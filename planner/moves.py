@@ -301,7 +301,7 @@ def _candidate_anchors(keys: np.ndarray, n_fixed: int) -> np.ndarray:
         a, b = np.triu_indices(n, 1)
         return np.stack([a, b], axis=1)
     fixed = list(range(n_fixed))
-    rows = [[i, *fixed, j] for i in auto for j in auto if i != j]
+    rows = [[i, *fixed, j] for i in auto for j in auto if i < j]  # flown both ways by the chain
     rows += [[*fixed, j] for j in auto] + [[i, *fixed] for i in auto]
     if n_fixed > 1:
         rows.append(fixed)
@@ -323,13 +323,13 @@ class _Candidates:
 
 def _generate(frame: LandmarkFrame, keys: np.ndarray, key_views: np.ndarray,
               rows: np.ndarray) -> _Candidates:
-    """Every candidate through the anchor rows (same width), each heading sweep combination."""
+    """Every candidate through the anchor rows (same width), swept either way round the landmark."""
     anchors = keys[rows]  # (C, A, 3)
     views = key_views[rows]
     psi, _, _ = frame.polar(anchors.reshape(-1, 3))
     psi = psi.reshape(anchors.shape[:2])
     n_pieces = anchors.shape[1] - 1
-    combos = np.array(np.meshgrid(*[[0, 1]] * n_pieces, indexing="ij")).reshape(n_pieces, -1).T
+    combos = np.array([[0] * n_pieces, [1] * n_pieces])  # every piece turns the same way round
     sweeps_all = np.stack([_sweeps(psi[:, k], psi[:, k + 1]) for k in range(n_pieces)], axis=-1)
     sweeps = sweeps_all[combos[:, None, :], np.arange(len(rows))[None, :, None],
                         np.arange(n_pieces)[None, None, :]].reshape(-1, n_pieces)

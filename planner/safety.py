@@ -198,8 +198,9 @@ class Safety:
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
             return np.empty(0)
-        near_pts = shapely.buffer(shapely.multipoints(pts[:, :2]), max(reach_m - self.radius_m, 1.0))
-        near = self.tree.query(near_pts, predicate="intersects")
+        _, near = self.tree.query(shapely.points(pts[:, :2]), predicate="dwithin",
+                                  distance=max(reach_m - self.radius_m, 1.0))
+        near = np.unique(near)
         meshes = [self._mesh(i) for i in near]
         meshes = [m for m in meshes if len(m[0])]
         if not meshes:
