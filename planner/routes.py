@@ -22,6 +22,7 @@ from shapely.geometry import Polygon
 from planner.safety import Safety
 
 LEVEL_STEP_M = 20.0  # altitude levels are multiples of this
+MIN_STEP_CELLS = 1.8  # shortest step of the sight-line march, in raster cells
 GRAPH_MARGIN_M = 4.0  # corners sit this far outside the zones, so smoothing has room
 
 
@@ -53,13 +54,14 @@ class _LevelGraph:
         grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
         self.raster = safety.raster
         blocked = (safety.raster.touched >= level_m).astype(np.uint8)
-        # one cell of dilation covers sight lines that clip a cell between two samples
-        blocked = cv2.dilate(blocked, np.ones((3, 3), np.uint8))
+        # two cells of dilation cover sight lines that clip a cell between two samples taken
+        # up to MIN_STEP_CELLS apart
+        blocked = cv2.dilate(blocked, np.ones((5, 5), np.uint8))
         # distance from a free cell to the nearest blocked one, less a cell's half-diagonal
         # (the 5x5 mask overestimates true distances by under 2 %, hence the 0.97)
         free = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5)
         self.free_m = np.where(blocked == 1, 0.0, np.maximum(0.97 * free - 0.75, 1e-3) * self.raster.cell)
-        self.stub_m = 2.5 * self.raster.cell  # beyond the dilated cell next to an endpoint
+        self.stub_m = 3.5 * self.raster.cell  # beyond the dilated cells next to an endpoint
         self.corners = _convex_corners(grown)
         i, j = np.triu_indices(len(self.corners), 1)
         ok = self.visible(self.corners[i], self.corners[j])
@@ -72,7 +74,7 @@ class _LevelGraph:
 
         Sphere tracing on the raster's distance-to-blocked: from a point with clearance c the
         next c metres are free, so open stretches take one step; near zones the step falls to
-        under a cell's width, which the one-cell dilation makes conservative. The first
+        MIN_STEP_CELLS, which the two-cell dilation makes conservative. The first
         ``skip_a`` and last ``skip_b`` metres are not looked at: a route endpoint may sit right
         beside a zone, and those stubs get the exact test instead.
         """
@@ -85,7 +87,7 @@ class _LevelGraph:
         t = np.minimum(skip_a, end)
         visible = np.ones(n, dtype=bool)
         active = np.arange(n)
-        min_step = 0.9 * self.raster.cell
+        min_step = MIN_STEP_CELLS * self.raster.cell
         while len(active):
             c = self._clearance(a[active] + t[active, None] * direction[active])
             blocked = c <= 0.0
@@ -111,13 +113,17 @@ class _LevelGraph:
         out[on] = self.free_m[cj[on], ci[on]]
         return out
 
-    def sight(self, point: np.ndarray) -> np.ndarray:
-        """Which corners a 2D point sees, cached by its coordinates."""
-        key = np.asarray(point, float).tobytes()
-        if key not in self._sight:
-            p = np.broadcast_to(point, self.corners.shape)
-            self._sight[key] = self.visible(p, self.corners, skip_a=self.stub_m)
-        return self._sight[key]
+    def sight(self, points: np.ndarray) -> list[np.ndarray]:
+        """Which corners each 2D point sees; cached by coordinates, new points traced together."""
+        keys = [np.asarray(p, float).tobytes() for p in points]
+        new = [k for k in dict.fromkeys(keys) if k not in self._sight]
+        if new:
+            starts = np.array([np.frombuffer(k) for k in new])
+            n = len(self.corners)
+            seen = self.visible(np.repeat(starts, n, axis=0), np.tile(self.corners, (len(new), 1)),
+                                skip_a=self.stub_m).reshape(len(new), n)
+            self._sight.update(zip(new, seen))
+        return [self._sight[k] for k in keys]
 
     def shortest_paths(self, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dijkstra from every endpoint over corners plus endpoints: (dist, pred, node points)."""
@@ -125,8 +131,8 @@ class _LevelGraph:
         pts = np.vstack([ends, self.corners]) if n_corner else ends
         ci, cj = self.corner_edges
         rows, cols = [ci + n_end], [cj + n_end]
-        for k, e in enumerate(ends):
-            seen = np.flatnonzero(self.sight(e)) if n_corner else np.empty(0, int)
+        for k, mask in enumerate(self.sight(ends) if n_corner else []):
+            seen = np.flatnonzero(mask)
             rows.append(np.full(len(seen), k))
             cols.append(seen + n_end)
         ei, ej = np.triu_indices(n_end, 1)
@@ -240,9 +246,17 @@ class RoutePlanner:
             b = np.concatenate([b for _, _, b in legs])
             graph = self.graphs.level(level)
             vertical = np.all(np.isclose(a[:, :2], b[:, :2]), axis=1)
-            ends = self.endpoints[:, :2]
-            at_a = _matches(a[:, :2], ends) & ~vertical
-            at_b = _matches(b[:, :2], ends) & ~vertical
+            # the first and last level legs of each route leave and reach its endpoints
+            idx = np.arange(len(a))
+            level_idx = np.where(vertical, len(a), idx)
+            first = np.full(len(polys), len(a))
+            np.minimum.at(first, owner, level_idx)
+            last = np.full(len(polys), -1)
+            np.maximum.at(last, owner, np.where(vertical, -1, idx))
+            at_a = np.zeros(len(a), dtype=bool)
+            at_b = np.zeros(len(a), dtype=bool)
+            at_a[first[first < len(a)]] = True
+            at_b[last[last >= 0]] = True
             length = np.linalg.norm(b - a, axis=1)
             stub = np.minimum(graph.stub_m, length)
             clear = np.ones(len(a), dtype=bool)
@@ -274,12 +288,6 @@ def _ramp(path2d: np.ndarray, za: float, zb: float) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path2d, axis=0), axis=1))])
     f = s / s[-1] if s[-1] > 0 else np.zeros_like(s)
     return np.c_[path2d, za + f * (zb - za)]
-
-
-def _matches(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """True where a 2D point coincides with one of the targets."""
-    d = np.abs(points[:, None, :] - targets[None, :, :]).max(axis=2)
-    return (d < 1e-6).any(axis=1)
 
 
 def _dedupe(pts: np.ndarray) -> np.ndarray:

@@ -134,10 +134,7 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
                              np.array([nd.tilt_deg[0] for nd in nodes]))
 
     u, v = (np.array(x) for x in zip(*found))
-    samples = [_resample(r.points, SAMPLE_STEP_M) for r in found.values()]
-    counts = np.array([len(s) for s in samples])
-    pts = np.concatenate(samples)
-    owner = np.repeat(np.arange(len(samples)), counts)
+    pts, owner, counts = _resample_all([r.points for r in found.values()], SAMPLE_STEP_M)
     src, dst = lm_index[u], lm_index[v]
     # eq. (7) span d(m, m'); from the start view or to the end view, the distance to that view
     span = np.where((src >= 0) & (dst >= 0),
@@ -165,13 +162,30 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
     return TransitionTable(found, cost, eq_m, er_m, et_m)
 
 
-def _resample(points: np.ndarray, step: float) -> np.ndarray:
-    """Points every ``step`` metres along a polyline, ends included."""
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
-    if s[-1] <= 0:
-        return points[:1]
-    t = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step)) + 1, 2))
-    return np.stack([np.interp(t, s, points[:, i]) for i in range(3)], axis=1)
+def _resample_all(polylines: list[np.ndarray], step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every polyline resampled about every ``step`` m, ends included, as one array.
+
+    Returns the samples, the polyline of each sample and the sample count per polyline.
+    """
+    seg_a = np.concatenate([p[:-1] for p in polylines])
+    seg_b = np.concatenate([p[1:] for p in polylines])
+    seg_owner = np.repeat(np.arange(len(polylines)), [len(p) - 1 for p in polylines])
+    seg_len = np.linalg.norm(seg_b - seg_a, axis=1)
+    total = np.bincount(seg_owner, weights=seg_len, minlength=len(polylines))
+    counts = np.maximum(np.ceil(total / step).astype(np.int64) + 1, 2)
+    owner = np.repeat(np.arange(len(polylines)), counts)
+    first = np.repeat(np.r_[0, np.cumsum(counts)[:-1]], counts)
+    s = (np.arange(counts.sum()) - first) / np.repeat(counts - 1, counts) * total[owner]
+    # locate each sample's segment: offsets of the segments along their own polyline
+    seg_start = np.cumsum(seg_len) - seg_len
+    seg_start -= np.repeat(np.r_[0, np.cumsum(total)[:-1]], [len(p) - 1 for p in polylines])
+    seg_start[np.r_[0, np.cumsum([len(p) - 1 for p in polylines])[:-1]]] = 0.0  # no round-off
+    seg_start = np.maximum(seg_start, 0.0)
+    key_seg = seg_owner * (total.max() + 1) + seg_start
+    key = owner * (total.max() + 1) + s
+    k = np.clip(np.searchsorted(key_seg, key, side="right") - 1, 0, len(seg_a) - 1)
+    f = np.clip((s - seg_start[k]) / np.maximum(seg_len[k], 1e-12), 0.0, 1.0)
+    return seg_a[k] + f[:, None] * (seg_b[k] - seg_a[k]), owner, counts
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
