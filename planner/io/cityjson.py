@@ -9,6 +9,7 @@ so terrain height is subtracted. Water and bridges are context; roads and land u
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -64,6 +65,8 @@ def read(doc: Mapping[str, Any], path: str, name: str) -> Scene:
         raise SceneError("the CityJSON file has no buildings", path=path)
     x0, y0, x1, y1 = shapely.total_bounds([s.footprint for s in buildings])
     lon, lat = lonlat_of(crs, (x0 + x1) / 2, (y0 + y1) / 2)
+    if not (math.isfinite(lon) and math.isfinite(lat)):
+        raise SceneError(f"the buildings lie outside the area where {crs.name} is defined", path=path)
     origin = GeoOrigin(lat=lat, lon=lon, alt_m=float(np.median([s.ground_z for s in buildings])))
     local = transform_xy([s.footprint for s in solids], transformer_from(crs, origin).transform)
     structures = []
@@ -86,7 +89,12 @@ def _solid(oid: str, obj: Any, objects: Mapping[str, Any], vertices: np.ndarray,
         return None
     z = _checked(vertices, [i for s in surfaces for ring in s for i in ring], oid, path)[:, 2]
     footprint = _footprint(surfaces, vertices)
-    return _Solid(oid, role, obj.get("attributes") or {}, footprint, float(z.min()), float(z.max()))
+    if footprint.is_empty:
+        notes.add(DEGENERATE, oid)
+        return None
+    attributes = obj.get("attributes")
+    attributes = attributes if isinstance(attributes, dict) else {}
+    return _Solid(oid, role, attributes, footprint, float(z.min()), float(z.max()))
 
 
 def _label(oid: str) -> str:
@@ -102,7 +110,8 @@ def _role(obj: Any, objects: Mapping[str, Any]) -> Role | None:
         return Role.IGNORED
     if kind not in BUILDING_TYPES:
         return None
-    children = [objects.get(c) for c in obj.get("children", [])]
+    children = obj.get("children")
+    children = [objects.get(c) for c in children if isinstance(c, str)] if isinstance(children, list) else []
     if any(isinstance(c, dict) and c.get("type") == "BuildingPart" and c.get("geometry")
            for c in children):
         return None  # the parts replace it, as building:part does in OSM
@@ -138,7 +147,7 @@ def _horizontal_crs(metadata: Any, path: str) -> CRS:
     match = _EPSG.search(str(system))
     try:
         crs = CRS.from_epsg(int(match[1])) if match else CRS.from_user_input(system)
-    except CRSError:
+    except (CRSError, TypeError, ValueError):
         raise SceneError(f"unknown reference system {system!r}", path=path) from None
     if crs.is_compound:
         crs = crs.sub_crs_list[0]
@@ -152,10 +161,11 @@ def _surfaces(oid: str, obj: dict, notes: Notes, path: str) -> list[list[list[in
 
     With semantics, only GroundSurface ones are returned when there are any.
     """
-    geometries = [g for g in obj.get("geometry") or [] if isinstance(g, dict)]
+    geometries = obj.get("geometry")
+    geometries = [g for g in geometries if isinstance(g, dict)] if isinstance(geometries, list) else []
     if any(g.get("type") == "GeometryInstance" for g in geometries):
         notes.add(TEMPLATES, oid)
-    usable = [g for g in geometries if g.get("type") in _SURFACE_DEPTH]
+    usable = [g for g in geometries if isinstance(g.get("type"), str) and g["type"] in _SURFACE_DEPTH]
     if not usable:
         return []
     geometry = max(usable, key=lambda g: _lod(g.get("lod")))

@@ -56,8 +56,3 @@ def clean(geom: BaseGeometry, label: str, notes: Notes) -> list[Polygon]:
         notes.add(REPAIRED, label)
     parts = np.array(polygons(geom), dtype=object)
     return list(parts[shapely.area(parts) >= MIN_AREA_M2]) if len(parts) else []
-
-
-def all_finite(geom: BaseGeometry) -> bool:
-    """True when no coordinate is NaN or infinite."""
-    return bool(np.isfinite(shapely.get_coordinates(geom)).all())

@@ -23,7 +23,7 @@ from shapely.geometry.base import BaseGeometry
 
 from planner.errors import SceneError
 from planner.geodesy import to_geographic, to_local
-from planner.io.footprints import DEGENERATE, all_finite, clean, lonlat_to_local, origin_at_centre
+from planner.io.footprints import DEGENERATE, clean, lonlat_to_local, origin_at_centre
 from planner.io.heights import DEFAULT_HEIGHT_M, assumed_note, height_from_tags, parse_length
 from planner.io.notes import Notes
 from planner.scene import (CameraSpec, FlightRequest, GeoOrigin, KeyView, Pose, Role, Scene,
@@ -119,7 +119,7 @@ def _feature(i: int, feature: Any, path: str, notes: Notes) -> _Area | _View | N
         raise SceneError(f"name must be text (got {name!r})", path=path, feature=where)
     label = f'{where} ("{name}")' if name else where
     role = props.get(ROLE)
-    if role is not None and role not in VIEW_ROLES and role not in {r.value for r in Role}:
+    if role is not None and role not in (*VIEW_ROLES, *(r.value for r in Role)):
         raise SceneError(f'unknown {ROLE} "{role}" (use landmark, obstacle, ignored, start, end '
                          "or keyview)", path=path, feature=label)
     geometry = feature.get("geometry")
@@ -145,6 +145,8 @@ def _feature(i: int, feature: Any, path: str, notes: Notes) -> _Area | _View | N
 
 
 def _shape(geometry: dict, path: str, label: str) -> BaseGeometry:
+    if not _finite(geometry.get("coordinates")):
+        raise SceneError("coordinates contain NaN or infinity", path=path, feature=label)
     try:
         shape = shapely.geometry.shape(geometry)
     except (ValueError, TypeError, IndexError, KeyError, AttributeError, GEOSException) as exc:
@@ -152,13 +154,18 @@ def _shape(geometry: dict, path: str, label: str) -> BaseGeometry:
                          feature=label) from None
     if shape.is_empty:
         raise SceneError(f"{geometry['type']} has no coordinates", path=path, feature=label)
-    if not all_finite(shape):
-        raise SceneError("coordinates contain NaN or infinity", path=path, feature=label)
     lon, lat = shapely.get_coordinates(shape).T
     if (np.abs(lon) > 180).any() or (np.abs(lat) > 90).any():
         raise SceneError(f"coordinates ({lon[0]:g}, {lat[0]:g}) are not WGS84 longitude/latitude "
                          "(RFC 7946); reproject the file to EPSG:4326", path=path, feature=label)
     return shape
+
+
+def _finite(coordinates: Any) -> bool:
+    """False when any number in nested coordinate lists is NaN or infinite."""
+    if isinstance(coordinates, list):
+        return all(_finite(c) for c in coordinates)
+    return not isinstance(coordinates, float) or math.isfinite(coordinates)
 
 
 def _centre(areas: list[_Area], views: list[_View], path: str) -> GeoOrigin:
@@ -194,10 +201,10 @@ def _structures(areas: list[_Area], origin: GeoOrigin, path: str, notes: Notes) 
 def _height(area: _Area, path: str) -> tuple[float, bool]:
     """(height, from the data?): ``height``, else levels, else ``flyby:assumed_height_m``, else 10 m."""
     props = area.props
-    if area.role is Role.IGNORED and "height" not in props:
-        return 0.0, True
-    if "height" in props:
+    if props.get("height") is not None:
         return _length(props, ("height",), area.label, path), True
+    if area.role is Role.IGNORED:
+        return 0.0, True
     if (levels := height_from_tags(props)) is not None:
         return levels, True
     return _length(props, (ASSUMED_HEIGHT,), area.label, path, default=DEFAULT_HEIGHT_M), False
