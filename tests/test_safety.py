@@ -1,0 +1,244 @@
+"""Property tests of the no-fly zones against shapely distances (DESIGN §4), public API only.
+
+The oracle: a point is *certainly inside* structure j's zone when its horizontal distance to the
+footprint is below r_s and its height is between base - r_s and top + r_s (a little margin
+either way); it is *certainly outside* when every structure is at least r_s away in 3D. Zones
+may be drawn a little larger than the exact Minkowski sum (polygonised disks), never smaller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from shapely import affinity
+from shapely.geometry import Polygon, box
+
+from planner.safety import Safety
+from planner.scene import GeoOrigin, Role, Scene, Settings, Structure
+
+EPS = 1e-6
+GROW = 1.02  # zones may exceed the exact dilation by this factor of r_s, not more
+
+
+@st.composite
+def structures(draw: st.DrawFn) -> Structure:
+    """A rotated box, an L or a courtyard block, grounded or lifted, sometimes mere context."""
+    x, y = draw(st.floats(-80, 80)), draw(st.floats(-80, 80))
+    w, d = draw(st.floats(4, 60)), draw(st.floats(4, 60))
+    shape = draw(st.sampled_from(["box", "L", "courtyard"]))
+    poly = box(x - w / 2, y - d / 2, x + w / 2, y + d / 2)
+    if shape == "L":
+        poly = poly.difference(box(x, y, x + w, y + d))
+    elif shape == "courtyard" and min(w, d) > 12:
+        poly = poly.difference(box(x - w / 4, y - d / 4, x + w / 4, y + d / 4))
+    poly = affinity.rotate(poly, draw(st.floats(0, 90)), origin=(x, y))
+    lifted = draw(st.booleans()) and draw(st.booleans())
+    base = draw(st.floats(45, 70)) if lifted else 0.0  # lifted well above r_s, or on the ground
+    height = base + draw(st.floats(3, 60))
+    role = Role.IGNORED if draw(st.integers(0, 7)) == 0 else Role.OBSTACLE
+    return Structure(footprint=poly, height_m=height, base_m=base, role=role,
+                     source_id=f"s{draw(st.integers(0, 10**6))}")
+
+
+@dataclass(frozen=True)
+class World:
+    scene: Scene
+    safety: Safety
+    solid: list[Structure]
+
+    @property
+    def r(self) -> float:
+        return self.scene.settings.safety_radius_m
+
+    def horizontal(self, pts: np.ndarray) -> np.ndarray:
+        """(N, S) horizontal distance from each point to each non-context footprint."""
+        xy = shapely.points(pts[:, 0], pts[:, 1])
+        return np.array([shapely.distance(s.footprint, xy) for s in self.solid]).reshape(-1, len(pts)).T
+
+    def vertical(self, pts: np.ndarray) -> np.ndarray:
+        """(N, S) vertical gap from each point to each structure's height range."""
+        z = pts[:, 2:3]
+        base = np.array([s.base_m for s in self.solid])
+        top = np.array([s.height_m for s in self.solid])
+        return np.maximum(0.0, np.maximum(z - top, base - z))
+
+    def distance(self, pts: np.ndarray) -> np.ndarray:
+        """(N, S) exact 3D distance from each point to each extruded footprint."""
+        return np.hypot(self.horizontal(pts), self.vertical(pts))
+
+    def certainly_inside(self, pts: np.ndarray, margin: float = 1e-3) -> np.ndarray:
+        """(N,) points strictly inside the exact zone of some structure."""
+        return ((self.horizontal(pts) < self.r - margin) & (self.vertical(pts) < self.r - margin)).any(axis=1)
+
+    def possibly_inside(self, pts: np.ndarray, slack: float = 0.0) -> np.ndarray:
+        """(N, S) where a zone drawn up to GROW x r_s wide and a prism in height may reach."""
+        return (self.horizontal(pts) <= self.r * GROW + slack + EPS) & (self.vertical(pts) <= self.r + slack + EPS)
+
+
+@st.composite
+def worlds(draw: st.DrawFn) -> World:
+    items = draw(st.lists(structures(), min_size=1, max_size=6))
+    radius = draw(st.sampled_from([5.0, 12.5, 20.0, 30.0]))
+    scene = Scene(structures=tuple(items), origin=GeoOrigin(0.0, 0.0),
+                  settings=Settings(safety_radius_m=radius, ceiling_m=140.0))
+    return World(scene, Safety.of(scene), [s for s in items if s.role is not Role.IGNORED])
+
+
+@st.composite
+def probe_points(draw: st.DrawFn, world: World, n: int = 300) -> np.ndarray:
+    """Random points, half of them within a metre of some zone's wall or roof."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    free = np.column_stack([rng.uniform(-180, 180, n), rng.uniform(-180, 180, n), rng.uniform(0, 150, n)])
+    if not world.solid:
+        return free
+    near = []
+    for s in world.solid:
+        ring = s.footprint.buffer(world.r).exterior
+        t = rng.uniform(0, ring.length, n // (2 * len(world.solid)) + 1)
+        xy = shapely.get_coordinates(shapely.line_interpolate_point(ring, t)) + rng.normal(0, 0.5, (len(t), 2))
+        z = rng.uniform(0, s.height_m + world.r + 2, len(t))
+        roof = rng.random(len(t)) < 0.3
+        z[roof] = s.height_m + world.r + rng.normal(0, 0.5, roof.sum())
+        near.append(np.column_stack([xy, z]))
+    return np.vstack([free, *near])
+
+
+@settings(max_examples=80, deadline=None)
+@given(data=st.data())
+def test_in_zone_agrees_with_distances(data: st.DataObject) -> None:
+    world = data.draw(worlds())
+    pts = data.draw(probe_points(world))
+    inside = world.safety.in_zone(pts)
+    if not world.solid:
+        assert not inside.any()
+        return
+    # Reported outside: at least r_s from every structure in 3D.
+    assert (world.distance(pts[~inside]) >= world.r - EPS).all()
+    # Reported inside: some zone, drawn at most a little wide, really reaches the point.
+    assert world.possibly_inside(pts[inside]).any(axis=1).all()
+    # And nothing certainly inside is missed.
+    assert inside[world.certainly_inside(pts)].all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_context_areas_have_no_zone(data: st.DataObject) -> None:
+    world = data.draw(worlds())
+    for s in world.scene.structures:
+        if s.role is Role.IGNORED:
+            c = s.footprint.representative_point()
+            pts = np.array([[c.x, c.y, z] for z in (1.0, 30.0, 90.0)])
+            assert (world.safety.in_zone(pts) == world.certainly_inside(pts)).all()
+
+
+@settings(max_examples=80, deadline=None)
+@given(data=st.data())
+def test_flyable_is_outside_zones_and_between_floor_and_ceiling(data: st.DataObject) -> None:
+    world = data.draw(worlds())
+    pts = data.draw(probe_points(world))
+    ok = world.safety.flyable(pts)
+    floor, ceiling = world.scene.settings.floor_m, world.scene.settings.ceiling_m
+    in_band = (pts[:, 2] >= floor) & (pts[:, 2] <= ceiling)
+    assert not (ok & ~in_band).any()
+    if world.solid:
+        assert (world.distance(pts[ok]) >= world.r - EPS).all()
+        assert not (ok & world.certainly_inside(pts)).any()
+
+
+def segment_samples(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, n)[None, :, None]
+    return a[:, None, :] + (b - a)[:, None, :] * t
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_segments_agree_with_dense_sampling(data: st.DataObject) -> None:
+    world = data.draw(worlds())
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    m, n = 60, 600
+    a = np.column_stack([rng.uniform(-180, 180, m), rng.uniform(-180, 180, m), rng.uniform(0, 150, m)])
+    b = np.column_stack([rng.uniform(-180, 180, m), rng.uniform(-180, 180, m), rng.uniform(0, 150, m)])
+    b[: m // 3, 2] = a[: m // 3, 2]  # level legs, the common case in a flight
+    hit = world.safety.segment_zone_index(a, b)
+    samples = segment_samples(a, b, n)
+    for k in range(m):
+        pts = samples[k]
+        if not world.solid:
+            assert hit[k] == -1
+            continue
+        if world.certainly_inside(pts).any():
+            assert hit[k] >= 0, f"segment {k} crosses a zone the check missed"
+        if hit[k] >= 0:
+            step = np.linalg.norm(b[k] - a[k]) / (n - 1)
+            j = world.solid.index(world.safety.structures[hit[k]])
+            assert world.possibly_inside(pts, slack=step)[:, j].any(), f"segment {k}: no such zone nearby"
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_polyline_violation_is_the_first_real_one(data: st.DataObject) -> None:
+    world = data.draw(worlds())
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    pts = np.column_stack([rng.uniform(-150, 150, 8), rng.uniform(-150, 150, 8), rng.uniform(10, 150, 8)])
+    safety, n = world.safety, 400
+    found = safety.polyline_violation(pts)
+    legs = segment_samples(pts[:-1], pts[1:], n)
+
+    def leg_clear(k: int) -> bool:
+        inside = world.certainly_inside(legs[k]) if world.solid else np.zeros(n, bool)
+        return not inside.any() and not safety.out_of_altitude(legs[k][[0, -1]]).any()
+
+    if found is None:
+        assert safety.flyable(pts).all()
+        assert all(leg_clear(k) for k in range(len(pts) - 1))
+        return
+    i = found.index
+    assert safety.flyable(pts[:i]).all()
+    assert all(leg_clear(k) for k in range(i - 1))
+    vertex_bad = not safety.flyable(pts[i:i + 1])[0]
+    leg_bad = i < len(pts) - 1 and safety.segment_zone_index(pts[i:i + 1], pts[i + 1:i + 2])[0] >= 0
+    assert vertex_bad or leg_bad
+    assert found.describe()
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_clearance_is_the_distance_to_the_nearest_structure(data: st.DataObject) -> None:
+    world = data.draw(worlds())
+    if not world.solid:
+        return
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    pts = np.column_stack([rng.uniform(-150, 150, 40), rng.uniform(-150, 150, 40), rng.uniform(0, 140, 40)])
+    distance = world.distance(pts)
+    outside = (distance > 0.05).all(axis=1)
+    reach = 80.0  # farther than this, clearance reports the reach itself
+    got = world.safety.clearance(pts[outside], reach_m=reach)
+    want = np.minimum(distance[outside].min(axis=1), reach)
+    assert np.allclose(got, want, atol=0.01)
+
+
+def test_zone_is_r_s_wide_and_r_s_above_the_roof() -> None:
+    """A worked example with numbers a reader can check by hand."""
+    tower = Structure(footprint=box(-10, -10, 10, 10), height_m=50.0)
+    scene = Scene(structures=(tower,), origin=GeoOrigin(0.0, 0.0))
+    safety = Safety.of(scene)
+    r = scene.settings.safety_radius_m
+    pts = np.array([[10 + r - 0.5, 0, 30], [10 + r + 0.5, 0, 30], [0, 0, 50 + r - 0.5],
+                    [0, 0, 50 + r + 0.5], [10 + r / math.sqrt(2) + 1, 10 + r / math.sqrt(2) + 1, 30]])
+    assert safety.in_zone(pts).tolist() == [True, False, True, False, False]
+    a, b = np.array([[-60.0, 25.0, 30.0], [-60.0, 29.5, 30.0]]), np.array([[60.0, 25.0, 30.0], [60.0, 29.5, 30.0]])
+    assert safety.segment_zone_index(a, b).tolist() == [0, 0]
+    over = np.array([[-60.0, 0.0, 71.0]]), np.array([[60.0, 0.0, 71.0]])
+    assert safety.segment_zone_index(*over).tolist() == [-1]
+    assert safety.clearance(np.array([[40.0, 0.0, 20.0]]), reach_m=100.0)[0] == pytest.approx(30.0, abs=0.01)
+    violation = safety.polyline_violation(np.array([[-60.0, 0, 30], [60.0, 0, 30]]))
+    assert violation is not None and violation.index == 0 and violation.kind == "no-fly zone"
+    assert safety.polyline_violation(np.array([[-60.0, 0, 71], [60.0, 0, 71]])) is None
+    low = safety.polyline_violation(np.array([[-60.0, 0, 71], [-60.0, 0, 10]]))
+    assert low is not None and low.index == 1 and low.kind == "below floor"
