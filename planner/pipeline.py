@@ -213,6 +213,9 @@ class Planner:
             if unreachable:
                 raise PlanningError(f"no safe route reaches landmark {', '.join(unreachable)} "
                                     "from the others or from the start view") from exc
+            if not np.isfinite(costs[:, 1]).any():
+                raise PlanningError("no safe route reaches the end view from any landmark "
+                                    "(is it walled in by buildings above the ceiling?)") from exc
             raise
 
     def _transitions(self, scene: Scene, skey: str, safety: Safety, nodes: list[Node],
