@@ -345,7 +345,7 @@ def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
     n = int(np.clip(np.ceil(1.6 * chord / max_step_m), 32, 4000))
     samples, ctrl_u = _sample_splines(cand.controls, n)
     steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
-    if steps.max() > max_step_m:
+    while steps.max() > max_step_m:  # once is not always enough: the parameter is not arc length
         n = int(np.ceil(n * steps.max() / max_step_m)) + 1
         samples, ctrl_u = _sample_splines(cand.controls, n)
         steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
