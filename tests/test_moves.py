@@ -1,0 +1,253 @@
+"""Local camera moves around one landmark (paper §4.2, Figs. 6, 7, 11, eqs. 2–5; DESIGN §6).
+
+The sample scenes' moves come from the session's plans (tests/planning_fixtures.py); the
+landmark frame, the cost terms and the refusals are checked on small constructed cases.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from planner.camera import look_at, view_direction
+from planner.errors import PlanningError, RequestError
+from planner.moves import (LAYERS, MIN_CELLS, SECTORS, LandmarkFrame, e_axis, e_quality, e_rot,
+                           plan_moves)
+from planner.pipeline import Planner
+from planner.scene import KeyView, Pose
+from tests.planning_fixtures import (REAL, SCENES_DIR, SYNTHETIC, assert_path_safe,
+                                     assert_view_angles_valid, azimuth_sweep_deg, block,
+                                     constructed_scene, pose_miss, ring_of_blocks, sample_scene,
+                                     scene_params, spacing_excess_m, steps_m)
+
+TOWER = "Harbour Tower"  # single_tower: an octagon 38 m across, 82 m high
+
+
+def candidates_of(plans, name):
+    """(landmark, LocalMove) for every candidate of every landmark of a planned sample scene."""
+    return [(lm, m) for lm, ms in plans.result(name).moves.items() for m in ms.candidates]
+
+
+@pytest.fixture(scope="module")
+def tower(plans):
+    """Scene, safety, field and automatic MoveSet of the single-tower scene."""
+    result = plans.result("single_tower")
+    return sample_scene("single_tower"), plans.safety("single_tower"), result.fields[TOWER], result.moves[TOWER]
+
+
+# ---- the moves of the sample scenes -----------------------------------------------------------
+
+
+def test_single_tower_has_a_spiral_move(tower):
+    """Fig. 11: around the tower by at least a quarter turn while climbing or descending."""
+    scene, _, _, moves = tower
+    centre = LandmarkFrame.of(scene, TOWER).centroid
+    spirals = [m for m in moves.candidates
+               if abs(azimuth_sweep_deg(m.positions_m, centre)) >= 90.0 and np.ptp(m.positions_m[:, 2]) >= 10.0]
+    summary = [(round(azimuth_sweep_deg(m.positions_m, centre)), round(np.ptp(m.positions_m[:, 2]), 1))
+               for m in moves.candidates]
+    assert spirals, f"no spiral among the candidates (sweep deg, altitude change m): {summary}"
+
+
+@pytest.mark.parametrize("name", scene_params())
+def test_every_candidate_is_collision_free(plans, name):
+    """Each sample flyable and each straight leg between samples clear of every zone."""
+    safety = plans.safety(name)
+    for landmark, move in candidates_of(plans, name):
+        assert_path_safe(safety, move.positions_m, f"{landmark} move of {move.regions} regions")
+
+
+def test_candidates_are_sampled_at_most_1m_apart(plans):
+    excess = {(name, lm, m.regions): spacing_excess_m(m.positions_m)
+              for name in SYNTHETIC for lm, m in candidates_of(plans, name)}
+    over = {k: round(v, 4) for k, v in excess.items() if v > 1e-9}
+    assert not over, f"gaps wider than 1 m by (m): {over}"
+
+
+@pytest.mark.parametrize("name", scene_params())
+def test_candidates_come_from_distinct_categories(plans, name):
+    scene = sample_scene(name)
+    for landmark, ms in plans.result(name).moves.items():
+        frame = LandmarkFrame.of(scene, landmark)
+        assert 1 <= len(ms.candidates) <= SECTORS + 1
+        categories = [m.regions for m in ms.candidates]
+        assert len(set(categories)) == len(categories), f"{landmark}: categories {categories}"
+        for m in ms.candidates:
+            cells = frame.cells(m.positions_m)
+            regions = frame.region_of(cells)
+            assert m.regions == len(set(regions[regions >= 0])), landmark
+            assert m.cells == len(set(cells[cells >= 0])) >= MIN_CELLS, landmark
+
+
+@pytest.mark.parametrize("name", scene_params())
+def test_candidate_views_and_altitudes_in_range(plans, name):
+    settings = sample_scene(name).settings
+    for landmark, m in candidates_of(plans, name):
+        assert_view_angles_valid(m.heading_deg, m.tilt_deg, landmark)
+        z = m.positions_m[:, 2]
+        assert z.min() >= settings.floor_m - 1e-6 and z.max() <= settings.ceiling_m + 1e-6, landmark
+
+
+def test_automatic_moves_keep_the_camera_on_the_landmark(tower):
+    """Without key views every pose looks at the landmark's centroid C_m (the default view)."""
+    _, _, field, moves = tower
+    for m in moves.candidates:
+        heading, tilt = look_at(m.positions_m, field.centroid_m)
+        assert np.abs((m.heading_deg - heading + 180.0) % 360.0 - 180.0).max() < 1e-6
+        np.testing.assert_allclose(m.tilt_deg, tilt, atol=1e-6)
+
+
+def test_key_views_one_per_cell_and_farther_apart_than_the_safety_radius(tower):
+    scene, _, _, moves = tower
+    frame = LandmarkFrame.of(scene, TOWER)
+    keys = moves.key_positions_m
+    assert len(keys) >= 2
+    assert len(set(moves.key_cells.tolist())) == len(keys)
+    np.testing.assert_array_equal(frame.cells(keys), moves.key_cells)
+    gaps = [np.linalg.norm(a - b) for a, b in itertools.combinations(keys, 2)]
+    assert min(gaps) > scene.settings.safety_radius_m
+
+
+# ---- cost terms (eqs. 2–5) ---------------------------------------------------------------------
+
+
+def test_e_quality_hand_computed():
+    assert float(e_quality(np.array([0.2, 0.4, 0.9]))) == pytest.approx(1.0 - 1.5 / 3.0)
+    # weighted: (0.2 + 2 * 0.4 + 0.8) / 4 = 0.45
+    assert float(e_quality(np.array([0.2, 0.4, 0.8]), np.array([1.0, 2.0, 1.0]))) == pytest.approx(0.55)
+
+
+def test_e_axis_hand_computed():
+    # chord (3, 4, 0) of length 5 against D_m = (10, 0, 0): 1 - 30 / max(25, 100)
+    assert float(e_axis(np.zeros(3), np.array([3.0, 4.0, 0.0]), np.array([10.0, 0.0, 0.0]))) == pytest.approx(0.7)
+    # chord (0, 20, 5) longer than D_m = (0, 4, 0): 1 - 80 / max(425, 16)
+    assert float(e_axis(np.zeros(3), np.array([0.0, 20.0, 5.0]), np.array([0.0, 4.0, 0.0]))) == pytest.approx(
+        1.0 - 80.0 / 425.0)
+    # across the axis: no alignment at all
+    assert float(e_axis(np.zeros(3), np.array([0.0, 7.0, 0.0]), np.array([10.0, 0.0, 0.0]))) == pytest.approx(1.0)
+
+
+def test_e_rot_hand_computed():
+    north, east = np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    assert float(e_rot(north, east, 50.0)) == pytest.approx(1.0 / 50.0)  # a quarter turn over 50 m
+    assert float(e_rot(north, -north, 100.0)) == pytest.approx(2.0 / 100.0)  # a reversal over 100 m
+    assert float(e_rot(north, north, 10.0)) == pytest.approx(0.0)
+
+
+def test_move_costs_are_eq2_of_the_moves_own_samples(tower):
+    """E_local = E_quality + E_axis + E_rot, each term recomputed from the move's samples."""
+    scene, _, field, moves = tower
+    frame = LandmarkFrame.of(scene, TOWER)
+    for m in moves.candidates:
+        assert m.cost == pytest.approx(m.e_quality + m.e_axis + m.e_rot, abs=1e-12)
+        np.testing.assert_allclose(m.quality, field.sample(m.positions_m), atol=1e-9)
+        step = steps_m(m.positions_m)
+        weights = np.r_[step[0], step[:-1] + step[1:], step[-1]] / 2.0  # arc length per sample
+        assert m.e_quality == pytest.approx(1.0 - np.average(m.quality, weights=weights))
+        assert m.e_axis == pytest.approx(float(e_axis(m.positions_m[0], m.positions_m[-1], frame.axis)))
+        q = view_direction(m.heading_deg[[0, -1]], m.tilt_deg[[0, -1]])
+        assert m.e_rot == pytest.approx(float(e_rot(q[0], q[1], m.length_m)))
+        assert 0.0 <= m.e_quality <= 1.0 and 0.0 <= m.e_axis <= 1.0 and m.e_rot >= 0.0
+
+
+# ---- the landmark's frame (Fig. 6b) ------------------------------------------------------------
+
+SLAB = block(-30, -10, 30, 10, 130.0, "Slab", landmark=True)  # long along x; layers of 30 m
+
+
+@pytest.fixture(scope="module")
+def slab_frame():
+    return LandmarkFrame.of(constructed_scene([SLAB]), "Slab")
+
+
+def test_frame_axis_centroid_and_layers(slab_frame):
+    f = slab_frame
+    np.testing.assert_allclose(f.centroid, [0.0, 0.0, 65.0], atol=1e-9)
+    np.testing.assert_allclose(np.abs(f.axis), [60.0, 0.0, 0.0], atol=1e-9)  # length = extent along it
+    assert abs(f.axis_heading_deg) == pytest.approx(90.0)
+    assert f.floor_m == 20.0 and f.layer_m == pytest.approx(30.0)  # max(h_min, (130 + 20) / 5)
+
+
+def test_cells_and_regions(slab_frame):
+    f = slab_frame
+    around = np.radians(f.axis_heading_deg + 90.0 * np.arange(4))  # along and across the axis
+    ring = np.c_[100 * np.sin(around), 100 * np.cos(around)]
+
+    def at(z):
+        return f.cells(np.c_[ring, np.full(4, z)])
+
+    bottom, third, top = at(20.0 + 15.0), at(20.0 + 2 * 30.0 + 15.0), at(20.0 + LAYERS * 30.0 + 1.0)
+    assert sorted(bottom) == [0, 1, 2, 3]  # four sectors in layer 0
+    np.testing.assert_array_equal(third, bottom + 2 * SECTORS)
+    np.testing.assert_array_equal(top, bottom + LAYERS * SECTORS)
+    np.testing.assert_array_equal(f.region_of(bottom), bottom)
+    np.testing.assert_array_equal(f.region_of(third), bottom)  # a sector is a region at any layer
+    assert set(f.region_of(top)) == {SECTORS}  # the top layers are one region
+    assert set(at(19.0)) == {-1} and set(at(20.0 + 7 * 30.0 + 1.0)) == {-1}
+    assert f.region_of(np.array([-1]))[0] == -1
+
+
+def test_polar_round_trip(slab_frame):
+    rng = np.random.default_rng(7)
+    psi, phi, dist = rng.uniform(-179, 179, 40), rng.uniform(-20, 70, 40), rng.uniform(5, 60, 40)
+    pts = slab_frame.from_polar(psi, phi, dist)
+    back = slab_frame.polar(pts)
+    np.testing.assert_allclose(back[0], psi, atol=1e-4)
+    np.testing.assert_allclose(back[1], phi, atol=1e-4)
+    np.testing.assert_allclose(back[2], dist, atol=1e-3)
+    assert slab_frame.surface_distance(np.array([[0.0, 0.0, 50.0], [0.0, 25.0, 100.0]])).tolist() == [0.0, 0.0]
+
+
+# ---- mandatory key views ---------------------------------------------------------------------
+
+
+def test_mandatory_key_view_lies_on_every_candidate(tower):
+    scene, safety, field, _ = tower
+    position = np.array([55.0, -45.0, 60.0])
+    assert safety.flyable(position[None])[0]
+    heading, tilt = look_at(position[None], field.centroid_m)
+    kv = KeyView(TOWER, Pose(tuple(position), float(heading[0]) + 8.0, float(tilt[0]) - 5.0))
+    moves = plan_moves(scene, TOWER, field, safety, (kv,))
+    np.testing.assert_allclose(moves.key_positions_m[0], position)  # mandatory key views first
+    assert moves.candidates
+    for m in moves.candidates:
+        dist, d_heading, d_tilt = pose_miss(m.positions_m, m.heading_deg, m.tilt_deg, kv.pose)
+        assert dist <= 1.0 and d_heading <= 2.0 and d_tilt <= 2.0, (m.regions, dist, d_heading, d_tilt)
+        assert_path_safe(safety, m.positions_m, f"move of {m.regions} regions through the key view")
+        assert_view_angles_valid(m.heading_deg, m.tilt_deg, "move through the key view")
+
+
+@pytest.mark.parametrize("pose, problem", [
+    (Pose((0.0, 30.0, 50.0), 180.0, -10.0), "inside the no-fly zone of Harbour Tower"),
+    (Pose((55.0, -45.0, 60.0), -50.0, 20.0), "tilt 20° is outside the gimbal range"),
+    (Pose((55.0, -45.0, 60.0), -50.0, -91.0), "tilt -91° is outside the gimbal range"),
+    (Pose((55.0, -45.0, 130.0), -50.0, -20.0), "outside the flight altitudes"),
+], ids=["in-zone", "tilt-up", "tilt-past-nadir", "above-ceiling"])
+def test_unflyable_key_view_is_refused(tower, pose, problem):
+    scene, safety, field, _ = tower
+    with pytest.raises(RequestError, match=problem) as info:
+        plan_moves(scene, TOWER, field, safety, (KeyView(TOWER, pose),))
+    assert TOWER in str(info.value)
+
+
+# ---- landmarks with no room for a move ---------------------------------------------------------
+
+CHAPEL = block(-5, -5, 5, 5, 15.0, "Little Chapel", landmark=True)
+
+
+@pytest.mark.parametrize("inner_m, why", [
+    (20.0, "has no flyable viewing space"),  # the walls' zones cover all of it
+    (50.0, "no safe route reaches landmark"),  # a courtyard with room to film, none to get in
+], ids=["walled-in", "courtyard"])
+def test_landmark_enclosed_by_taller_buildings_fails_naming_it(inner_m, why):
+    walls = ring_of_blocks(0.0, 0.0, inner_m, 200.0, "Wall")  # zones up to 220 m, ceiling 120 m
+    scene = constructed_scene([CHAPEL, *walls], start=(-300.0, 0.0, 40.0), end=(300.0, 0.0, 40.0))
+    with pytest.raises(PlanningError, match=why) as info:
+        Planner().plan(scene)
+    assert "Little Chapel" in str(info.value)
+
+
+def test_sample_scene_lists_cover_the_scenes_folder():
+    assert sorted(SYNTHETIC + REAL) == sorted(p.name.split(".")[0] for p in SCENES_DIR.glob("*.geojson"))

@@ -1,0 +1,216 @@
+"""The chain end to end (paper §5, DESIGN §7): every sample scene planned through
+planner.pipeline.Planner, and the flight checked against the request and the no-fly zones.
+
+Each scene is planned once per session (the ``plans`` fixture); London and New York are
+marked slow but run by default.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from planner import pipeline
+from planner.errors import PlanningError, RequestError
+from planner.pipeline import without_landmarks
+from planner.scene import KeyView, Pose
+from planner.trajectory import Trajectory
+from tests.planning_fixtures import (angle_diff_deg, assert_path_safe, assert_view_angles_valid,
+                                     pose_miss, sample_scene, scene_params,
+                                     steps_m, walled_end_scene, with_request)
+
+ALL = scene_params()
+JOIN_M = 2.0  # arc length at each end of a move where smoothing into the transition may cut it
+
+
+def move_blocks(traj: Trajectory) -> list[tuple[str, int, int]]:
+    """(landmark, first, last + 1) of each run of "move:NAME" samples, in flying order."""
+    runs = []
+    for label, group in itertools.groupby(enumerate(traj.segment), key=lambda e: e[1]):
+        idx = [i for i, _ in group]
+        if label != "transition":
+            assert label.startswith("move:"), f"unexpected segment label {label!r}"
+            runs.append((label[len("move:"):], idx[0], idx[-1] + 1))
+    return runs
+
+
+def _misses(points: np.ndarray, path: np.ndarray) -> tuple[float, float]:
+    """Largest distance from ``points`` to ``path``: away from the ends of ``points``, and overall."""
+    miss = cKDTree(path).query(points)[0]
+    s = np.r_[0.0, np.cumsum(steps_m(points))]
+    inner = (s > JOIN_M) & (s < s[-1] - JOIN_M)
+    return float(miss[inner].max()), float(miss.max())
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_each_landmark_is_filmed_once_by_its_chosen_candidate(plans, name):
+    result, scene = plans.result(name), sample_scene(name)
+    traj = result.trajectory
+    blocks = move_blocks(traj)
+    assert [b[0] for b in blocks] == list(result.landmarks), "one contiguous block per landmark, in order"
+    assert sorted(result.landmarks) == sorted(lm.name for lm in scene.landmarks)
+    assert set(result.chosen) == set(result.landmarks) == set(result.reversed)
+    for landmark, i0, i1 in blocks:
+        move = result.moves[landmark].candidates[result.chosen[landmark]]
+        flown = traj.positions_m[i0:i1]
+        # the candidate and the block follow each other to within 1 m; only near their ends,
+        # where the one spline over the chain rounds off the joins to the transitions, may
+        # they part by a little more
+        for what, points, path in (("candidate not flown", move.positions_m, traj.positions_m),
+                                   ("block strays from the candidate", flown, move.positions_m)):
+            inner, overall = _misses(points, path)
+            assert inner <= 1.0, f"{landmark}: {what} ({inner:.2f} m off)"
+            assert overall <= 2.0, f"{landmark}: a join cuts {overall:.2f} m off"
+        ends = move.positions_m[[-1, 0]] if result.reversed[landmark] else move.positions_m[[0, -1]]
+        assert np.linalg.norm(flown[0] - ends[0]) < np.linalg.norm(flown[0] - ends[1]), \
+            f"{landmark}: flown the wrong way round"
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_flight_is_continuous_and_collision_free(plans, name):
+    traj, safety = plans.result(name).trajectory, plans.safety(name)
+    assert steps_m(traj.positions_m).max() <= 1.0
+    assert_path_safe(safety, traj.positions_m, name)
+    assert safety.polyline_violation(traj.positions_m) is None
+    assert plans.result(name).min_clearance_m >= safety.radius_m - 0.5
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_flight_views_within_the_gimbal_range(plans, name):
+    traj = plans.result(name).trajectory
+    assert_view_angles_valid(traj.heading_deg, traj.tilt_deg, name)
+    assert np.abs(np.diff(traj.tilt_deg)).max() < 10.0, "the gimbal snaps between samples 0.5 m apart"
+
+
+SPINS = pytest.mark.xfail(strict=True, reason="the Lighthouse move passes over the landmark looking "
+                          "almost straight down (tilt -89 deg), where the look-at heading swings by up "
+                          "to 46 deg between samples 0.5 m apart: the camera spins and the time law "
+                          "slows the drone to a crawl for the yaw")
+
+
+@pytest.mark.parametrize("name", [pytest.param(p, marks=SPINS) if p == "sunny_beach" else p for p in ALL])
+def test_camera_heading_turns_smoothly(plans, name):
+    traj = plans.result(name).trajectory
+    turn = angle_diff_deg(traj.heading_deg[1:], traj.heading_deg[:-1])  # wraps at ±180
+    assert turn.max() < 10.0, f"heading turns {turn.max():.1f} deg in 0.5 m at sample {turn.argmax()}"
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_flight_starts_at_the_start_view_and_ends_at_the_end_view(plans, name):
+    traj, req = plans.result(name).trajectory, sample_scene(name).request
+    for i, pose in ((0, req.start), (-1, req.end)):
+        assert np.linalg.norm(traj.positions_m[i] - pose.xyz) <= 1e-6
+        assert angle_diff_deg(traj.heading_deg[i], pose.heading_deg) < 0.01
+        assert abs(traj.tilt_deg[i] - pose.tilt_deg) < 0.01
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_timings_cover_every_stage(plans, name):
+    timings = plans.result(name).timings_s
+    stages = ("field", "moves", "transitions", "chain")
+    assert set(stages) | {"total"} <= set(timings)
+    assert all(timings[s] >= 0.0 for s in stages)
+    assert sum(timings[s] for s in stages) <= timings["total"] + 1e-6
+
+
+# ---- the request: order, key views, refusals ------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["city_bay", "sunny_beach"])
+def test_the_scene_files_order_is_followed(plans, name):
+    order = sample_scene(name).request.order
+    result = plans.result(name)
+    assert order and result.landmarks == order
+    assert result.chain.solver == "layered-dp"
+
+
+def test_a_user_order_is_followed_and_costs_no_less_than_the_free_chain(plans):
+    free = plans.result("sea_world")
+    order = tuple(reversed(free.landmarks))
+    scene = with_request(sample_scene("sea_world"), order=order)
+    ordered = plans.planner("sea_world").plan(scene)
+    assert ordered.landmarks == order
+    assert [b[0] for b in move_blocks(ordered.trajectory)] == list(order)
+    assert ordered.chain.solver == "layered-dp"
+    assert free.chain.optimal and ordered.chain.cost >= free.chain.cost - 1e-9
+    assert plans.safety("sea_world").polyline_violation(ordered.trajectory.positions_m) is None
+
+
+def _key_view_on(move, fraction: float, d_heading: float, d_tilt: float) -> Pose:
+    """A pose on a candidate move (so it is flyable), turned a little from the move's view."""
+    i = int(fraction * (len(move.positions_m) - 1))
+    return Pose(tuple(move.positions_m[i]), float(move.heading_deg[i]) + d_heading,
+                float(np.clip(move.tilt_deg[i] + d_tilt, -90.0, 0.0)))
+
+
+def test_changing_one_key_view_replans_only_that_landmark(plans, monkeypatch):
+    planner, base = plans.planner("sea_world"), plans.result("sea_world")
+    scene = sample_scene("sea_world")
+    landmark = "Ocean Tower"
+    candidates = base.moves[landmark].candidates
+    first = KeyView(landmark, _key_view_on(candidates[0], 0.4, 6.0, -3.0))
+    second = KeyView(landmark, _key_view_on(candidates[-1], 0.6, -6.0, -2.0))
+
+    planned_moves, routed_pairs = [], []
+    real_plan_moves, real_table = pipeline.plan_moves, pipeline.transition_table
+
+    def spy_moves(scene, name, *args):
+        planned_moves.append(name)
+        return real_plan_moves(scene, name, *args)
+
+    def spy_table(nodes, fields, route_planner, endpoint_of, pairs):
+        routed_pairs.extend((nodes[u].landmark, nodes[v].landmark) for u, v in pairs)
+        return real_table(nodes, fields, route_planner, endpoint_of, pairs)
+
+    monkeypatch.setattr(pipeline, "plan_moves", spy_moves)
+    monkeypatch.setattr(pipeline, "transition_table", spy_table)
+    results = []
+    for kv in (first, second):
+        planned_moves.clear()
+        routed_pairs.clear()
+        result = planner.plan(with_request(scene, keyviews=(kv,)))
+        results.append(result)
+        assert planned_moves == [landmark], "only the edited landmark's moves are recomputed"
+        assert routed_pairs and all(landmark in pair for pair in routed_pairs), \
+            "only transitions touching the edited landmark are recomputed"
+        for other in set(base.moves) - {landmark}:
+            assert result.moves[other] is base.moves[other]
+        traj = result.trajectory
+        dist, d_heading, d_tilt = pose_miss(traj.positions_m, traj.heading_deg, traj.tilt_deg, kv.pose)
+        assert dist <= 1.0 and d_heading <= 2.0 and d_tilt <= 2.0, (dist, d_heading, d_tilt)
+        assert plans.safety("sea_world").polyline_violation(traj.positions_m) is None
+    assert results[0].moves[landmark] is not results[1].moves[landmark]
+    assert results[0].moves[landmark] is not base.moves[landmark]
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(start=None), "needs a start view and an end view"),
+    (dict(end=None), "needs a start view and an end view"),
+    (dict(order=("Atlantis",)), 'unknown landmark "Atlantis"'),
+    (dict(order=("Ocean Tower", "Aquarium")), r"must name every landmark once \(missing: .*Cruise Ship"),
+    (dict(start=Pose((0.0, 0.0, 1000.0))), r"start view is outside the flight altitudes \[20, 120\] m"),
+], ids=["no-start", "no-end", "unknown-in-order", "order-incomplete", "start-above-ceiling"])
+def test_unplannable_requests_raise_request_error(change, message):
+    with pytest.raises(RequestError, match=message):
+        pipeline.Planner().plan(with_request(sample_scene("sea_world"), **change))
+
+
+def test_start_view_inside_a_no_fly_zone_is_refused():
+    scene = sample_scene("single_tower")
+    with pytest.raises(RequestError, match="the start view is inside the no-fly zone of Harbour Tower"):
+        pipeline.Planner().plan(with_request(scene, start=Pose((0.0, 0.0, 50.0))))
+
+
+def test_a_scene_without_landmarks_raises_request_error():
+    scene = without_landmarks(sample_scene("sea_world"), [])
+    assert scene.landmarks == ()
+    with pytest.raises(RequestError, match="no landmarks"):
+        pipeline.Planner().plan(scene)
+
+
+def test_an_unreachable_end_view_is_named_in_the_error():
+    with pytest.raises(PlanningError, match="no safe route reaches the end view"):
+        pipeline.Planner().plan(walled_end_scene())

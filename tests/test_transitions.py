@@ -1,0 +1,186 @@
+"""Transitions between local moves (paper §5.1, eqs. 6–9): routes around the no-fly zones,
+the chain's edges, the turning term and the transition cost table.
+
+Routes are checked with the exact segment test of planner.safety, not with the raster the
+route planner itself uses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from planner.moves import plan_moves
+from planner.quality import compute_field
+from planner.routes import Route, RoutePlanner, ZoneGraphs
+from planner.safety import Safety
+from planner.transitions import (SIGMA_DEST, SIGMA_SOURCE, Node, e_turn, edge_pairs,
+                                 transition_table)
+from tests.planning_fixtures import (block, constructed_scene, ring_of_blocks, steps_m,
+                                     walled_end_scene)
+
+REGION = shapely.box(-800, -800, 800, 800)
+
+
+def routes_between(structures, endpoints, pairs) -> tuple[Safety, list[Route | None]]:
+    scene = constructed_scene(structures)
+    safety = Safety.of(scene)
+    planner = RoutePlanner(ZoneGraphs(safety, REGION), np.array(endpoints, float))
+    return safety, planner.routes(pairs)
+
+
+def assert_sound_route(safety: Safety, route: Route, a, b) -> None:
+    """Ends at the endpoints, clear of every zone on the exact segment test, honest length."""
+    pts = route.points
+    np.testing.assert_allclose(pts[0], a, atol=1e-9)
+    np.testing.assert_allclose(pts[-1], b, atol=1e-9)
+    assert safety.flyable(pts).all(), "a route vertex is in a no-fly zone or out of altitude"
+    legs = safety.segment_zone_index(pts[:-1], pts[1:])
+    assert (legs < 0).all(), f"route leg {np.argmax(legs >= 0)} enters {safety.structures[legs.max()].label}"
+    assert route.length_m == pytest.approx(steps_m(pts).sum())
+    assert route.length_m >= np.linalg.norm(np.subtract(b, a)) - 1e-9
+
+
+# ---- routes ---------------------------------------------------------------------------------
+
+# 11 towers 20 m wide, 30 m apart, 150 m high: their zones (r_s = 20 m) merge into one wall
+# from y = -180 to 180 that reaches 170 m, above the 120 m ceiling.
+WALL = [block(-10, y - 10, 10, y + 10, 150.0, f"tower {i}") for i, y in enumerate(range(-150, 151, 30))]
+WEST, EAST = (-120.0, 0.0, 40.0), (120.0, 0.0, 40.0)
+
+
+def test_route_goes_around_a_wall_of_tall_buildings_not_through_it():
+    safety, (there, back) = routes_between(WALL, [WEST, EAST], [(0, 1), (1, 0)])
+    for route, (a, b) in ((there, (WEST, EAST)), (back, (EAST, WEST))):
+        assert route is not None
+        assert_sound_route(safety, route, a, b)
+        assert not route.climbs
+        assert np.abs(route.points[:, 1]).max() > 180.0, "the route must pass beyond an end of the wall"
+        # around one end of the wall: at least the detour through the wall's end, not much more
+        detour = 2 * np.hypot(120.0, 180.0)
+        assert detour <= route.length_m <= 1.25 * detour
+
+
+def test_route_climbs_when_the_only_way_is_over():
+    # a closed courtyard of 40 m buildings (zones up to 60 m) around the first endpoint
+    ring = ring_of_blocks(0.0, 0.0, 70.0, 40.0, "Low wall")
+    inside, outside = (0.0, 0.0, 30.0), (250.0, 30.0, 30.0)
+    safety, (out, back) = routes_between(ring, [inside, outside], [(0, 1), (1, 0)])
+    for route, (a, b) in ((out, (inside, outside)), (back, (outside, inside))):
+        assert route is not None
+        assert_sound_route(safety, route, a, b)
+        assert route.climbs
+        assert route.points[:, 2].max() > 60.0
+
+
+def test_no_route_out_of_a_courtyard_walled_above_the_ceiling():
+    ring = ring_of_blocks(0.0, 0.0, 70.0, 150.0, "High wall")
+    _, routes = routes_between(ring, [(0.0, 0.0, 30.0), (250.0, 30.0, 30.0)], [(0, 1), (1, 0)])
+    assert routes == [None, None]
+
+
+def test_open_ground_route_is_the_straight_line():
+    far = [block(500, 500, 520, 520, 30.0, "far away")]
+    a, b = (-100.0, -50.0, 30.0), (150.0, 80.0, 60.0)
+    safety, (route,) = routes_between(far, [a, b], [(0, 1)])
+    assert_sound_route(safety, route, a, b)
+    assert route.length_m == pytest.approx(np.linalg.norm(np.subtract(b, a)), rel=1e-6)
+
+
+# ---- E_turn (eq. 9) and the chain's edges ----------------------------------------------------
+
+EAST_V, NORTH_V = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+
+
+@pytest.mark.parametrize("vectors, expected", [
+    ((EAST_V, EAST_V, EAST_V, EAST_V), 0.0),  # straight through
+    ((EAST_V, -EAST_V, EAST_V, -EAST_V), 1.0),  # full reversal twice: (2 + 1 + 1) / 4
+    ((EAST_V, NORTH_V, NORTH_V, NORTH_V), 0.25),  # one right angle: (2 - 0 - 1) / 4
+    ((EAST_V, -EAST_V, -EAST_V, -EAST_V), 0.5),  # a U-turn at the exit only: (2 + 1 - 1) / 4
+])
+def test_e_turn_hand_computed(vectors, expected):
+    assert float(e_turn(*vectors)) == pytest.approx(expected)
+
+
+def test_e_turn_is_vectorised_over_rows():
+    d = np.stack([EAST_V, EAST_V])
+    out = e_turn(d, np.stack([EAST_V, -EAST_V]), d, np.stack([EAST_V, EAST_V]))
+    np.testing.assert_allclose(out, [0.0, 0.5])
+
+
+def test_joint_quality_sigmas_are_the_papers():
+    assert (SIGMA_SOURCE, SIGMA_DEST) == (0.05, 0.3)  # eq. (7): biased towards the destination
+
+
+def _line_node(landmark: str | None, move: int, reverse: bool, x0: float) -> Node:
+    pts = np.c_[np.linspace(x0, x0 + 10.0, 11), np.zeros(11), np.full(11, 40.0)]
+    if landmark is None:
+        pts = pts[:1]
+    n = len(pts)
+    return Node(landmark, move, reverse, pts, np.zeros(n), np.full(n, -10.0), 0.5 if landmark else 0.0)
+
+
+def test_edge_pairs_join_different_landmarks_only_and_respect_start_and_end():
+    nodes = [_line_node(None, -1, False, 0.0), _line_node(None, -1, False, 500.0)]
+    for landmark, n_moves in (("A", 2), ("B", 1)):
+        for j in range(n_moves):
+            for rev in (False, True):
+                nodes.append(_line_node(landmark, j, rev, 100.0 * len(nodes)))
+    pairs = edge_pairs(nodes)
+    assert len(set(pairs)) == len(pairs)
+    assert all(v != 0 for _, v in pairs), "an edge into the start view"
+    assert all(u != 1 for u, _ in pairs), "an edge out of the end view"
+    assert (0, 1) not in pairs, "start straight to end would skip every landmark"
+    assert all(nodes[u].landmark != nodes[v].landmark for u, v in pairs if u > 1 and v > 1)
+    a_nodes, b_nodes = range(2, 6), range(6, 8)
+    expected = ({(0, v) for v in range(2, 8)} | {(u, 1) for u in range(2, 8)}
+                | {(u, v) for u in a_nodes for v in b_nodes} | {(v, u) for u in a_nodes for v in b_nodes})
+    assert set(pairs) == expected
+
+
+def test_edge_pairs_without_landmarks_is_start_to_end():
+    nodes = [_line_node(None, -1, False, 0.0), _line_node(None, -1, False, 500.0)]
+    assert edge_pairs(nodes) == [(0, 1)]
+
+
+# ---- the transition table ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def walled_end_table():
+    """Every edge from the start reaches the tower, no edge reaches the end."""
+    scene = walled_end_scene()
+    safety = Safety.of(scene)
+    field = compute_field(scene, "Tower", safety)
+    moves = plan_moves(scene, "Tower", field, safety)
+    nodes = [Node.of_pose(scene.request.start), Node.of_pose(scene.request.end)]
+    nodes += [Node.of_move(m, j, rev) for j, m in enumerate(moves.candidates) for rev in (False, True)]
+    n = len(nodes)
+    points = np.array([nd.exit for nd in nodes] + [nd.entry for nd in nodes])
+    endpoint_of = {(i, "exit"): i for i in range(n)} | {(i, "entry"): n + i for i in range(n)}
+    planner = RoutePlanner(ZoneGraphs(safety, REGION), points)
+    pairs = edge_pairs(nodes)
+    return safety, nodes, pairs, transition_table(nodes, {"Tower": field}, planner, endpoint_of, pairs)
+
+
+def test_transition_costs_finite_where_reachable_and_inf_where_not(walled_end_table):
+    _, _, pairs, table = walled_end_table
+    into_tower = [(u, v) for u, v in pairs if u == 0]
+    into_end = [(u, v) for u, v in pairs if v == 1]
+    assert into_tower and into_end
+    assert all(np.isfinite(table.cost[p]) for p in into_tower)
+    assert all(table.cost[p] == np.inf for p in into_end)
+    assert set(table.routes) == set(into_tower)
+    off_edges = np.ones_like(table.cost, dtype=bool)
+    off_edges[tuple(np.array(into_tower).T)] = False
+    assert np.all(table.cost[off_edges] == np.inf), "a finite cost on a pair that is not an edge"
+
+
+def test_transition_cost_is_the_sum_of_its_terms_and_routes_are_safe(walled_end_table):
+    safety, nodes, _, table = walled_end_table
+    for (u, v), route in table.routes.items():
+        assert_sound_route(safety, route, nodes[u].exit, nodes[v].entry)
+        eq, er, et = table.e_quality[u, v], table.e_rot[u, v], table.e_turn[u, v]
+        assert table.cost[u, v] == pytest.approx(eq + er + et)  # eq. (6)
+        assert 0.0 <= eq <= 1.0 and 0.0 <= et <= 1.0 and er >= 0.0
