@@ -47,6 +47,7 @@ class PlanRunner(Generic[R]):
         self._wake = threading.Condition()
         self._pending: tuple[Scene, int] | None = None
         self._busy = False
+        self._closed = False
         threading.Thread(target=self._loop, name="flyby-planner", daemon=True).start()
 
     @property
@@ -60,22 +61,20 @@ class PlanRunner(Generic[R]):
             self._pending = (scene, revision)
             self._wake.notify()
 
-    def wait_idle(self, timeout_s: float) -> bool:
-        """Block until no job runs or waits (for scripts and tests); False on timeout."""
-        end = time.monotonic() + timeout_s
+    def close(self) -> None:
+        """Stop the worker; a running job gives up at its next progress report."""
         with self._wake:
-            while self._busy or self._pending is not None:
-                left = end - time.monotonic()
-                if left <= 0:
-                    return False
-                self._wake.wait(left)
-            return True
+            self._closed = True
+            self._pending = None
+            self._wake.notify_all()
 
     def _loop(self) -> None:
         while True:
             with self._wake:
-                while self._pending is None:
+                while self._pending is None and not self._closed:
                     self._wake.wait()
+                if self._closed:
+                    return
                 (scene, revision), self._pending = self._pending, None
                 self._busy = True
             try:
@@ -105,5 +104,5 @@ class PlanRunner(Generic[R]):
 
     def _stale(self, revision: int) -> bool:
         with self._wake:
-            waiting = self._pending is not None
+            waiting = self._pending is not None or self._closed
         return waiting or not self.is_current(revision)

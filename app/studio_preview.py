@@ -21,8 +21,8 @@ from planner.scene import CameraSpec, Pose
 
 SPEEDS = {"0.5×": 0.5, "1×": 1.0, "2×": 2.0, "4×": 4.0, "8×": 8.0}
 DRONE_RGB = (30, 30, 30)
-_FRAME_S = 1 / 15  # playback tick
-_PICTURE_S = 1 / 5  # drone-camera picture refresh while playing
+_FRAME_S = 1 / 10  # playback tick: drone frustum and ride-along camera
+_REFRESH_S = 1 / 3  # drone-camera picture and timeline refresh while playing (cheap on the browser)
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ class Preview:
         self.panel = gui.add_panel(visible=False)
         with self.panel.add_tab("Drone camera", icon=viser.Icon.DRONE):
             self.picture = gui.add_image(np.zeros((180, 320, 3), np.uint8), format="jpeg")
-        self.panel.float(x=-15, y=-15, width=360, height=250)
+        self.panel.float(x=15, y=-15, width=360, height=250)  # bottom left, clear of the controls
         self.play.on_click(lambda _: self.toggle())
         self.timeline.on_update(self._scrubbed)
         self.ride.on_update(lambda _: self._ride_changed())
@@ -132,7 +132,7 @@ class Preview:
         self.play.icon = viser.Icon.PLAYER_PAUSE if on else viser.Icon.PLAYER_PLAY
 
     def _loop(self) -> None:
-        last_picture = 0.0
+        last_refresh = 0.0
         while True:
             self._playing.wait()
             if self._closed:
@@ -145,12 +145,14 @@ class Preview:
                     continue
                 self.t = min(self.t + _FRAME_S * SPEEDS[self.speed.value], flight.duration_s)
                 t = self.t
-            picture = tick - last_picture >= _PICTURE_S
-            if picture:
-                last_picture = tick
-            self._show(t, picture=picture)
-            self.timeline.value = round(t, 1)
-            if t >= flight.duration_s:
+            done = t >= flight.duration_s
+            refresh = done or tick - last_refresh >= _REFRESH_S
+            if refresh:
+                last_refresh = tick
+            self._show(t, picture=refresh)
+            if refresh:
+                self.timeline.value = round(t, 1)
+            if done:
                 self._set_playing(False)
             time.sleep(max(0.0, _FRAME_S - (time.monotonic() - tick)))
 

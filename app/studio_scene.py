@@ -47,6 +47,13 @@ class SceneView:
     """The building and ground nodes of the shared scene, and building picking."""
 
     def __init__(self, server: viser.ViserServer, on_pick: PickHandler):
+        # Two plain lights, no shadows and no environment map: a city stays cheap to draw, even in
+        # software WebGL; the sun from the south-west makes walls facing different ways distinct.
+        server.scene.configure_default_lights(enabled=False)
+        server.scene.configure_environment_map(hdri=None)
+        server.scene.add_light_hemisphere("/lights/sky", sky_color=(255, 255, 255),
+                                          ground_color=(150, 150, 140), intensity=1.6, position=(0, 0, 1))
+        server.scene.add_light_directional("/lights/sun", intensity=1.4, position=(-0.5, -0.7, 1.0))
         self.server = server
         self.on_pick = on_pick
         self.scene: Scene | None = None
@@ -90,7 +97,7 @@ class SceneView:
         size = 1.6 * scene_size(scene)
         self.nodes["/ground"] = self.server.scene.add_box(
             "/ground", color=GROUND_RGB, dimensions=(size, size, 0.2),
-            position=tuple(scene_centre(scene) - [0.0, 0.0, 0.15]), cast_shadow=False)
+            position=tuple(scene_centre(scene) - [0.0, 0.0, 0.15]), cast_shadow=False, receive_shadow=False)
 
     def _draw_chunk(self, scene: Scene, k: int) -> None:
         block = range(k * CHUNK, min((k + 1) * CHUNK, len(scene.structures)))
@@ -116,7 +123,8 @@ class SceneView:
         verts, faces = merge_meshes([self.meshes[i] for i in members])
         if len(faces) == 0:
             return
-        handle = self.server.scene.add_mesh_simple(name, verts, faces, color=color, flat_shading=True)
+        handle = self.server.scene.add_mesh_simple(name, verts, faces, color=color, flat_shading=True,
+                                                   cast_shadow=False, receive_shadow=False)
         if clickable:
             handle.on_click(self._clicked)
         self.nodes[name] = handle

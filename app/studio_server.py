@@ -94,6 +94,10 @@ class Studio:
         return self.server.get_port()
 
     def stop(self) -> None:
+        """Save pending edits, end the worker and the previews, and free the port."""
+        self.runner.close()
+        for preview in list(self.previews.values()):
+            preview.close()
         self.autosave.flush()
         self.server.stop()
 

@@ -89,8 +89,9 @@ class ViewsView:
         self.server.scene.add_camera_frustum(
             f"{base}/frustum", fov=vertical_fov_rad(cam), aspect=cam.aspect, scale=self.scale,
             thickness=3.0, thickness_units="screen", color=color, wxyz=BODY_TO_CAMERA_WXYZ)
-        label = self.server.scene.add_label(f"{base}/label", caption, position=(0.0, 0.0, 0.4 * self.scale),
-                                            anchor="bottom-center")
+        # Below the gizmo: a label over its arrows would swallow the clicks that grab them.
+        label = self.server.scene.add_label(f"{base}/label", caption, position=(0.0, 0.0, -0.3 * self.scale),
+                                            anchor="top-center")
 
         @gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:

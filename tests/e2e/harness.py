@@ -24,6 +24,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 VIEWPORT = {"width": 1280, "height": 720}
+TIMINGS: dict[str, float] = {}  # name -> seconds, reported at the end of an e2e run
 
 
 def launch(pw: Playwright) -> Browser:
@@ -51,7 +52,7 @@ def has_node(page: Page, name: str) -> bool:
 class Session:
     """One browser tab on a studio, with the studio's handle for that tab."""
 
-    def __init__(self, studio: Studio, browser: Browser, *, timeout_s: float = 60.0):
+    def __init__(self, studio: Studio, browser: Browser, *, timeout_s: float = 120.0):
         known = set(studio.server.get_clients())
         self.studio = studio
         self.context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
@@ -85,9 +86,13 @@ class Session:
 
     def aim(self, position, look_at, settle_s: float = 1.0) -> None:
         """Point this tab's camera and wait until the browser reports the new pose."""
-        stamp = self.client.camera.update_timestamp
+        self.page.bring_to_front()  # hidden tabs do not render, so they report no camera
+        cam = self.client.camera
+        if np.allclose(cam.position, position, atol=1e-3) and np.allclose(cam.look_at, look_at, atol=1e-3):
+            return  # already there: the browser would report nothing new
+        stamp = cam.update_timestamp
         aim(self.client, np.asarray(position, float), np.asarray(look_at, float), 1e5)
-        wait_for(lambda: self.client.camera.update_timestamp > stamp, 10, "the camera to move")
+        wait_for(lambda: self.client.camera.update_timestamp > stamp, 30, "the camera to move")
         time.sleep(settle_s)
 
     def pixel(self, world) -> tuple[float, float]:
@@ -112,6 +117,16 @@ class Session:
         self.page.mouse.down()
         self.page.mouse.move(x1, y1, steps=steps)
         self.page.mouse.up()
+
+    def node_position(self, name: str) -> list[float] | None:
+        """Position of a scene node as the browser holds it (None if it is not there)."""
+        return self.page.evaluate(
+            "n => { const r = window.__viserMutable.nodeRefFromName[n]; const o = r && (r.current ?? r);"
+            " return o && o.position ? o.position.toArray() : null; }", name)
+
+    def wait_text(self, text: str, timeout_s: float = 30.0) -> None:
+        """Wait until ``text`` shows anywhere in the page (panel, notification)."""
+        self.page.get_by_text(text, exact=False).first.wait_for(timeout=timeout_s * 1000)
 
     def button(self, name: str):
         return self.page.get_by_role("button", name=name, exact=True)
