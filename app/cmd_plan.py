@@ -49,6 +49,9 @@ def run(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     scene = apply_options(scene, args)
     formats = tuple(f for f in args.format.split(",") if f)
+    unknown = [f for f in formats if f not in ALL_FORMATS]
+    if unknown or not formats:
+        raise RequestError(f'--format "{args.format}": known formats are {", ".join(ALL_FORMATS)}')
     out = Path(args.out or f"{Path(args.scene).name.split('.')[0]}-plan")
     progress = None if args.quiet else _Progress()
     planner = Planner()

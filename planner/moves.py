@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from scipy.interpolate import make_interp_spline
+from scipy.ndimage import gaussian_filter1d
 
 from planner.camera import look_at, view_direction
 from planner.errors import PlanningError, RequestError
@@ -31,6 +32,7 @@ INTERMEDIATE = 4  # poses between two key views (Fig. 7a)
 DEGREE = 5  # B-spline degree
 MAX_STEP_M = 1.0  # sample spacing of the moves we keep, for the collision check
 COARSE_STEP_M = 4.0  # sample spacing when scoring every candidate
+HEADING_SMOOTH_M = 6.0  # path length over which the camera heading is averaged
 
 
 @dataclass(frozen=True)
@@ -272,16 +274,27 @@ def _view_offsets(frame: LandmarkFrame, anchors: np.ndarray, anchor_views: np.nd
                   anchor_u: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Heading and tilt along the samples: look at C_m, plus the anchors' own offsets blended.
 
-    A default key view looks at C_m (offset 0); a mandatory key view keeps the user's heading
-    and tilt exactly at its anchor. The result stays in the gimbal range.
+    Looking almost straight down, the look-at heading is ill-defined and would spin the camera;
+    the heading follows the horizontal part of the view direction averaged over HEADING_SMOOTH_M
+    of path, which near vertical views is carried by the samples around. A default key view
+    looks at C_m (offset 0); a mandatory key view keeps the user's heading and tilt exactly at
+    its anchor. The result stays in the gimbal range.
     """
     n_cand, n_samp, _ = samples.shape
     head, tilt = look_at(samples.reshape(-1, 3), frame.centroid)
     head, tilt = head.reshape(n_cand, n_samp), tilt.reshape(n_cand, n_samp)
-    a_head, a_tilt = look_at(anchors.reshape(-1, 3), frame.centroid)
-    d_head = ((anchor_views[..., 0] - a_head.reshape(anchors.shape[:2]) + 180.0) % 360.0) - 180.0
-    d_tilt = anchor_views[..., 1] - a_tilt.reshape(anchors.shape[:2])
+    step = float(np.linalg.norm(np.diff(samples, axis=1), axis=2).mean())
+    flat = np.cos(np.radians(tilt))
+    h = np.radians(head)
+    sigma = HEADING_SMOOTH_M / max(step, 1e-6)
+    east = gaussian_filter1d(flat * np.sin(h), sigma, axis=1, mode="nearest")
+    north = gaussian_filter1d(flat * np.cos(h), sigma, axis=1, mode="nearest")
+    head = np.unwrap(np.degrees(np.arctan2(east, north)), period=360.0, axis=1)
     u = np.linspace(0.0, 1.0, n_samp)
+    a_head = np.stack([np.interp(anchor_u, u, row) for row in head])
+    a_tilt = np.stack([np.interp(anchor_u, u, row) for row in tilt])
+    d_head = ((anchor_views[..., 0] - a_head + 180.0) % 360.0) - 180.0
+    d_tilt = anchor_views[..., 1] - a_tilt
     off_h = np.stack([np.interp(u, anchor_u, row) for row in d_head])
     off_t = np.stack([np.interp(u, anchor_u, row) for row in d_tilt])
     heading = ((head + off_h + 180.0) % 360.0) - 180.0

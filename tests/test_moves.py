@@ -91,11 +91,15 @@ def test_candidate_views_and_altitudes_in_range(plans, name):
 
 
 def test_automatic_moves_keep_the_camera_on_the_landmark(tower):
-    """Without key views every pose looks at the landmark's centroid C_m (the default view)."""
+    """Without key views every pose looks at the landmark's centroid C_m (the default view):
+    the tilt exactly, the heading within a few degrees (it is averaged over a few metres of path
+    so that it cannot spin when the camera looks nearly straight down)."""
     _, _, field, moves = tower
     for m in moves.candidates:
         heading, tilt = look_at(m.positions_m, field.centroid_m)
-        assert np.abs((m.heading_deg - heading + 180.0) % 360.0 - 180.0).max() < 1e-6
+        oblique = tilt > -75.0
+        off = np.abs((m.heading_deg - heading + 180.0) % 360.0 - 180.0)
+        assert off[oblique].max() < 5.0
         np.testing.assert_allclose(m.tilt_deg, tilt, atol=1e-6)
 
 

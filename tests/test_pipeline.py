@@ -85,13 +85,7 @@ def test_flight_views_within_the_gimbal_range(plans, name):
     assert np.abs(np.diff(traj.tilt_deg)).max() < 10.0, "the gimbal snaps between samples 0.5 m apart"
 
 
-SPINS = pytest.mark.xfail(strict=True, reason="the Lighthouse move passes over the landmark looking "
-                          "almost straight down (tilt -89 deg), where the look-at heading swings by up "
-                          "to 46 deg between samples 0.5 m apart: the camera spins and the time law "
-                          "slows the drone to a crawl for the yaw")
-
-
-@pytest.mark.parametrize("name", [pytest.param(p, marks=SPINS) if p == "sunny_beach" else p for p in ALL])
+@pytest.mark.parametrize("name", ALL)
 def test_camera_heading_turns_smoothly(plans, name):
     traj = plans.result(name).trajectory
     turn = angle_diff_deg(traj.heading_deg[1:], traj.heading_deg[:-1])  # wraps at ±180
