@@ -19,6 +19,7 @@ from planner.scene import Scene
 
 UPLOAD_SUFFIXES = ".geojson, .json, .osm, .pbf, .city.json"
 PICK_SAMPLE = "Open a sample…"
+NO_PLAN = "No flight planned yet."
 
 
 class Actions(Protocol):
@@ -75,7 +76,10 @@ class Panels:
             self.plan = gui.add_button("Plan flight", icon=viser.Icon.ROUTE, color="green")
             self.progress = gui.add_progress_bar(0.0, animated=False, visible=False)
             self.status = gui.add_markdown("")
-            self.summary = gui.add_markdown("No flight planned yet.")
+            self.summary = gui.add_markdown(NO_PLAN)
+            self.notes_folder = gui.add_folder("Planner notes", expand_by_default=False, visible=False)
+            with self.notes_folder:
+                self.notes = gui.add_markdown("")
             self.layers = {
                 Layer.TRAJECTORY: gui.add_checkbox("Trajectory", True),
                 Layer.CANDIDATES: gui.add_checkbox("Candidate moves", True),
@@ -169,6 +173,12 @@ class Panels:
                 self.project.remove_landmark(name)
             else:
                 self.project.move_in_order(name, -1 if choice == "↑" else 1)
+
+    def show_summary(self, text: str, notes: tuple[str, ...] = ()) -> None:
+        """The plan's summary line, and the planner's warnings folded away below it."""
+        self.summary.content = text + (f"  \n⚠ {len(notes)} planner note(s) below" if notes else "")
+        self.notes.content = "\n".join(f"- {n}" for n in notes)
+        self.notes_folder.visible = bool(notes)
 
     def set_progress(self, stage: str | None, fraction: float = 0.0) -> None:
         """Show planning progress (``stage`` None hides the bar)."""

@@ -63,7 +63,7 @@ class Preview:
         self.spec = CameraSpec()
         self.frustum_scale = 20.0
         self.t = 0.0
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # playhead, flight and drone node
         self._playing = threading.Event()
         self._closed = False
         self._saved_fov: float | None = None
@@ -88,23 +88,33 @@ class Preview:
 
     # ---- driven by the studio -------------------------------------------------------------
 
-    def set_flight(self, flight: Playback | None, camera: DroneCamera | None, spec: CameraSpec,
+    def set_flight(self, flight: Playback, camera: DroneCamera, spec: CameraSpec,
                    frustum_scale: float) -> None:
-        """Preview a new flight (None: nothing planned), keeping the playhead where it can."""
+        """Preview a new flight, keeping the playhead where it can."""
         with self._lock:
             self.flight, self.camera, self.spec = flight, camera, spec
             self.frustum_scale = frustum_scale
-            self.t = min(self.t, flight.duration_s) if flight else 0.0
+            self.t = min(self.t, flight.duration_s)
+            self._remove_drone()
+        self.timeline.max = max(flight.duration_s, 0.1)
+        self.play.disabled = self.timeline.disabled = False
+        self._refresh_panel()
+        self._show(self.t, picture=True)
+
+    def clear(self) -> None:
+        """Nothing planned: stop, hide the drone and its picture."""
+        self._set_playing(False)
+        with self._lock:
+            self.flight = self.camera = None
+            self.t = 0.0
+            self._remove_drone()
+        self.play.disabled = self.timeline.disabled = True
+        self._refresh_panel()
+
+    def _remove_drone(self) -> None:
         if self.drone is not None:
             self.drone.remove()
             self.drone = None
-        if flight is None:
-            self._set_playing(False)
-        else:
-            self.timeline.max = max(flight.duration_s, 0.1)
-        self.play.disabled = self.timeline.disabled = flight is None
-        self._refresh_panel()
-        self._show(self.t, picture=True)
 
     def toggle(self) -> None:
         """Play from the playhead (from the start when at the end), or pause."""
@@ -164,26 +174,27 @@ class Preview:
 
     def _show(self, t: float, *, picture: bool) -> None:
         """Put the drone (and, if riding along, the browser camera) at the pose of time ``t``."""
-        flight = self.flight
-        if flight is None:
-            return
-        pose = flight.pose_at(t)
-        wxyz = camera_wxyz(pose.heading_deg, pose.tilt_deg)
-        if self.drone is None:
-            self.drone = self.client.scene.add_camera_frustum(
-                "/preview/drone", fov=vertical_fov_rad(self.spec), aspect=self.spec.aspect,
-                scale=self.frustum_scale, thickness=4.0, thickness_units="screen", color=DRONE_RGB,
-                wxyz=wxyz, position=pose.position)
-        else:
-            with self.client.atomic():
-                self.drone.position = pose.position
-                self.drone.wxyz = wxyz
+        with self._lock:
+            if self.flight is None:
+                return
+            pose = self.flight.pose_at(t)
+            wxyz = camera_wxyz(pose.heading_deg, pose.tilt_deg)
+            if self.drone is None:
+                self.drone = self.client.scene.add_camera_frustum(
+                    "/preview/drone", fov=vertical_fov_rad(self.spec), aspect=self.spec.aspect,
+                    scale=self.frustum_scale, thickness=4.0, thickness_units="screen", color=DRONE_RGB,
+                    wxyz=wxyz, position=pose.position)
+            else:
+                with self.client.atomic():
+                    self.drone.position = pose.position
+                    self.drone.wxyz = wxyz
+            camera = self.camera
         if self.ride.value:
             with self.client.atomic():
                 self.client.camera.position = pose.position
                 self.client.camera.wxyz = wxyz
-        if picture and self.camera is not None and self.show_picture.value:
-            self.picture.image = self.camera.render(pose)
+        if picture and camera is not None and self.show_picture.value:
+            self.picture.image = camera.render(pose)
 
     def _ride_changed(self) -> None:
         cam = self.client.camera

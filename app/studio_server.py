@@ -7,6 +7,7 @@ whatever the pipeline returns for the current revision is drawn; anything older 
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import ipaddress
 import re
@@ -25,7 +26,7 @@ from app.studio_dronecam import DroneCamera
 from app.studio_geometry import pose_from_camera
 from app.studio_notify import errors_to, notify, report
 from app.studio_overlays import Layer, Overlays
-from app.studio_panels import Panels, format_duration
+from app.studio_panels import NO_PLAN, Panels, format_duration
 from app.studio_plan import Outcome, PlanRunner
 from app.studio_preview import Playback, Preview
 from app.studio_scene import SceneView
@@ -51,6 +52,7 @@ class Planned:
 
     result: PlanResult
     flight: Flight
+    camera: DroneCamera  # draws the drone's picture of this scene
 
 
 def bundled_scenes() -> dict[str, Path]:
@@ -61,16 +63,15 @@ def bundled_scenes() -> dict[str, Path]:
 class Studio:
     """A running studio on ``host:port`` (port 0: any free port, see :attr:`port`)."""
 
-    def __init__(self, scene: Scene, *, host: str = "127.0.0.1", port: int = 8080,
-                 autosave_path: Path | None = None):
+    def __init__(self, scene: Scene, *, host: str = "127.0.0.1", port: int = 8080):
         self.server = viser.ViserServer(host=host, port=port, label="Flyby Studio", verbose=False)
         self.project = Project(scene)
         self.planner = Planner()
         self.planned: Planned | None = None
+        self.planned_revision = -1  # the project revision self.planned was made for
         self.wants_plan = False  # after the first "Plan flight", every edit replans
-        self.timings: dict[str, float] = {}
         self.previews: dict[int, Preview] = {}
-        self.playback: tuple[Playback, DroneCamera] | None = None  # what the previews play
+        self.playback: Playback | None = None  # what the previews play
         self._draw_lock = threading.RLock()
         self.scenes = bundled_scenes()
         self.scene_view = SceneView(self.server, self._picked)
@@ -78,7 +79,7 @@ class Studio:
         self.overlays = Overlays(self.server)
         self.panels = Panels(self.server, self.project, self, bundled=list(self.scenes),
                              formats=list(FORMATS))
-        self.autosave = Autosave(save_scene, autosave_path or project_path(),
+        self.autosave = Autosave(save_scene, project_path(),
                                  on_error=lambda exc: report(self._clients(), exc))
         self.runner: PlanRunner = PlanRunner(
             self._run_pipeline, is_current=lambda rev: rev == self.project.revision,
@@ -127,10 +128,10 @@ class Studio:
         self.playback = None
         self.wants_plan = False
         self.overlays.clear()
-        self.panels.summary.content = "No flight planned yet."
+        self.panels.show_summary(NO_PLAN)
         self.panels.set_progress(None)
         for preview in list(self.previews.values()):
-            preview.set_flight(None, None, self.project.scene.settings.camera, 20.0)
+            preview.clear()
 
     # ---- user actions (called by the panels) ------------------------------------------------
 
@@ -148,7 +149,10 @@ class Studio:
         with tempfile.TemporaryDirectory(prefix="flyby-upload-") as tmp:
             path = Path(tmp) / base
             path.write_bytes(content)
-            scene = load_scene(path)
+            try:
+                scene = load_scene(path)
+            except SceneError as exc:  # name the user's file, not our temporary copy
+                raise SceneError(exc.problem, path=base, feature=exc.feature) from None
         self.project.replace_scene(scene)
         notify([client], "Scene opened", base)
 
@@ -161,8 +165,13 @@ class Studio:
 
     def add_keyview(self, client: viser.ClientHandle) -> None:
         cam = client.camera
-        key = self.project.add_keyview(pose_from_camera(cam.position, cam.wxyz))
-        notify([client], "Key view added", f"for {key.landmark}; drag its pink gizmo to adjust it.")
+        pose = pose_from_camera(cam.position, cam.wxyz)
+        settings = self.project.scene.settings
+        x, y, z = pose.position
+        flyable_z = min(max(z, settings.floor_m), settings.ceiling_m)
+        key = self.project.add_keyview(dataclasses.replace(pose, position=(x, y, flyable_z)))
+        moved = f" It was moved to {flyable_z:.0f} m, within the flight altitudes." if flyable_z != z else ""
+        notify([client], "Key view added", f"for {key.landmark}; drag its pink gizmo to adjust it.{moved}")
 
     def plan(self, client: viser.ClientHandle | None) -> None:
         self.wants_plan = True
@@ -171,9 +180,12 @@ class Studio:
 
     def download(self, client: viser.ClientHandle, fmt: str) -> None:
         planned = self.planned
+        scene, revision = self.project.snapshot()
         if planned is None:
             raise FlybyError("plan a flight first: there is no mission to download yet")
-        scene = self.project.scene
+        if revision != self.planned_revision:
+            raise FlybyError("the flight shown is out of date after your last edit: wait for the new "
+                             "plan (or click Plan flight) and download again")
         files = mission_files(scene, planned.flight, fmt, self.planner.safety(scene))
         if len(files) == 1:
             (name, data), = files.items()
@@ -207,7 +219,7 @@ class Studio:
     def _run_pipeline(self, scene: Scene, progress) -> Planned:
         result = self.planner.plan(scene, progress)
         progress("timing", 1.0)
-        return Planned(result, compute_flight(result.trajectory, scene.settings))
+        return Planned(result, compute_flight(result.trajectory, scene.settings), DroneCamera(scene))
 
     def _planned(self, outcome: Outcome[Planned]) -> None:
         with self._draw_lock:
@@ -215,19 +227,20 @@ class Studio:
             if outcome.revision != revision:
                 return
             planned = self.planned = outcome.result
-            self.timings["last_plan_s"] = outcome.seconds
+            self.planned_revision = revision
             self.overlays.show_plan(planned.result)
             self.show_field()
             self.panels.set_progress(None)
-            self.panels.summary.content = summary_line(planned, outcome.seconds)
-            self.playback = (Playback.of(planned.flight), DroneCamera(scene))
+            self.panels.show_summary(summary_line(planned, outcome.seconds),
+                                     planned.result.warnings + planned.flight.warnings)
+            self.playback = Playback.of(planned.flight)
             for preview in list(self.previews.values()):
-                preview.set_flight(*self.playback, scene.settings.camera, gizmo_scale(scene))
+                self._preview(preview, scene)
         notify(self._clients(), "Flight planned", summary_text(planned.flight))
 
     def _plan_failed(self, exc: Exception) -> None:
         self.panels.set_progress(None)
-        self.panels.summary.content = "Planning failed; see the message."
+        self.panels.show_summary("Planning failed; see the message.")
         report(self._clients(), exc)
 
     # ---- clients ---------------------------------------------------------------------------
@@ -236,8 +249,12 @@ class Studio:
         preview = Preview(client, order=5)
         self.previews[client.client_id] = preview
         if self.playback is not None:
-            scene = self.project.scene
-            preview.set_flight(*self.playback, scene.settings.camera, gizmo_scale(scene))
+            self._preview(preview, self.project.scene)
+
+    def _preview(self, preview: Preview, scene: Scene) -> None:
+        """Give a tab's preview the current flight."""
+        assert self.playback is not None and self.planned is not None
+        preview.set_flight(self.playback, self.planned.camera, scene.settings.camera, gizmo_scale(scene))
 
 
 def summary_text(flight: Flight) -> str:
@@ -246,13 +263,11 @@ def summary_text(flight: Flight) -> str:
 
 
 def summary_line(planned: Planned, seconds: float) -> str:
-    """The Plan panel's summary: length and duration, clearance, solver, warnings."""
+    """The Plan panel's summary: length and duration, clearance, solver."""
     result, chain = planned.result, planned.result.chain
     solver = f"{chain.solver} ({'optimal' if chain.optimal else 'not proven optimal'})"
-    lines = [f"**{summary_text(planned.flight)}**",
-             f"Clearance {result.min_clearance_m:.1f} m · solver {solver} · planned in {seconds:.1f} s"]
-    lines += [f"⚠ {w}" for w in result.warnings + planned.flight.warnings]
-    return "  \n".join(lines)
+    return (f"**{summary_text(planned.flight)}**  \nClearance {result.min_clearance_m:.1f} m · "
+            f"solver {solver} · planned in {seconds:.1f} s")
 
 
 def slug(name: str) -> str:

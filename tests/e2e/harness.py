@@ -78,11 +78,14 @@ class Session:
     def dismiss_notifications(self) -> None:
         """Close toasts (the software-WebGL one swallows clicks in the top left)."""
         buttons = self.page.locator(".mantine-Notification-root button")
-        for _ in range(buttons.count()):
+        for _ in range(10):
+            if buttons.count() == 0:
+                return
             try:
-                buttons.first.click(timeout=1000)
+                buttons.first.click(timeout=5000)
             except Exception:  # noqa: BLE001 - a toast that closed itself meanwhile
                 pass
+            time.sleep(0.3)
 
     def aim(self, position, look_at, settle_s: float = 1.0) -> None:
         """Point this tab's camera and wait until the browser reports the new pose."""

@@ -153,6 +153,25 @@ class TestSeaWorld:
         save_scene(saved, again)
         assert again.read_bytes() == path.read_bytes(), "a saved scene reopens unchanged"
 
+    def test_key_view_is_added_at_the_camera_and_deleted(self, session):
+        studio = session.studio
+        scene = studio.project.scene
+        name = scene.landmarks[0].name
+        c = scene.landmark_footprint(name).centroid
+        h = scene.landmark_height(name)
+        session.aim((c.x, c.y - 220.0, h + 40.0), (c.x, c.y, h / 2))
+        before = studio.planned
+        session.button("Add key view").click()
+        wait_for(lambda: studio.project.scene.request.keyviews, 15, "the key view")
+        key = studio.project.scene.request.keyviews[0]
+        assert key.landmark == name and -90.0 <= key.pose.tilt_deg <= 0.0
+        wait_for(lambda: has_node(session.page, "/views/key_0"), 15, "the pink frustum")
+        wait_for(lambda: studio.planned is not before or "Cannot do that" in session.body_text(),
+                 PLAN_TIMEOUT_S, "a replan (or a message why not)")
+        session.button("Delete key view").click()
+        wait_for(lambda: not studio.project.scene.request.keyviews, 15, "the key view to go")
+        wait_for(lambda: not has_node(session.page, "/views/key_0"), 15, "the frustum to go")
+
     def test_broken_upload_shows_an_error_and_the_studio_goes_on(self, session, tmp_path):
         studio = session.studio
         broken = tmp_path / "broken.geojson"
@@ -160,8 +179,9 @@ class TestSeaWorld:
         session.page.locator("input[type=file]").set_input_files(str(broken))
         session.wait_text("broken.geojson: not valid JSON")
         assert studio.project.scene.name.startswith("Sea World")
-        session.page.locator("input[type=file]").set_input_files(str(SCENES / "single_tower.geojson"))
-        wait_for(lambda: len(studio.project.scene.structures) < 50, 30, "the good upload to open")
+        good = SCENES / "single_tower.geojson"
+        session.page.locator("input[type=file]").set_input_files(str(good))
+        wait_for(lambda: studio.project.scene.name == load_scene(good).name, 30, "the good upload to open")
         session.wait_text("Scene opened")
 
     def test_restart_restores_the_project(self, session, start_module_studio, browser):
