@@ -31,7 +31,7 @@ class DroneCamera:
     def __init__(self, scene: Scene, *, width: int = 320, camera: CameraSpec | None = None):
         spec = camera or scene.settings.camera
         self.width = width
-        self.height = int(round(width / spec.aspect))
+        self.height = round(width / spec.aspect)
         self.focal = (self.height / 2) / math.tan(vertical_fov_rad(spec) / 2)
         self.range_m = 3000.0
         colors = {Role.LANDMARK: LANDMARK_RGB, Role.OBSTACLE: OBSTACLE_RGB, Role.IGNORED: CONTEXT_RGB}

@@ -37,7 +37,7 @@ class Actions(Protocol):
 
 def format_duration(seconds: float) -> str:
     """``"3 min 05 s"`` (or ``"42 s"``) for a flight time."""
-    s = int(round(seconds))
+    s = round(seconds)
     return f"{s // 60} min {s % 60:02d} s" if s >= 60 else f"{s} s"
 
 

@@ -46,14 +46,8 @@ class PlanRunner(Generic[R]):
         self.on_error = on_error
         self._wake = threading.Condition()
         self._pending: tuple[Scene, int] | None = None
-        self._busy = False
         self._closed = False
         threading.Thread(target=self._loop, name="flyby-planner", daemon=True).start()
-
-    @property
-    def busy(self) -> bool:
-        with self._wake:
-            return self._busy or self._pending is not None
 
     def request(self, scene: Scene, revision: int) -> None:
         """Plan ``scene``; an older job still running gives up at its next progress report."""
@@ -76,13 +70,7 @@ class PlanRunner(Generic[R]):
                 if self._closed:
                     return
                 (scene, revision), self._pending = self._pending, None
-                self._busy = True
-            try:
-                self._run(scene, revision)
-            finally:
-                with self._wake:
-                    self._busy = False
-                    self._wake.notify_all()
+            self._run(scene, revision)
 
     def _run(self, scene: Scene, revision: int) -> None:
         def progress(stage: str, fraction: float) -> None:

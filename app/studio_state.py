@@ -19,6 +19,7 @@ from app.studio_geometry import forward
 from planner.errors import RequestError
 from planner.scene import FlightRequest, KeyView, Pose, Role, Scene
 
+
 class Change(str, Enum):
     """What an edit touched, so views redraw only that."""
 

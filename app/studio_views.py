@@ -13,7 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from app.studio_geometry import BODY_TO_CAMERA_WXYZ, body_wxyz, pose_from_body, vertical_fov_rad
+from app.studio_geometry import (
+    BODY_TO_CAMERA_WXYZ,
+    body_wxyz,
+    pose_from_body,
+    vertical_fov_rad,
+)
 from app.studio_scene import scene_size
 from planner.scene import Pose, Scene
 

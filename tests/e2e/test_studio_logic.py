@@ -1,0 +1,121 @@
+"""The studio's logic without a browser: picking, view rotations, the editing state, the planning
+worker's stale-result rule, the drone-camera picture and autosave (fast; not marked e2e)."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from shapely.geometry import box
+
+from app.studio_autosave import Autosave
+from app.studio_dronecam import DroneCamera
+from app.studio_geometry import (
+    Picker,
+    body_wxyz,
+    camera_wxyz,
+    pose_from_body,
+    pose_from_camera,
+)
+from app.studio_plan import PlanRunner
+from app.studio_state import Change, Project
+from planner.errors import RequestError
+from planner.io import load_scene, save_scene
+from planner.scene import GeoOrigin, Pose, Role, Scene, Structure
+
+
+@pytest.fixture
+def scene() -> Scene:
+    blocks = [(0, 0, 60), (100, 0, 30), (0, 100, 90)]
+    return Scene(tuple(Structure(box(x, y, x + 30, y + 30), h, name=f"B{i}")
+                       for i, (x, y, h) in enumerate(blocks)), GeoOrigin(47.0, 8.0), name="blocks")
+
+
+def test_picker_finds_the_first_prism_on_the_ray(scene):
+    pick = Picker(scene.structures, [0, 1, 2]).pick
+    assert pick(np.array([15, -200, 30.0]), np.array([0, 1, 0.0])) == 0  # wall of B0
+    assert pick(np.array([15, -200, 75.0]), np.array([0, 1, 0.0])) == 2  # over B0, into B2
+    assert pick(np.array([115, 15, 300.0]), np.array([0, 0, -1.0])) == 1  # straight down on a roof
+    assert pick(np.array([-50, -50, 10.0]), np.array([-1, 0, 0.0])) is None
+
+
+@pytest.mark.parametrize("heading, tilt", [(0, 0), (90, -30), (-135, -80), (179, -5)])
+def test_view_rotations_round_trip(heading, tilt):
+    for back, wxyz in ((pose_from_body, body_wxyz), (pose_from_camera, camera_wxyz)):
+        pose = back(np.zeros(3), wxyz(heading, tilt))
+        assert pose.heading_deg == pytest.approx(heading) and pose.tilt_deg == pytest.approx(tilt)
+
+
+def test_tilt_is_clamped_to_the_gimbal():
+    assert pose_from_camera(np.zeros(3), camera_wxyz(40.0, 30.0)).tilt_deg == 0.0  # looking up
+    assert pose_from_body(np.zeros(3), body_wxyz(40.0, -30.0)).heading_deg == pytest.approx(40.0)
+
+
+def test_project_edits_and_revisions(scene):
+    project = Project(scene)
+    seen: list[Change] = []
+    project.subscribe(lambda _s, _r, change: seen.append(change))
+    assert project.scene.request.start is not None and project.scene.request.end is not None
+    assert project.toggle_landmark(0) == "B0"
+    project.toggle_landmark(2)
+    project.set_order_fixed(True)
+    project.move_in_order("B2", -1)
+    assert project.scene.request.order == ("B2", "B0")
+    key = project.add_keyview(Pose((15, -100, 40), 0.0, -10.0))
+    assert key.landmark == "B0"  # the landmark it looks at
+    project.remove_landmark("B0")
+    assert project.scene.request.keyviews == () and project.scene.request.order == ("B2",)
+    assert project.revision == len(seen) == 6
+    assert seen[:2] == [Change.LANDMARKS, Change.LANDMARKS]
+
+
+def test_key_view_needs_a_landmark(scene):
+    with pytest.raises(RequestError):
+        Project(scene).add_keyview(Pose((0, -100, 40)))
+
+
+def test_plan_runner_drops_results_whose_inputs_changed(scene):
+    revision = [1]
+    release = threading.Event()
+    done: list[int] = []
+    finished = threading.Event()
+
+    def plan(s, progress):
+        release.wait(5)
+        progress("stage", 0.5)
+        return s.name
+
+    def on_done(outcome):
+        done.append(outcome.revision)
+        finished.set()
+
+    runner = PlanRunner(plan, is_current=lambda r: r == revision[0], on_progress=lambda *_: None,
+                        on_done=on_done, on_error=lambda exc: None)
+    runner.request(scene, 1)
+    revision[0] = 2  # an edit while planning revision 1
+    runner.request(scene, 2)
+    release.set()
+    assert finished.wait(5)
+    runner.close()
+    assert done == [2]
+
+
+def test_drone_camera_sees_a_landmark(scene):
+    scene = scene.with_landmark(0, "B0")
+    picture = DroneCamera(scene, width=320).render(Pose((15, -150, 40), 0.0, -5.0))
+    assert picture.shape == (180, 320, 3) and picture.std() > 10
+    red = (picture[..., 0] > 120) & (picture[..., 1] < 80) & (picture[..., 2] < 80)
+    assert red[:, 120:200].sum() > 100  # the red landmark in the middle of the frame
+
+
+def test_autosave_writes_a_scene_that_reopens(scene, tmp_path):
+    path = tmp_path / "state" / "project.geojson"
+    errors: list[Exception] = []
+    saver = Autosave(save_scene, path, delay_s=0.01, on_error=errors.append)
+    edited = scene.with_landmark(1, "B1")
+    saver.schedule(edited)
+    saver.flush()
+    assert not errors
+    restored = load_scene(path)
+    assert [s.role for s in restored.structures] == [Role.OBSTACLE, Role.LANDMARK, Role.OBSTACLE]
