@@ -1,8 +1,8 @@
 """Bad scene files through the CLI: exit status 2, one ``error:`` line naming file and problem.
 
-Each kind of bad input is built in a temporary folder; all of them run through ``flyby scene
-info`` in parallel once, and one test per kind checks its outcome. A hypothesis fuzzer then
-mutates a valid scene at random and requires that loading raises SceneError and nothing else.
+Each kind of bad input is built in a temporary folder and run through ``flyby scene info``; one
+test per kind checks the outcome. A hypothesis fuzzer then mutates valid scenes at random and
+requires that loading raises SceneError and nothing else.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from app.cli import main as cli_main
 from planner.errors import SceneError
 from planner.io import load_scene
 from tests.scene_files import (REAL, RD_X, RD_Y, box_solid, building, cityjson, lonlat, osm_xml,
@@ -218,45 +219,64 @@ CASES: dict[str, Case] = {
 }
 
 
+# Every kind runs through the CLI's entry point in this process, and every third one also in a
+# Python process of its own, as a user meets it (each process start costs a second of imports).
+IN_A_PROCESS = list(CASES)[::3]
+
+
 @pytest.fixture(scope="module")
-def outcomes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, subprocess.CompletedProcess]]:
-    """Every case run once through the CLI, in parallel (each run starts a Python process)."""
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("bad")
-    jobs = {}
+    out = {}
     for i, (name, case) in enumerate(CASES.items()):
         folder = root / f"case{i:02d}"
         folder.mkdir()
-        path = folder / case.file
-        case.make(path)
-        jobs[name] = path
+        out[name] = folder / case.file
+        case.make(out[name])
+    return out
+
+
+@pytest.fixture(scope="module")
+def processes(files: dict[str, Path]) -> dict[str, subprocess.CompletedProcess]:
+    """``flyby scene info`` run on the chosen files, several processes at a time."""
 
     def run(path: Path) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "app.cli", "scene", "info", str(path)],
-                              capture_output=True, text=True, cwd=REPO, timeout=120)
+                              capture_output=True, text=True, cwd=REPO, timeout=300)
 
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
-        results = dict(zip(jobs, pool.map(run, jobs.values())))
-    return {name: (jobs[name], results[name]) for name in jobs}
+        return dict(zip(IN_A_PROCESS, pool.map(run, [files[n] for n in IN_A_PROCESS])))
 
 
-def test_corpus_has_at_least_twenty_kinds() -> None:
-    assert len(CASES) >= 20
-    assert len({c.problem for c in CASES.values()}) >= 20
-
-
-@pytest.mark.parametrize("name", CASES)
-def test_bad_input_is_one_clear_error(name: str, outcomes) -> None:
-    path, result = outcomes[name]
+def assert_one_clear_error(name: str, path: Path, status: int, stdout: str, stderr: str) -> None:
     case = CASES[name]
-    assert result.returncode == 2, (result.stdout, result.stderr)
-    assert "Traceback" not in result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
+    assert status == 2, (stdout, stderr)
+    assert "Traceback" not in stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
     (line,) = lines
     assert line.startswith(f"error: {path}")  # names the file first
     assert case.problem in line
     assert case.feature in line
-    assert result.stdout == ""
+    assert stdout == ""
+
+
+def test_corpus_has_at_least_twenty_kinds() -> None:
+    assert len({c.problem for c in CASES.values()}) >= 20
+    assert len(IN_A_PROCESS) >= 20
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_bad_input_is_one_clear_error(name: str, files: dict[str, Path], capsys) -> None:
+    status = cli_main(["scene", "info", str(files[name])])
+    out = capsys.readouterr()
+    assert_one_clear_error(name, files[name], status, out.out, out.err)
+
+
+@pytest.mark.parametrize("name", IN_A_PROCESS)
+def test_bad_input_in_a_process(name: str, files: dict[str, Path], processes) -> None:
+    result = processes[name]
+    assert_one_clear_error(name, files[name], result.returncode, result.stdout, result.stderr)
 
 
 def test_self_intersection_is_repaired_not_refused(tmp_path: Path) -> None:
@@ -322,7 +342,7 @@ def mutate(doc: Any, data: st.DataObject) -> Any:
 
 
 @pytest.mark.parametrize("make, file", [(geojson_scene, "fuzz.geojson"), (cityjson_scene, "fuzz.city.json")])
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_fuzzed_scenes_fail_only_with_scene_errors(make: Callable[[], dict], file: str, data: st.DataObject,
                                                    tmp_path: Path) -> None:

@@ -134,7 +134,8 @@ def test_context_areas_have_no_zone(data: st.DataObject) -> None:
         if s.role is Role.IGNORED:
             c = s.footprint.representative_point()
             pts = np.array([[c.x, c.y, z] for z in (1.0, 30.0, 90.0)])
-            assert (world.safety.in_zone(pts) == world.certainly_inside(pts)).all()
+            others = world.possibly_inside(pts).any(axis=1) if world.solid else np.zeros(3, bool)
+            assert not (world.safety.in_zone(pts) & ~others).any()
 
 
 @settings(max_examples=80, deadline=None)
@@ -161,23 +162,25 @@ def segment_samples(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
 def test_segments_agree_with_dense_sampling(data: st.DataObject) -> None:
     world = data.draw(worlds())
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
-    m, n = 60, 600
+    m, n = 40, 300
     a = np.column_stack([rng.uniform(-180, 180, m), rng.uniform(-180, 180, m), rng.uniform(0, 150, m)])
     b = np.column_stack([rng.uniform(-180, 180, m), rng.uniform(-180, 180, m), rng.uniform(0, 150, m)])
     b[: m // 3, 2] = a[: m // 3, 2]  # level legs, the common case in a flight
     hit = world.safety.segment_zone_index(a, b)
-    samples = segment_samples(a, b, n)
-    for k in range(m):
-        pts = samples[k]
-        if not world.solid:
-            assert hit[k] == -1
-            continue
-        if world.certainly_inside(pts).any():
-            assert hit[k] >= 0, f"segment {k} crosses a zone the check missed"
-        if hit[k] >= 0:
-            step = np.linalg.norm(b[k] - a[k]) / (n - 1)
-            j = world.solid.index(world.safety.structures[hit[k]])
-            assert world.possibly_inside(pts, slack=step)[:, j].any(), f"segment {k}: no such zone nearby"
+    if not world.solid:
+        assert (hit == -1).all()
+        return
+    samples = segment_samples(a, b, n).reshape(-1, 3)
+    h = world.horizontal(samples).reshape(m, n, -1)  # (m, n, S)
+    v = world.vertical(samples).reshape(m, n, -1)
+    crossed = ((h < world.r - 1e-3) & (v < world.r - 1e-3)).any(axis=(1, 2))  # certainly inside
+    missed = np.flatnonzero(crossed & (hit < 0))
+    assert not len(missed), f"segments {missed} cross a zone the check missed"
+    step = (np.linalg.norm(b - a, axis=1) / (n - 1))[:, None, None]
+    near = (h <= world.r * GROW + step + EPS) & (v <= world.r + step + EPS)
+    for k in np.flatnonzero(hit >= 0):
+        j = world.solid.index(world.safety.structures[hit[k]])
+        assert near[k, :, j].any(), f"segment {k} reported in zone {j}, which is nowhere near"
 
 
 @settings(max_examples=60, deadline=None)

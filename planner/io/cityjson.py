@@ -13,16 +13,17 @@ import math
 import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 import shapely
-from pyproj import CRS
+from pyproj import CRS, Transformer
 from pyproj.exceptions import CRSError
 from shapely.geometry import Polygon
 
 from planner.errors import SceneError
-from planner.geodesy import lonlat_of, transformer_from
+from planner.geodesy import to_local
 from planner.io.footprints import DEGENERATE, clean, polygons, transform_xy
 from planner.io.heights import DEFAULT_HEIGHT_M, assumed_note, parse_length
 from planner.io.notes import Notes
@@ -64,11 +65,13 @@ def read(doc: Mapping[str, Any], path: str, name: str) -> Scene:
     if not buildings:
         raise SceneError("the CityJSON file has no buildings", path=path)
     x0, y0, x1, y1 = shapely.total_bounds([s.footprint for s in buildings])
-    lon, lat = lonlat_of(crs, (x0 + x1) / 2, (y0 + y1) / 2)
+    to_wgs84 = _to_wgs84(crs)
+    lon, lat = to_wgs84.transform((x0 + x1) / 2, (y0 + y1) / 2)
     if not (math.isfinite(lon) and math.isfinite(lat)):
         raise SceneError(f"the buildings lie outside the area where {crs.name} is defined", path=path)
     origin = GeoOrigin(lat=lat, lon=lon, alt_m=float(np.median([s.ground_z for s in buildings])))
-    local = transform_xy([s.footprint for s in solids], transformer_from(crs, origin).transform)
+    local = transform_xy([s.footprint for s in solids],
+                         lambda x, y: to_local(origin, *to_wgs84.transform(x, y)))
     structures = []
     for solid, footprint in zip(solids, local):
         parts = clean(footprint, _label(solid.oid), notes)
@@ -116,6 +119,12 @@ def _role(obj: Any, objects: Mapping[str, Any]) -> Role | None:
            for c in children):
         return None  # the parts replace it, as building:part does in OSM
     return Role.OBSTACLE
+
+
+@lru_cache(maxsize=8)
+def _to_wgs84(crs: CRS) -> Transformer:
+    """Kept between files: building a transformer with a datum shift takes a tenth of a second."""
+    return Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
 
 
 def _vertices(doc: Mapping[str, Any], path: str) -> np.ndarray:
