@@ -79,10 +79,10 @@ def _info(args: argparse.Namespace) -> int:
 
 def _text(facts: dict[str, Any]) -> str:
     h = facts["height_m"]
+    context = f", {facts['context']} context areas" if facts["context"] else ""
     lines = [
         f"scene:      {facts['name']}",
-        f"structures: {facts['structures']} ({facts['with_height']} with a height in the data"
-        f"{', %d context areas' % facts['context'] if facts['context'] else ''})",
+        f"structures: {facts['structures']} ({facts['with_height']} with a height in the data{context})",
         f"extent:     {facts['extent_m'][0]:.0f} m x {facts['extent_m'][1]:.0f} m",
         f"heights:    {h['min']:g} to {h['max']:g} m, median {h['median']:g} m",
         f"origin:     {facts['origin']['lat']:.6f}, {facts['origin']['lon']:.6f}",

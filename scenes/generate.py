@@ -25,9 +25,9 @@ from shapely.geometry import Point, Polygon, box
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from planner.io import load_scene, save_scene  # noqa: E402
-from planner.safety import Safety  # noqa: E402
-from planner.scene import FlightRequest, GeoOrigin, Pose, Role, Scene, Structure  # noqa: E402
+from planner.io import load_scene, save_scene
+from planner.safety import Safety
+from planner.scene import FlightRequest, GeoOrigin, Pose, Role, Scene, Structure
 
 SEED = 2018
 REAL = HERE.parent.parent / "shared" / "scenes" / "real"

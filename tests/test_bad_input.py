@@ -25,8 +25,22 @@ from hypothesis import strategies as st
 from app.cli import main as cli_main
 from planner.errors import SceneError
 from planner.io import load_scene
-from tests.scene_files import (REAL, RD_X, RD_Y, box_solid, building, cityjson, lonlat, osm_xml,
-                               polygon, scene_doc, small_scene, square, view, write_json)
+from tests.scene_files import (
+    RD_X,
+    RD_Y,
+    REAL,
+    box_solid,
+    building,
+    cityjson,
+    lonlat,
+    osm_xml,
+    polygon,
+    scene_doc,
+    small_scene,
+    square,
+    view,
+    write_json,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -242,7 +256,8 @@ def processes(files: dict[str, Path]) -> dict[str, subprocess.CompletedProcess]:
 
     def run(path: Path) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "app.cli", "scene", "info", str(path)],
-                              capture_output=True, text=True, cwd=REPO, timeout=300)
+                              capture_output=True, text=True, cwd=REPO, timeout=300,
+                              check=False)
 
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
         return dict(zip(IN_A_PROCESS, pool.map(run, [files[n] for n in IN_A_PROCESS])))
@@ -286,7 +301,7 @@ def test_self_intersection_is_repaired_not_refused(tmp_path: Path) -> None:
     doc["features"][2]["geometry"] = bowtie
     path = write_json(tmp_path / "bowtie.geojson", doc)
     result = subprocess.run([sys.executable, "-m", "app.cli", "scene", "info", "--json", str(path)],
-                            capture_output=True, text=True, cwd=REPO)
+                            capture_output=True, text=True, cwd=REPO, check=False)
     assert result.returncode == 0, result.stderr
     facts = json.loads(result.stdout)
     assert facts["structures"] == 5  # the bow-tie became two triangles

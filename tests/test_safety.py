@@ -17,7 +17,7 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely import affinity
-from shapely.geometry import Polygon, box
+from shapely.geometry import box
 
 from planner.safety import Safety
 from planner.scene import GeoOrigin, Role, Scene, Settings, Structure

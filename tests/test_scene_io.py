@@ -17,10 +17,32 @@ import shapely
 from planner.errors import SceneError
 from planner.io import load_scene, save_scene
 from planner.safety import Safety
-from planner.scene import (CameraSpec, FlightRequest, KeyView, Pose, Role, Scene, Settings,
-                           Structure)
-from tests.scene_files import (LAT0, LON0, REAL, RD_X, RD_Y, box_solid, building, cityjson,
-                               osm_xml, polygon, scene_doc, small_scene, square, view, write_json)
+from planner.scene import (
+    CameraSpec,
+    KeyView,
+    Pose,
+    Role,
+    Scene,
+    Settings,
+    Structure,
+)
+from tests.scene_files import (
+    LAT0,
+    LON0,
+    RD_X,
+    RD_Y,
+    REAL,
+    box_solid,
+    building,
+    cityjson,
+    osm_xml,
+    polygon,
+    scene_doc,
+    small_scene,
+    square,
+    view,
+    write_json,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SCENES = REPO / "scenes"
@@ -279,8 +301,7 @@ def test_landmark_groups_multipolygons_and_repair(tmp_path: Path) -> None:
     repaired = [s for s in scene.structures if s.role is Role.OBSTACLE]
     assert len(repaired) == 2 and all(s.footprint.is_valid for s in repaired)  # two triangles
     assert sum(s.footprint.area for s in repaired) == pytest.approx(450, rel=1e-3)
-    assert scene.warnings == ("1 self-intersecting footprint was repaired with shapely.make_valid "
-                              "(feature 3)",)
+    assert scene.warnings == ("1 self-intersecting footprint was repaired with shapely.make_valid (feature 3)",)
 
 
 def test_many_missing_heights_give_one_warning(tmp_path: Path) -> None:
@@ -378,14 +399,19 @@ def test_save_refuses_other_formats(tmp_path: Path) -> None:
         save_scene(scene, tmp_path / "s.osm")
 
 
-def test_failed_save_keeps_the_old_file(tmp_path: Path) -> None:
+def test_failed_save_keeps_the_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     target = write_json(tmp_path / "s.geojson", small_scene())
     before = target.read_text()
-    scene = load_scene(target)
-    broken = scene.with_structures(scene.structures + (Structure(footprint=object(), height_m=1),))
-    with pytest.raises(Exception):
-        save_scene(broken, target)
+    scene = load_scene(target).with_settings(Settings(safety_radius_m=25))
+
+    def disk_full(*args: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("planner.io.os.replace", disk_full)
+    with pytest.raises(SceneError, match="No space left on device"):
+        save_scene(scene, target)
     assert target.read_text() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["s.geojson"]  # no partial file left behind
 
 
 # ---- the sample scenes in scenes/ ---------------------------------------------------------------
@@ -442,7 +468,8 @@ def test_samples_are_what_the_generator_writes(tmp_path: Path) -> None:
 
 def test_cli_info_json_counts() -> None:
     out = subprocess.run([sys.executable, "-m", "app.cli", "scene", "info", "--json",
-                          str(SCENES / "sea_world.geojson")], capture_output=True, text=True, cwd=REPO)
+                          str(SCENES / "sea_world.geojson")], capture_output=True, text=True, cwd=REPO,
+                         check=False)
     assert out.returncode == 0, out.stderr
     facts = json.loads(out.stdout)
     scene = load_scene(SCENES / "sea_world.geojson")

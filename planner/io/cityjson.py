@@ -24,7 +24,7 @@ from shapely.geometry import Polygon
 
 from planner.errors import SceneError
 from planner.geodesy import to_local
-from planner.io.footprints import DEGENERATE, clean, polygons, transform_xy
+from planner.io.footprints import DEGENERATE, clean, transform_xy
 from planner.io.heights import DEFAULT_HEIGHT_M, assumed_note, parse_length
 from planner.io.notes import Notes
 from planner.scene import GeoOrigin, Role, Scene, Structure

@@ -24,10 +24,24 @@ from shapely.geometry.base import BaseGeometry
 from planner.errors import SceneError
 from planner.geodesy import to_geographic, to_local
 from planner.io.footprints import DEGENERATE, clean, lonlat_to_local, origin_at_centre
-from planner.io.heights import DEFAULT_HEIGHT_M, assumed_note, height_from_tags, parse_length
+from planner.io.heights import (
+    DEFAULT_HEIGHT_M,
+    assumed_note,
+    height_from_tags,
+    parse_length,
+)
 from planner.io.notes import Notes
-from planner.scene import (CameraSpec, FlightRequest, GeoOrigin, KeyView, Pose, Role, Scene,
-                           Settings, Structure)
+from planner.scene import (
+    CameraSpec,
+    FlightRequest,
+    GeoOrigin,
+    KeyView,
+    Pose,
+    Role,
+    Scene,
+    Settings,
+    Structure,
+)
 
 ROLE = "flyby:role"
 GROUP = "flyby:landmark"

@@ -18,8 +18,19 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from planner.errors import SceneError
-from planner.io.footprints import DEGENERATE, clean, lonlat_to_local, origin_at_centre, polygons
-from planner.io.heights import DEFAULT_HEIGHT_M, assumed_note, base_from_tags, height_from_tags
+from planner.io.footprints import (
+    DEGENERATE,
+    clean,
+    lonlat_to_local,
+    origin_at_centre,
+    polygons,
+)
+from planner.io.heights import (
+    DEFAULT_HEIGHT_M,
+    assumed_note,
+    base_from_tags,
+    height_from_tags,
+)
 from planner.io.notes import Notes
 from planner.scene import GeoOrigin, Role, Scene, Structure
 
