@@ -173,7 +173,7 @@ BAD = {
     "keyview-no-landmark": (["--keyview", geo("single_tower", *KEYVIEW)], "expected LANDMARK:LAT,LON"),
     "keyview-unknown-landmark": (["--keyview", f"Nowhere:{geo('single_tower', *KEYVIEW)}"],
                                  'unknown landmark "Nowhere"'),
-    "unknown-format": (["--format", "plan,kmzz"], 'unknown mission format "kmzz"'),
+    "unknown-format": (["--format", "plan,kmzz"], '--format "plan,kmzz": known formats are'),
 }
 
 
