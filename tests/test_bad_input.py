@@ -325,8 +325,11 @@ def paths(node: Any, prefix: tuple = ()) -> list[tuple]:
 
 
 def geojson_scene() -> dict:
-    doc = small_scene(order=["Tower", "Hall"], origin={"lat": 51.5, "lon": -0.1})
+    doc = small_scene(order=["Tower", "Hall"], origin={"lat": 51.5, "lon": -0.1},
+                      camera={"fov_diag_deg": 80, "aspect": 1.5})
     doc["features"].append(view("keyview", -60, 60, landmark="Tower", altitude_m=70))
+    doc["crs"] = {"type": "name", "properties": {"name": "urn:ogc:def:crs:OGC:1.3:CRS84"}}
+    doc["attribution"] = "test"
     return doc
 
 

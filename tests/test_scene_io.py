@@ -220,6 +220,22 @@ def test_osm_multipolygon_relation_with_courtyard(tmp_path: Path) -> None:
     assert block.footprint.area == pytest.approx(80 * 80 - 30 * 30, rel=1e-3)
 
 
+def test_osm_self_intersecting_way_is_repaired_and_missing_nodes_reported(tmp_path: Path) -> None:
+    bowtie = [[0, 0], [30, 30], [30, 0], [0, 30], [0, 0]]
+    xml = osm_xml([({"building": "yes", "height": "20"}, [bowtie]),
+                   ({"building": "yes", "height": "12"}, [square(100, 0, 20)])])
+    xml = xml.replace('<nd ref="6"/>', '<nd ref="999"/>')  # the second way loses a node
+    path = tmp_path / "broken.osm"
+    path.write_text(xml)
+    scene = load_scene(path)
+    assert [s.source_id for s in scene.structures] == ["way/1", "way/1"]  # two triangles
+    assert sum(s.footprint.area for s in scene.structures) == pytest.approx(450, rel=2e-3)
+    assert set(scene.warnings) == {
+        "1 self-intersecting footprint was repaired with shapely.make_valid (way/1)",
+        "1 OpenStreetMap area with missing nodes or broken rings was skipped (way/2)",
+    }
+
+
 # ---- CityJSON ----------------------------------------------------------------------------------
 
 

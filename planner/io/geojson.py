@@ -116,8 +116,9 @@ def _check_crs(crs: Any, path: str) -> None:
     """RFC 7946 is WGS84 only; an old-style ``crs`` member naming anything else is refused."""
     if crs is None:
         return
-    name = crs.get("properties", {}).get("name") if isinstance(crs, dict) else crs
-    if name not in WGS84_NAMES:
+    props = crs.get("properties") if isinstance(crs, dict) else None
+    name = props.get("name") if isinstance(props, dict) else crs
+    if not isinstance(name, str) or name not in WGS84_NAMES:
         raise SceneError(f"coordinates must be WGS84 longitude/latitude (RFC 7946), but the file "
                          f"declares crs {name!r}; reproject it, e.g. ogr2ogr -t_srs EPSG:4326",
                          path=path)

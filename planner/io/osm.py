@@ -44,7 +44,7 @@ CONTEXT_TAGS = {
 }
 PART_COVERAGE = 0.9  # share of an outline its parts must cover to replace it
 CONTEXT_MARGIN_M = 100.0  # context is clipped to the buildings' extent plus this margin
-UNASSEMBLED = "{n} OpenStreetMap area{s} could not be assembled and {were} skipped"
+UNASSEMBLED = "{n} OpenStreetMap area{s} with missing nodes or broken rings {were} skipped"
 BASE_IGNORED = "{n} building part{s} with min_height at or above the top {were} set on the ground"
 
 
@@ -73,29 +73,57 @@ def read(path: Path, label: str, name: str) -> Scene:
 
 
 def _areas(path: Path, label: str, notes: Notes) -> list[_Area]:
+    """Tagged areas in lon/lat, in file order.
+
+    osmium's area assembler drops a closed way whose ring intersects itself; such a way is
+    rebuilt here from its nodes, to be repaired with the others, rather than losing a building.
+    """
     wkb = osmium.geom.WKBFactory()
     keys = ("building", "building:part", *CONTEXT_TAGS)
     out: list[_Area] = []
+    closed: dict[int, tuple[dict[str, str], str, list | None]] = {}  # way id -> tags, kind, ring
+    assembled: set[int] = set()
     try:
         for obj in osmium.FileProcessor(str(path)).with_areas().with_filter(
                 osmium.filter.KeyFilter(*keys)):
-            if not obj.is_area():
-                continue
             tags = dict(obj.tags)
             kind = _kind(tags)
             if kind is None:
+                continue
+            if obj.type_str() == "w":
+                if obj.is_closed():
+                    closed[obj.id] = (tags, kind, _ring(obj))
+                continue
+            if not obj.is_area():
                 continue
             source = f"{'way' if obj.from_way() else 'relation'}/{obj.orig_id()}"
             try:
                 geometry = shapely.from_wkb(wkb.create_multipolygon(obj))
             except (RuntimeError, osmium.InvalidLocationError):
-                notes.add(UNASSEMBLED, source)
+                if not obj.from_way():
+                    notes.add(UNASSEMBLED, source)
                 continue
+            if obj.from_way():
+                assembled.add(obj.orig_id())
             out.append(_Area(source, tags, geometry, kind))
     except RuntimeError as exc:
         raise SceneError(f"not readable as OpenStreetMap data ({exc}); the file may be truncated "
                          "or not an .osm/.osm.pbf file", path=label) from None
+    for way_id, (tags, kind, ring) in closed.items():
+        if way_id in assembled:
+            continue
+        if ring is None or len(ring) < 4:
+            notes.add(UNASSEMBLED, f"way/{way_id}")
+        else:
+            out.append(_Area(f"way/{way_id}", tags, shapely.Polygon(ring), kind))
     return out
+
+
+def _ring(way: osmium.osm.Way) -> list[tuple[float, float]] | None:
+    """The way's node locations, or None when the file lacks some of its nodes."""
+    if not all(n.location.valid() for n in way.nodes):
+        return None
+    return [(n.location.lon, n.location.lat) for n in way.nodes]
 
 
 def _projected(areas: list[_Area], origin: GeoOrigin, notes: Notes) -> list[_Area]:
