@@ -9,8 +9,10 @@ context (role IGNORED). Heights follow :mod:`planner.io.heights`.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import osmium
@@ -76,42 +78,38 @@ def _areas(path: Path, label: str, notes: Notes) -> list[_Area]:
     """Tagged areas in lon/lat, in file order.
 
     osmium's area assembler drops a closed way whose ring intersects itself; such a way is
-    rebuilt here from its nodes, to be repaired with the others, rather than losing a building.
+    rebuilt from its nodes in a second pass, to be repaired like the others, rather than
+    losing a building.
     """
     wkb = osmium.geom.WKBFactory()
-    keys = ("building", "building:part", *CONTEXT_TAGS)
     out: list[_Area] = []
-    closed: dict[int, tuple[dict[str, str], str, list | None]] = {}  # way id -> tags, kind, ring
+    closed: dict[int, tuple[dict[str, str], str]] = {}  # tagged closed ways: id -> tags, kind
     assembled: set[int] = set()
-    try:
-        for obj in osmium.FileProcessor(str(path)).with_areas().with_filter(
-                osmium.filter.KeyFilter(*keys)):
-            tags = dict(obj.tags)
-            kind = _kind(tags)
-            if kind is None:
-                continue
-            if obj.type_str() == "w":
-                if obj.is_closed():
-                    closed[obj.id] = (tags, kind, _ring(obj))
-                continue
-            if not obj.is_area():
-                continue
-            source = f"{'way' if obj.from_way() else 'relation'}/{obj.orig_id()}"
-            try:
-                geometry = shapely.from_wkb(wkb.create_multipolygon(obj))
-            except (RuntimeError, osmium.InvalidLocationError):
-                if not obj.from_way():
-                    notes.add(UNASSEMBLED, source)
-                continue
-            if obj.from_way():
-                assembled.add(obj.orig_id())
-            out.append(_Area(source, tags, geometry, kind))
-    except RuntimeError as exc:
-        raise SceneError(f"not readable as OpenStreetMap data ({exc}); the file may be truncated "
-                         "or not an .osm/.osm.pbf file", path=label) from None
-    for way_id, (tags, kind, ring) in closed.items():
-        if way_id in assembled:
+    for obj in _read(path, label, with_areas=True):
+        tags = dict(obj.tags)
+        kind = _kind(tags)
+        if kind is None:
             continue
+        if obj.type_str() == "w":
+            if obj.is_closed():
+                closed[obj.id] = (tags, kind)
+            continue
+        if not obj.is_area():
+            continue
+        source = f"{'way' if obj.from_way() else 'relation'}/{obj.orig_id()}"
+        try:
+            geometry = shapely.from_wkb(wkb.create_multipolygon(obj))
+        except (RuntimeError, osmium.InvalidLocationError):
+            if not obj.from_way():
+                notes.add(UNASSEMBLED, source)
+            continue
+        if obj.from_way():
+            assembled.add(obj.orig_id())
+        out.append(_Area(source, tags, geometry, kind))
+    dropped = {i: closed[i] for i in closed if i not in assembled}
+    rings = _rings(path, label, set(dropped)) if dropped else {}
+    for way_id, (tags, kind) in dropped.items():
+        ring = rings.get(way_id)
         if ring is None or len(ring) < 4:
             notes.add(UNASSEMBLED, f"way/{way_id}")
         else:
@@ -119,11 +117,25 @@ def _areas(path: Path, label: str, notes: Notes) -> list[_Area]:
     return out
 
 
-def _ring(way: osmium.osm.Way) -> list[tuple[float, float]] | None:
-    """The way's node locations, or None when the file lacks some of its nodes."""
-    if not all(n.location.valid() for n in way.nodes):
-        return None
-    return [(n.location.lon, n.location.lat) for n in way.nodes]
+def _read(path: Path, label: str, with_areas: bool) -> Iterator[Any]:
+    """The file's tagged objects (and areas), with OSM read errors as SceneErrors."""
+    keys = ("building", "building:part", *CONTEXT_TAGS)
+    processor = osmium.FileProcessor(str(path))
+    processor = processor.with_areas() if with_areas else processor.with_locations()
+    try:
+        yield from processor.with_filter(osmium.filter.KeyFilter(*keys))
+    except RuntimeError as exc:
+        raise SceneError(f"not readable as OpenStreetMap data ({exc}); the file may be truncated "
+                         "or not an .osm/.osm.pbf file", path=label) from None
+
+
+def _rings(path: Path, label: str, way_ids: set[int]) -> dict[int, list[tuple[float, float]]]:
+    """Node locations of the given ways, for those whose nodes are all in the file."""
+    rings = {}
+    for obj in _read(path, label, with_areas=False):
+        if obj.type_str() == "w" and obj.id in way_ids and all(n.location.valid() for n in obj.nodes):
+            rings[obj.id] = [(n.location.lon, n.location.lat) for n in obj.nodes]
+    return rings
 
 
 def _projected(areas: list[_Area], origin: GeoOrigin, notes: Notes) -> list[_Area]:
