@@ -36,9 +36,13 @@ def report(clients: Iterable[viser.ClientHandle], exc: BaseException) -> None:
 
 
 @contextlib.contextmanager
-def errors_to(client: viser.ClientHandle | None, server: viser.ViserServer) -> Iterator[None]:
-    """Turn any exception in the block into a notification for ``client`` (all clients if None)."""
+def errors_to(client: viser.ClientHandle | None, server: viser.ViserServer | None = None) -> Iterator[None]:
+    """Turn any exception in the block into a notification for ``client`` (if None: for every
+    client of ``server``)."""
     try:
         yield
     except Exception as exc:  # noqa: BLE001 - every error becomes a message, never a traceback
-        report([client] if client is not None else server.get_clients().values(), exc)
+        if client is not None:
+            report([client], exc)
+        else:
+            report(server.get_clients().values() if server else (), exc)

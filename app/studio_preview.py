@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,7 @@ import viser
 
 from app.studio_dronecam import DroneCamera
 from app.studio_geometry import camera_wxyz, vertical_fov_rad
+from app.studio_notify import errors_to
 from planner.flight import Flight
 from planner.scene import CameraSpec, Pose
 
@@ -80,10 +82,10 @@ class Preview:
         with self.panel.add_tab("Drone camera", icon=viser.Icon.DRONE):
             self.picture = gui.add_image(np.zeros((180, 320, 3), np.uint8), format="jpeg")
         self.panel.float(x=15, y=-15, width=360, height=250)  # bottom left, clear of the controls
-        self.play.on_click(lambda _: self.toggle())
-        self.timeline.on_update(self._scrubbed)
-        self.ride.on_update(lambda _: self._ride_changed())
-        self.show_picture.on_update(lambda _: self._refresh_panel())
+        self.play.on_click(self._guarded(lambda _: self.toggle()))
+        self.timeline.on_update(self._guarded(self._scrubbed))
+        self.ride.on_update(self._guarded(lambda _: self._ride_changed()))
+        self.show_picture.on_update(self._guarded(lambda _: self._refresh_panel()))
         threading.Thread(target=self._loop, name=f"flyby-preview-{client.client_id}", daemon=True).start()
 
     # ---- driven by the studio -------------------------------------------------------------
@@ -133,6 +135,14 @@ class Preview:
 
     # ---- internals -------------------------------------------------------------------------
 
+    def _guarded(self, fn: Callable[[viser.GuiEvent], None]) -> Callable[[viser.GuiEvent], None]:
+        """``fn`` with its errors shown in this tab."""
+        def callback(event: viser.GuiEvent) -> None:
+            with errors_to(self.client):
+                fn(event)
+
+        return callback
+
     def _set_playing(self, on: bool) -> None:
         if on:
             self._playing.set()
@@ -147,24 +157,33 @@ class Preview:
             self._playing.wait()
             if self._closed:
                 return
-            tick = time.monotonic()
-            with self._lock:
-                flight = self.flight
-                if flight is None:
-                    self._playing.clear()
-                    continue
-                self.t = min(self.t + _FRAME_S * SPEEDS[self.speed.value], flight.duration_s)
-                t = self.t
-            done = t >= flight.duration_s
-            refresh = done or tick - last_refresh >= _REFRESH_S
-            if refresh:
-                last_refresh = tick
-            self._show(t, picture=refresh)
-            if refresh:
-                self.timeline.value = round(t, 1)
-            if done:
-                self._set_playing(False)
-            time.sleep(max(0.0, _FRAME_S - (time.monotonic() - tick)))
+            with errors_to(self.client):
+                try:
+                    last_refresh = self._tick(last_refresh)
+                except Exception:
+                    self._set_playing(False)
+                    raise
+
+    def _tick(self, last_refresh: float) -> float:
+        """Advance the playhead one frame; returns when the picture was last refreshed."""
+        tick = time.monotonic()
+        with self._lock:
+            flight = self.flight
+            if flight is None:
+                self._playing.clear()
+                return last_refresh
+            self.t = min(self.t + _FRAME_S * SPEEDS[self.speed.value], flight.duration_s)
+            t = self.t
+        done = t >= flight.duration_s
+        refresh = done or tick - last_refresh >= _REFRESH_S
+        self._show(t, picture=refresh)
+        if refresh:
+            self.timeline.value = round(t, 1)
+            last_refresh = tick
+        if done:
+            self._set_playing(False)
+        time.sleep(max(0.0, _FRAME_S - (time.monotonic() - tick)))
+        return last_refresh
 
     def _scrubbed(self, event: viser.GuiEvent) -> None:
         if event.client is None:  # our own playhead updates

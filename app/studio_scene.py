@@ -14,6 +14,7 @@ import numpy as np
 import viser
 
 from app.studio_geometry import Picker, merge_meshes, structure_mesh
+from app.studio_notify import errors_to
 from planner.scene import Role, Scene
 
 CHUNK = 256
@@ -22,7 +23,7 @@ LANDMARK_RGB = (215, 45, 40)
 CONTEXT_RGB = (190, 210, 225)
 GROUND_RGB = (222, 226, 214)
 
-PickHandler = Callable[[viser.ClientHandle, int], None]
+PickHandler = Callable[[int], object]  # gets the index of the clicked structure
 
 
 def scene_size(scene: Scene) -> float:
@@ -132,9 +133,10 @@ class SceneView:
     def _clicked(self, event: viser.SceneNodePointerEvent) -> None:
         if self.picker is None or event.client is None:
             return
-        index = self.picker.pick(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
-        if index is not None:
-            self.on_pick(event.client, index)
+        with errors_to(event.client):
+            index = self.picker.pick(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
+            if index is not None:
+                self.on_pick(index)
 
     def _aim_cameras(self, scene: Scene) -> None:
         position, look_at = overview_camera(scene)

@@ -24,7 +24,7 @@ import viser
 from app.studio_autosave import Autosave, project_path
 from app.studio_dronecam import DroneCamera
 from app.studio_geometry import pose_from_camera
-from app.studio_notify import errors_to, notify, report
+from app.studio_notify import notify, report
 from app.studio_overlays import Layer, Overlays
 from app.studio_panels import NO_PLAN, Panels, format_duration
 from app.studio_plan import Outcome, PlanRunner
@@ -38,7 +38,7 @@ from planner.flight import Flight, compute_flight
 from planner.io import load_scene, save_scene
 from planner.pipeline import Planner, PlanResult
 from planner.safety import Safety
-from planner.scene import Pose, Scene
+from planner.scene import Scene
 from planner.waypoints import sample_waypoints
 
 SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
@@ -74,8 +74,8 @@ class Studio:
         self.playback: Playback | None = None  # what the previews play
         self._draw_lock = threading.RLock()
         self.scenes = bundled_scenes()
-        self.scene_view = SceneView(self.server, self._picked)
-        self.views = ViewsView(self.server, self._moved)
+        self.scene_view = SceneView(self.server, self.project.toggle_landmark)
+        self.views = ViewsView(self.server, self.project.set_view)
         self.overlays = Overlays(self.server)
         self.panels = Panels(self.server, self.project, self, bundled=list(self.scenes),
                              formats=list(FORMATS))
@@ -203,16 +203,6 @@ class Studio:
         name = self.panels.field_of.value
         if name in fields:
             self.overlays.show_field(fields[name], self.panels.threshold.value)
-
-    # ---- scene interaction -----------------------------------------------------------------
-
-    def _picked(self, client: viser.ClientHandle, index: int) -> None:
-        with errors_to(client, self.server):
-            self.project.toggle_landmark(index)
-
-    def _moved(self, client: viser.ClientHandle | None, view: str, pose: Pose) -> None:
-        with errors_to(client, self.server):
-            self.project.set_view(view, pose)
 
     # ---- planning --------------------------------------------------------------------------
 

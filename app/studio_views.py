@@ -19,6 +19,7 @@ from app.studio_geometry import (
     pose_from_body,
     vertical_fov_rad,
 )
+from app.studio_notify import errors_to
 from app.studio_scene import scene_size
 from planner.scene import Pose, Scene
 
@@ -26,7 +27,7 @@ START_END_RGB = (139, 90, 43)
 KEYVIEW_RGB = (240, 105, 180)
 _FAR = 1e6
 
-MoveHandler = Callable[[viser.ClientHandle | None, str, Pose], None]
+MoveHandler = Callable[[str, Pose], None]  # gets the view's id and its new pose
 
 
 @dataclass
@@ -101,6 +102,7 @@ class ViewsView:
         @gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
             if event.phase == "end":
-                self.on_moved(event.client, vid, pose_from_body(gizmo.position, gizmo.wxyz))
+                with errors_to(event.client, self.server):
+                    self.on_moved(vid, pose_from_body(gizmo.position, gizmo.wxyz))
 
         return _Drawn(gizmo, label)
