@@ -26,20 +26,15 @@ def origin_at_centre(lonlat_bounds: np.ndarray) -> GeoOrigin:
     return GeoOrigin(lat=(lat0 + lat1) / 2.0, lon=(lon0 + lon1) / 2.0, alt_m=0.0)
 
 
-def lonlat_to_local(geoms: np.ndarray, origin: GeoOrigin) -> np.ndarray:
-    """Project an array of lon/lat geometries to local metres in one vectorised call."""
-
-    def project(coords: np.ndarray) -> np.ndarray:
-        x, y = to_local(origin, coords[:, 0], coords[:, 1])
-        return np.column_stack([x, y])
-
-    return shapely.transform(np.asarray(geoms, dtype=object), project)
-
-
 def transform_xy(geoms: np.ndarray, fn: Callable[[np.ndarray, np.ndarray], tuple]) -> np.ndarray:
-    """Apply ``fn(x, y) -> (x', y')`` to every vertex of an array of geometries."""
+    """Apply ``fn(x, y) -> (x', y')`` to every vertex of an array of geometries, vectorised."""
     return shapely.transform(np.asarray(geoms, dtype=object),
                              lambda c: np.column_stack(fn(c[:, 0], c[:, 1])))
+
+
+def lonlat_to_local(geoms: np.ndarray, origin: GeoOrigin) -> np.ndarray:
+    """Project an array of lon/lat geometries to local metres."""
+    return transform_xy(geoms, lambda lon, lat: to_local(origin, lon, lat))
 
 
 def polygons(geom: BaseGeometry) -> list[Polygon]:

@@ -23,7 +23,13 @@ from shapely.geometry.base import BaseGeometry
 
 from planner.errors import SceneError
 from planner.geodesy import to_geographic, to_local
-from planner.io.footprints import DEGENERATE, clean, lonlat_to_local, origin_at_centre
+from planner.io.footprints import (
+    DEGENERATE,
+    clean,
+    lonlat_to_local,
+    origin_at_centre,
+    transform_xy,
+)
 from planner.io.heights import (
     DEFAULT_HEIGHT_M,
     assumed_note,
@@ -374,12 +380,7 @@ def _structure_features(scene: Scene) -> list[dict[str, Any]]:
     if not scene.structures:
         return []
     geoms = shapely.orient_polygons(np.array([s.footprint for s in scene.structures], dtype=object))
-
-    def project(coords: np.ndarray) -> np.ndarray:
-        lon, lat = to_geographic(scene.origin, coords[:, 0], coords[:, 1])
-        return np.round(np.column_stack([lon, lat]), _DEGREES)
-
-    lonlat = shapely.transform(geoms, project)
+    lonlat = transform_xy(geoms, lambda x, y: np.round(to_geographic(scene.origin, x, y), _DEGREES))
     return [_structure_feature(s, g) for s, g in zip(scene.structures, lonlat)]
 
 
