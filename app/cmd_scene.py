@@ -79,7 +79,8 @@ def _info(args: argparse.Namespace) -> int:
 
 def _text(facts: dict[str, Any]) -> str:
     h = facts["height_m"]
-    context = f", {facts['context']} context areas" if facts["context"] else ""
+    n = facts["context"]
+    context = f", {n} context area{'s' if n > 1 else ''}" if n else ""
     lines = [
         f"scene:      {facts['name']}",
         f"structures: {facts['structures']} ({facts['with_height']} with a height in the data{context})",
@@ -95,8 +96,8 @@ def _text(facts: dict[str, Any]) -> str:
         pose = facts[which]
         if pose:
             x, y, z = pose["position_m"]
-            lines.append(f"{which + ':':11} ({x:g}, {y:g}) m at {z:g} m, heading {pose['heading_deg']:g}"
-                         f" deg, tilt {pose['tilt_deg']:g} deg")
+            lines.append(f"{which + ':':11} ({x:g}, {y:g}) m at {z:g} m, heading "
+                         f"{pose['heading_deg']:.1f} deg, tilt {pose['tilt_deg']:.1f} deg")
     if facts["keyviews"]:
         lines.append(f"key views:  {facts['keyviews']}")
     if facts["order"]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -163,13 +164,12 @@ def synthetic(site: Site, seed: int) -> Scene:
                for n, g in ((("Sea", site.water),) if site.water is not None else ()) + site.context]
     scene = Scene(structures=tuple(landmarks + obstacles + context), origin=site.origin,
                   name=site.name, attribution=SYNTHETIC_CREDIT)
-    return with_views(scene, site.start, site.end, site.order)
+    return with_views(scene, site.start, site.end, site.order or tuple(site.landmarks), site.order)
 
 
 def with_views(scene: Scene, start: tuple[float, float, float], end: tuple[float, float, float],
-               order: tuple[str, ...] | None = None) -> Scene:
-    """Start facing the first landmark to visit, end facing the last."""
-    names = order or [lm.name for lm in scene.landmarks]
+               names: Sequence[str], order: tuple[str, ...] | None = None) -> Scene:
+    """Start facing the first of ``names`` (the landmarks in visiting order), end facing the last."""
     first, last = (scene.landmark_footprint(n).centroid for n in (names[0], names[-1]))
     return scene.with_request(FlightRequest(start=facing(start, (first.x, first.y)),
                                             end=facing(end, (last.x, last.y)), order=order))
@@ -290,7 +290,7 @@ def real(site: RealSite) -> Scene:
             raise SystemExit(f"{site.source}: no structure named {name!r}")
         for i in members:
             scene = scene.with_landmark(i, name)
-    scene = with_views(scene, site.start, site.end)
+    scene = with_views(scene, site.start, site.end, site.landmarks)
     return dataclasses.replace(scene, name=site.name, attribution=OSM_CREDIT, warnings=())
 
 
