@@ -173,7 +173,7 @@ class Studio:
         moved = f" It was moved to {flyable_z:.0f} m, within the flight altitudes." if flyable_z != z else ""
         notify([client], "Key view added", f"for {key.landmark}; drag its pink gizmo to adjust it.{moved}")
 
-    def plan(self, client: viser.ClientHandle | None) -> None:
+    def plan(self) -> None:
         self.wants_plan = True
         self.panels.set_progress("starting", 0.0)
         self.runner.request(*self.project.snapshot())

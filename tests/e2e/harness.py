@@ -7,6 +7,7 @@ projecting them through the browser camera the studio reports.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -15,6 +16,7 @@ import numpy as np
 import viser
 import viser.transforms as tf
 from playwright.sync_api import Browser, Page, Playwright
+from playwright.sync_api import Error as PlaywrightError
 
 from app.studio_scene import aim
 from app.studio_server import Studio
@@ -81,10 +83,8 @@ class Session:
         for _ in range(10):
             if buttons.count() == 0:
                 return
-            try:
+            with contextlib.suppress(PlaywrightError):  # a toast that closed itself meanwhile
                 buttons.first.click(timeout=5000)
-            except Exception:  # noqa: BLE001 - a toast that closed itself meanwhile
-                pass
             time.sleep(0.3)
 
     def aim(self, position, look_at, settle_s: float = 1.0) -> None:

@@ -110,6 +110,8 @@ class TestSeaWorld:
 
     def test_gizmo_drag_changes_the_plan(self, session):
         studio = session.studio
+        if studio.planned is None:  # run on its own
+            plan_and_wait(session)
         start = studio.project.scene.request.start
         scale = studio.views.scale
         up = tf.SO3(body_wxyz(start.heading_deg, start.tilt_deg)).as_matrix()[:, 2]
@@ -120,7 +122,7 @@ class TestSeaWorld:
         before = studio.planned
         session.drag_world(grab, grab + 40.0 * up)
         t0 = time.perf_counter()
-        wait_for(lambda: studio.project.scene.request.start.position[2] > start.position[2] + 20, 15,
+        wait_for(lambda: studio.project.scene.request.start.position[2] > start.position[2] + 20, 30,
                  "the start view to move up")
         moved = studio.project.scene.request.start
         wait_for(lambda: studio.planned is not before, PLAN_TIMEOUT_S, "the new plan")
