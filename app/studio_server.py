@@ -33,13 +33,13 @@ from app.studio_scene import SceneView
 from app.studio_state import Change, Project
 from app.studio_views import ViewsView, gizmo_scale
 from planner.errors import FlybyError, SceneError
-from planner.export import FORMAT_TARGET, FORMATS, write_missions
+from planner.export import FORMATS
 from planner.flight import Flight, compute_flight
 from planner.io import load_scene, save_scene
+from planner.missions import mission_files as export_flight
 from planner.pipeline import Planner, PlanResult
 from planner.safety import Safety
 from planner.scene import Scene
-from planner.waypoints import sample_waypoints
 
 SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
 DEFAULT_SCENE = SCENES_DIR / "sea_world.geojson"
@@ -266,12 +266,8 @@ def slug(name: str) -> str:
 
 
 def mission_files(scene: Scene, flight: Flight, fmt: str, safety: Safety) -> dict[str, bytes]:
-    """The mission file(s) of a flight in ``fmt``, through the same safety gate as the CLI."""
-    if fmt not in FORMATS:
-        raise FlybyError(f'unknown mission format "{fmt}"')
-    missions = sample_waypoints(flight, safety, scene.origin, target=FORMAT_TARGET[fmt], name=slug(scene.name))
-    with tempfile.TemporaryDirectory(prefix="flyby-export-") as tmp:
-        return {p.name: p.read_bytes() for p in write_missions(missions, tmp, [fmt], safety)}
+    """The mission file(s) of a flight in ``fmt``: the CLI's own export path and safety gate."""
+    return export_flight(flight, safety, scene, (fmt,), name=slug(scene.name)).files
 
 
 def zipped(files: dict[str, bytes]) -> bytes:
