@@ -31,9 +31,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
+        argv = ["studio", *argv]  # `flyby --port 8081` is the studio with options
     args = parser.parse_args(argv)
-    if args.command is None:
-        args = parser.parse_args(["studio", *(argv or [])])
     try:
         return int(args.handler(args) or 0)
     except FlybyError as exc:
