@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -16,6 +14,7 @@ import numpy as np
 
 from app.overview import render_overview
 from planner.errors import RequestError
+from planner.export import write_atomic
 from planner.geodesy import to_local
 from planner.io import load_scene, validate_request
 from planner.missions import ALL_FORMATS, fly, mission_files
@@ -153,15 +152,7 @@ def write_all(out: Path, files: dict[str, bytes]) -> None:
     """Write every file atomically (temporary name, then rename): no half-written file."""
     out.mkdir(parents=True, exist_ok=True)
     for name, data in files.items():
-        fd, tmp = tempfile.mkstemp(dir=out, prefix=f".{name}.", suffix=".part")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, out / name)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(out / name, data)
 
 
 def _names(text: str) -> list[str]:

@@ -26,7 +26,8 @@ FORMATS: dict[str, ModuleType] = {"plan": qgc_plan, "waypoints": waypoints, "kmz
 FORMAT_TARGET = {"plan": "mavlink", "waypoints": "mavlink", "kmz": "dji", "litchi": "litchi",
                  "kml": "preview"}
 
-__all__ = ["FORMATS", "FORMAT_TARGET", "UnsafeMissionError", "export_mission", "write_missions"]
+__all__ = ["FORMATS", "FORMAT_TARGET", "UnsafeMissionError", "export_mission", "write_atomic",
+           "write_missions"]
 
 
 def export_mission(mission: Mission, fmt: str, safety: Safety) -> bytes:
@@ -54,7 +55,7 @@ def write_missions(missions: list[Mission], out_dir: str | Path, formats: list[s
              for m in missions for fmt in formats}
     out.mkdir(parents=True, exist_ok=True)
     for path, data in files.items():
-        _write_atomic(path, data)
+        write_atomic(path, data)
     return list(files)
 
 
@@ -72,13 +73,15 @@ def _check_finite(m: Mission) -> None:
             raise UnsafeMissionError(f"{m.name}: a waypoint {what} is NaN or infinite")
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary name beside ``path``, then rename it: never half a file."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
