@@ -10,11 +10,11 @@ from dataclasses import dataclass
 
 from planner.errors import RequestError
 from planner.export import FORMAT_TARGET, FORMATS, export_mission
-from planner.flight import Flight, compute_flight
+from planner.flight.timelaw import Flight, compute_flight
+from planner.flight.trajectory import Trajectory
+from planner.flight.waypoints import Mission, sample_waypoints
 from planner.safety import Safety
 from planner.scene import Scene
-from planner.trajectory import Trajectory
-from planner.waypoints import Mission, sample_waypoints
 
 ALL_FORMATS = tuple(FORMATS)
 

@@ -3,7 +3,7 @@
 field -> moves -> transitions -> chain -> smoothing. A :class:`Planner` keeps every stage's
 results keyed by exactly what they depend on, so that after one key view moves only that
 landmark's moves and the transitions touching them are recomputed. Fields are also cached on
-disk by :mod:`planner.quality`.
+disk by :mod:`planner.field.quality`.
 """
 
 from __future__ import annotations
@@ -17,16 +17,16 @@ from typing import Callable
 import numpy as np
 import shapely
 
-from planner.chain import ChainSolution, solve_set_tsp
+from planner.chain.routes import RoutePlanner, ZoneGraphs
+from planner.chain.set_tsp import ChainSolution, solve_set_tsp
+from planner.chain.transitions import Node, edge_pairs, transition_table
 from planner.errors import PlanningError, RequestError
-from planner.moves import LocalMove, MoveSet, plan_moves
-from planner.quality import ViewQualityField, compute_field
-from planner.routes import RoutePlanner, ZoneGraphs
+from planner.field.quality import ViewQualityField, compute_field
+from planner.flight.smoothing import SmoothingError, assemble
+from planner.flight.trajectory import Trajectory
+from planner.moves.local import LocalMove, MoveSet, plan_moves
 from planner.safety import Safety
 from planner.scene import Role, Scene
-from planner.smoothing import SmoothingError, assemble
-from planner.trajectory import Trajectory
-from planner.transitions import Node, edge_pairs, transition_table
 
 Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely

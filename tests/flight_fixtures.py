@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 from shapely.geometry import box
 
-from planner.flight import Flight, compute_flight
+from planner.flight.timelaw import Flight, compute_flight
+from planner.flight.trajectory import Trajectory
 from planner.safety import Safety
 from planner.scene import GeoOrigin, Role, Scene, Settings, Structure, wrap_heading
-from planner.trajectory import Trajectory
 
 ORIGIN = GeoOrigin(lat=47.3769, lon=8.5417, alt_m=408.0)
 

@@ -18,7 +18,7 @@ import pytest
 from shapely.geometry import box
 
 from planner.io import load_scene
-from planner.pipeline import PlanResult, Planner
+from planner.pipeline import Planner, PlanResult
 from planner.safety import Safety
 from planner.scene import FlightRequest, GeoOrigin, Pose, Role, Scene, Settings, Structure
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.camera import Camera, look_at, view_direction
+from planner.field.camera import Camera, look_at, view_direction
 from planner.scene import CameraSpec
 
 

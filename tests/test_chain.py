@@ -1,4 +1,4 @@
-"""Tests of planner.chain against independent oracles.
+"""Tests of planner.chain.set_tsp against independent oracles.
 
 Oracles: brute-force enumeration (small random instances), GTSPLIB literature optima read
 with an independent TSPLIB95 reader (tests/gtsplib.py), and hand-made instances whose answer
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.chain import ChainError, ChainSolution, solve_set_tsp
+from planner.chain.set_tsp import ChainError, ChainSolution, solve_set_tsp
 from tests.bench.bench_chain import drone_instance
 from tests.gtsplib import GTSPLIB_DIR, OPTIMA, load, read_gtsplib, tour_cost
 
@@ -38,7 +38,7 @@ MEDIUM = [k for k in OPTIMA if 20 <= n_clusters(k) <= 21]
 
 def heuristic_only():
     """Force the heuristic path, whatever the size (it is otherwise used only for big M)."""
-    return mock.patch("planner.chain._held_karp_fits", return_value=False)
+    return mock.patch("planner.chain.set_tsp._held_karp_fits", return_value=False)
 
 
 # --- oracles ------------------------------------------------------------------------------

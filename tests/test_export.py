@@ -20,12 +20,11 @@ import pytest
 from lxml import etree
 
 from planner.errors import RequestError
-from planner.export import FORMATS, UnsafeMissionError, export_mission, write_missions
-from planner.export import dji_wpml, litchi_csv
-from planner.flight import compute_flight
+from planner.export import FORMATS, UnsafeMissionError, dji_wpml, export_mission, litchi_csv, write_missions
+from planner.flight.timelaw import compute_flight
+from planner.flight.waypoints import sample_waypoints
 from planner.geodesy import to_local
 from planner.safety import Safety
-from planner.waypoints import sample_waypoints
 from tests.flight_fixtures import ORIGIN, box_scene, helix
 
 ARDUCOPTER_OK = {16, 20, 22, 115, 178, 1000, 2500, 2501}  # what the appendix's SITL accepted

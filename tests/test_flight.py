@@ -9,9 +9,9 @@ from hypothesis import strategies as st
 from scipy.interpolate import make_interp_spline
 
 from planner.errors import PlanningError, RequestError
-from planner.flight import FlightLimits, compute_flight
+from planner.flight.timelaw import FlightLimits, compute_flight
+from planner.flight.trajectory import Trajectory
 from planner.scene import Settings, wrap_heading
-from planner.trajectory import Trajectory
 from tests.flight_fixtures import helix, threading_path
 
 EPS = 1e-6

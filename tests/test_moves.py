@@ -11,16 +11,36 @@ import itertools
 import numpy as np
 import pytest
 
-from planner.camera import look_at, view_direction
 from planner.errors import PlanningError, RequestError
-from planner.moves import (LAYERS, MIN_CELLS, SECTORS, LandmarkFrame, e_axis, e_quality, e_rot,
-                           plan_moves)
+from planner.field.camera import look_at, view_direction
+from planner.moves.local import (
+    LAYERS,
+    MIN_CELLS,
+    SECTORS,
+    LandmarkFrame,
+    e_axis,
+    e_quality,
+    e_rot,
+    plan_moves,
+)
 from planner.pipeline import Planner
 from planner.scene import KeyView, Pose
-from tests.planning_fixtures import (REAL, SCENES_DIR, SYNTHETIC, assert_path_safe,
-                                     assert_view_angles_valid, azimuth_sweep_deg, block,
-                                     constructed_scene, pose_miss, ring_of_blocks, sample_scene,
-                                     scene_params, spacing_excess_m, steps_m)
+from tests.planning_fixtures import (
+    REAL,
+    SCENES_DIR,
+    SYNTHETIC,
+    assert_path_safe,
+    assert_view_angles_valid,
+    azimuth_sweep_deg,
+    block,
+    constructed_scene,
+    pose_miss,
+    ring_of_blocks,
+    sample_scene,
+    scene_params,
+    spacing_excess_m,
+    steps_m,
+)
 
 TOWER = "Harbour Tower"  # single_tower: an octagon 38 m across, 82 m high
 

@@ -15,12 +15,20 @@ from scipy.spatial import cKDTree
 
 from planner import pipeline
 from planner.errors import PlanningError, RequestError
+from planner.flight.trajectory import Trajectory
 from planner.pipeline import without_landmarks
 from planner.scene import KeyView, Pose
-from planner.trajectory import Trajectory
-from tests.planning_fixtures import (angle_diff_deg, assert_path_safe, assert_view_angles_valid,
-                                     pose_miss, sample_scene, scene_params,
-                                     steps_m, walled_end_scene, with_request)
+from tests.planning_fixtures import (
+    angle_diff_deg,
+    assert_path_safe,
+    assert_view_angles_valid,
+    pose_miss,
+    sample_scene,
+    scene_params,
+    steps_m,
+    walled_end_scene,
+    with_request,
+)
 
 ALL = scene_params()
 JOIN_M = 2.0  # arc length at each end of a move where smoothing into the transition may cut it

@@ -14,12 +14,12 @@ import pytest
 from shapely.geometry import box
 
 from app.cli import main as flyby
-from planner import quality
-from planner.camera import Camera, look_at, view_direction
 from planner.errors import RequestError
-from planner.occlusion import HorizonOcclusion
-from planner.quality import compute_field, max_viewing_distance, view_quality
-from planner.render import BASE_WEIGHT, composition_weights
+from planner.field import quality
+from planner.field.camera import Camera, look_at, view_direction
+from planner.field.occlusion import HorizonOcclusion
+from planner.field.quality import compute_field, max_viewing_distance, view_quality
+from planner.field.render import BASE_WEIGHT, composition_weights
 from planner.safety import Safety
 from planner.scene import GeoOrigin, Role, Scene, Settings, Structure
 

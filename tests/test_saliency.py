@@ -8,7 +8,7 @@ import shapely
 from shapely.geometry import Point, box
 
 from planner.errors import RequestError
-from planner.saliency import landmark_saliency
+from planner.field.saliency import landmark_saliency
 from planner.scene import GeoOrigin, Role, Scene, Structure
 
 

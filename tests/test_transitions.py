@@ -11,14 +11,12 @@ import numpy as np
 import pytest
 import shapely
 
-from planner.moves import plan_moves
-from planner.quality import compute_field
-from planner.routes import Route, RoutePlanner, ZoneGraphs
+from planner.chain.routes import Route, RoutePlanner, ZoneGraphs
+from planner.chain.transitions import SIGMA_DEST, SIGMA_SOURCE, Node, e_turn, edge_pairs, transition_table
+from planner.field.quality import compute_field
+from planner.moves.local import plan_moves
 from planner.safety import Safety
-from planner.transitions import (SIGMA_DEST, SIGMA_SOURCE, Node, e_turn, edge_pairs,
-                                 transition_table)
-from tests.planning_fixtures import (block, constructed_scene, ring_of_blocks, steps_m,
-                                     walled_end_scene)
+from tests.planning_fixtures import block, constructed_scene, ring_of_blocks, steps_m, walled_end_scene
 
 REGION = shapely.box(-800, -800, 800, 800)
 

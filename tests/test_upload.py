@@ -14,9 +14,9 @@ from app.cli import main
 from app.upload import UploadError, upload_plan
 from planner.export import export_mission
 from planner.export.qgc_plan import read_items
-from planner.flight import compute_flight
+from planner.flight.timelaw import compute_flight
+from planner.flight.waypoints import sample_waypoints
 from planner.safety import Safety
-from planner.waypoints import sample_waypoints
 from tests.flight_fixtures import ORIGIN, box_scene, helix
 
 MAV = mavutil.mavlink

@@ -9,15 +9,19 @@ from shapely.geometry import box
 
 from planner.errors import PlanningError, RequestError
 from planner.export.gate import FlownPath, UnsafeMissionError, check_flown_path
-from planner.flight import compute_flight
+from planner.flight.timelaw import compute_flight
+from planner.flight.trajectory import Trajectory
+from planner.flight.waypoints import (
+    FENCE_VERTEX_BUDGET,
+    MIN_SPACING_M,
+    SPEED_RANGE_M_S,
+    Mission,
+    sample_waypoints,
+)
+from planner.geodesy import to_local
 from planner.safety import Safety
 from planner.scene import Role, Scene, Settings, Structure, wrap_heading
-from planner.trajectory import Trajectory
-from planner.geodesy import to_local
-from planner.waypoints import (FENCE_VERTEX_BUDGET, MIN_SPACING_M, SPEED_RANGE_M_S, Mission,
-                                sample_waypoints)
-from tests.flight_fixtures import (ORIGIN, box_scene, helix, look_at, threading_path,
-                                   two_towers_scene)
+from tests.flight_fixtures import ORIGIN, box_scene, helix, look_at, threading_path, two_towers_scene
 
 
 def shot_indices(m: Mission, traj: Trajectory) -> np.ndarray:

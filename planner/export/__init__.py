@@ -3,7 +3,7 @@ its file ``SUFFIX``; every export passes the safety gate on the bytes it produce
 
 Formats: ``plan`` (QGroundControl), ``waypoints`` (QGC WPL 110), ``kmz`` (DJI WPML), ``litchi``
 (Litchi CSV), ``kml`` (Google Earth preview). ``FORMAT_TARGET`` says which waypoint target
-(:data:`planner.waypoints.TARGET_LIMITS`) a format's missions must be sampled for.
+(:data:`planner.flight.waypoints.TARGET_LIMITS`) a format's missions must be sampled for.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import numpy as np
 from planner.errors import RequestError
 from planner.export import dji_wpml, kml, litchi_csv, qgc_plan, waypoints
 from planner.export.gate import UnsafeMissionError, check_flown_path
+from planner.flight.waypoints import TARGET_LIMITS, Mission
 from planner.safety import Safety
-from planner.waypoints import TARGET_LIMITS, Mission
 
 FORMATS: dict[str, ModuleType] = {"plan": qgc_plan, "waypoints": waypoints, "kmz": dji_wpml,
                                   "litchi": litchi_csv, "kml": kml}

@@ -19,7 +19,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 
 from planner.export.gate import FlownPath, UnsafeMissionError, number
-from planner.waypoints import SPEED_RANGE_M_S, Mission
+from planner.flight.waypoints import SPEED_RANGE_M_S, Mission
 
 SUFFIX = ".kmz"
 TEMPLATE, WAYLINES = "wpmz/template.kml", "wpmz/waylines.wpml"

@@ -13,7 +13,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 
 from planner.export.gate import FlownPath, UnsafeMissionError, number
-from planner.waypoints import Mission
+from planner.flight.waypoints import Mission
 
 SUFFIX = ".kml"
 KML_NS, GX_NS = "http://www.opengis.net/kml/2.2", "http://www.google.com/kml/ext/2.2"

@@ -15,8 +15,8 @@ import io
 import numpy as np
 
 from planner.export.gate import FlownPath, UnsafeMissionError, number
+from planner.flight.waypoints import Mission
 from planner.scene import wrap_heading
-from planner.waypoints import Mission
 
 SUFFIX = ".csv"
 HEADER = ("latitude,longitude,altitude(m),heading(deg),curvesize(m),rotationdir,gimbalmode,"

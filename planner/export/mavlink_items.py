@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.export.gate import FlownPath, UnsafeMissionError, number
-from planner.waypoints import Mission
+from planner.flight.waypoints import Mission
 
 FRAME_GLOBAL, FRAME_MISSION, FRAME_RELATIVE = 0, 2, 3  # MAV_FRAME: AMSL, no position, above home
 NAV_WAYPOINT, NAV_RTL, NAV_TAKEOFF = 16, 20, 22

@@ -13,7 +13,7 @@ import numpy as np
 
 from planner.export.gate import FlownPath, UnsafeMissionError
 from planner.export.mavlink_items import FRAME_RELATIVE, Item, flown_path, mission_items
-from planner.waypoints import Mission
+from planner.flight.waypoints import Mission
 
 SUFFIX = ".plan"
 FIRMWARE_ARDUPILOT, VEHICLE_QUADROTOR = 3, 2

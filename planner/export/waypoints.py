@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from planner.export.gate import FlownPath, UnsafeMissionError
 from planner.export.mavlink_items import Item, flown_path, home_item, mission_items
-from planner.waypoints import Mission
+from planner.flight.waypoints import Mission
 
 SUFFIX = ".waypoints"
 HEADER = "QGC WPL 110"

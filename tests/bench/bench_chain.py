@@ -1,4 +1,4 @@
-"""Benchmark of planner.chain: GTSPLIB tours and drone-like planner instances.
+"""Benchmark of planner.chain.set_tsp: GTSPLIB tours and drone-like planner instances.
 
 Run from the repo root: ``python -m tests.bench.bench_chain`` (or the file itself). Rows
 marked "ils*" force the heuristic on instances the exact DP also solves, to show its gap.
@@ -16,10 +16,10 @@ import numpy as np
 if __package__ in (None, ""):  # run as a file: make the repo importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from planner.chain import solve_set_tsp
+from planner.chain.set_tsp import solve_set_tsp
 
 # Exact optimum of drone_instance(20, seed=0), by the Held-Karp DP without its memory cap
-# (planner.chain._held_karp: 1.7 GB, 358 s on the loaded 2-core dev machine).
+# (planner.chain.set_tsp._held_karp: 1.7 GB, 358 s on the loaded 2-core dev machine).
 DRONE_20_OPTIMUM = 4795.820361211991
 
 
@@ -89,7 +89,7 @@ def main() -> None:
         known = sol.cost if sol.optimal else (DRONE_20_OPTIMUM if m == 20 else None)
         print(_row(f"drone{m}", m, len(costs), result, known), flush=True)
         if sol.optimal:
-            with mock.patch("planner.chain._held_karp_fits", return_value=False):
+            with mock.patch("planner.chain.set_tsp._held_karp_fits", return_value=False):
                 ils = _timed(costs, clusters, start=s, end=t, node_costs=w)
             print(_row(f"drone{m} ils*", m, len(costs), ils, known), flush=True)
 

@@ -1,4 +1,4 @@
-"""Benchmark of planner.quality: view quality fields of every sample scene, cold and from cache.
+"""Benchmark of planner.field.quality: view quality fields of every sample scene, cold and from cache.
 
 Run as ``python -m tests.bench.bench_field``. For each landmark of ``scenes/*.geojson`` (and of a
 synthetic 5-landmark city with 250 obstacles, the performance target's case) it prints the
@@ -66,7 +66,7 @@ def _scenes():
 
 def bench_scene(name: str, scene) -> tuple[int, float, float, float]:
     """Print one row per landmark; return (landmarks, cold s, cached s, cold CPU s) totals."""
-    from planner import quality
+    from planner.field import quality
     from planner.safety import Safety
 
     wall, cpu = time.perf_counter(), time.process_time()

@@ -33,12 +33,12 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("cache")
 
 
-StudioFactory = Callable[..., "Studio"]  # noqa: F821 - app.studio_server.Studio
+StudioFactory = Callable[..., "Studio"]  # noqa: F821 - app.studio.server.Studio
 
 
 def studios(state_dir: Path, cache_dir: Path, mp: pytest.MonkeyPatch) -> Iterator[StudioFactory]:
     """Start studios (the state dir shared, like restarts on one machine); stop them afterwards."""
-    from app.studio_server import Studio, initial_scene
+    from app.studio.server import Studio, initial_scene
 
     mp.setenv("FLYBY_STATE_DIR", str(state_dir))
     mp.setenv("FLYBY_CACHE_DIR", str(cache_dir))

@@ -18,8 +18,8 @@ import viser.transforms as tf
 from playwright.sync_api import Browser, Page, Playwright
 from playwright.sync_api import Error as PlaywrightError
 
-from app.studio_scene import aim
-from app.studio_server import Studio
+from app.studio.scene import aim
+from app.studio.server import Studio
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -29,7 +29,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="flyby-shot-") as tmp:
         os.environ["FLYBY_STATE_DIR"] = str(Path(tmp) / "state")
         os.environ.setdefault("FLYBY_CACHE_DIR", str(Path(tmp) / "cache"))
-        from app.studio_server import Studio
+        from app.studio.server import Studio
         from planner.io import load_scene
 
         studio = Studio(load_scene(SCENE), host="127.0.0.1", port=0)

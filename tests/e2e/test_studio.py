@@ -16,7 +16,7 @@ import viser.transforms as tf
 from lxml import etree
 from pymavlink import mavwp
 
-from app.studio_geometry import body_wxyz
+from app.studio.geometry import body_wxyz
 from planner.io import load_scene, save_scene
 from planner.scene import Role
 from tests.e2e.conftest import SCENES

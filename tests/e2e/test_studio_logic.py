@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from app.studio_autosave import Autosave
-from app.studio_dronecam import DroneCamera
-from app.studio_geometry import (
+from app.studio.autosave import Autosave
+from app.studio.dronecam import DroneCamera
+from app.studio.geometry import (
     Picker,
     body_wxyz,
     camera_wxyz,
     pose_from_body,
     pose_from_camera,
 )
-from app.studio_plan import PlanRunner
-from app.studio_state import Change, Project
+from app.studio.plan import PlanRunner
+from app.studio.state import Change, Project
 from planner.errors import RequestError
 from planner.io import load_scene, save_scene
 from planner.scene import GeoOrigin, Pose, Role, Scene, Structure

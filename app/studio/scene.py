@@ -13,8 +13,8 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from app.studio_geometry import Picker, merge_meshes, structure_mesh
-from app.studio_notify import errors_to
+from app.studio.geometry import Picker, merge_meshes, structure_mesh
+from app.studio.notify import errors_to
 from planner.scene import Role, Scene
 
 CHUNK = 256

@@ -15,8 +15,8 @@ import shapely
 import viser.transforms as tf
 from shapely.geometry.polygon import orient
 
-from app.studio_geometry import camera_wxyz, polygons, vertical_fov_rad
-from app.studio_scene import CONTEXT_RGB, LANDMARK_RGB, OBSTACLE_RGB
+from app.studio.geometry import camera_wxyz, polygons, vertical_fov_rad
+from app.studio.scene import CONTEXT_RGB, LANDMARK_RGB, OBSTACLE_RGB
 from planner.scene import CameraSpec, Pose, Role, Scene
 
 SKY_RGB = (176, 205, 235)

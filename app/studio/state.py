@@ -15,7 +15,7 @@ from enum import Enum
 
 import numpy as np
 
-from app.studio_geometry import forward
+from app.studio.geometry import forward
 from planner.errors import RequestError
 from planner.scene import FlightRequest, KeyView, Pose, Role, Scene
 

@@ -16,7 +16,7 @@ with 10 nodes per cluster unless named (tests/bench/bench_chain.py prints the fu
   M = 8: 11 ms, 10: 30 ms, 12: 87 ms, 14: 0.44 s, 16: 1.8 s (140 MB), 17: 3.6 s (230 MB).
   Every GTSPLIB tour with <= 16 clusters is solved to its known optimum (16eil76: 0.4 s).
 - otherwise (M >= 18 at the default budget) -> "ils": iterated local search over cluster
-  orders (planner/chain_search.py), every order scored exactly by the layered DP. Not proven
+  orders (planner/chain/search.py), every order scored exactly by the layered DP. Not proven
   optimal, but it stopped at the optimum on every instance we have one for: drone-like M = 20
   in 3.3 s (the DP needs 358 s and 1.7 GB), 20kroA100 1.8 s, 20rat99 3.5 s, 21eil101 5 s;
   40kroA200 came within 0-0.4 % of its optimum in 10 s (3 seeds). It stops at the deadline
@@ -41,7 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.chain_search import search_order
+from planner.chain.reduced import Reduced, layered_path, reduce_problem
+from planner.chain.search import search_order
 from planner.errors import PlanningError
 
 # Held-Karp budget: measured throughput of its min-plus steps (element ops/s, conservative)
@@ -65,30 +66,6 @@ class ChainSolution:
     solver: str  # "trivial", "layered-dp", "held-karp" or "ils"
     order: list[int]  # cluster indices in visiting order
     elapsed_s: float
-
-
-@dataclass(frozen=True)
-class Reduced:
-    """The problem as the solvers see it: node costs folded into arcs, free clusters packed.
-
-    The path runs from "source" b (start, or node b of the pinned cluster for tours) through
-    every free cluster to "sink" b (end, or the same pinned node). Batch index b has size 1
-    for open paths.
-    """
-
-    D: np.ndarray  # (N, N) costs[u, v] + w[v] between free-cluster nodes; inf inside a cluster
-    entry: np.ndarray  # (B, N) source b -> node v, plus w[v] (and the pinned node's cost)
-    exit: np.ndarray  # (N, B) node u -> sink b
-    direct: np.ndarray  # (B,) cost when there is no free cluster
-    offsets: np.ndarray  # (M + 1,) free cluster j holds nodes offsets[j]:offsets[j + 1]
-    ids: np.ndarray  # (N,) input node index of each packed node
-
-    @property
-    def m(self) -> int:
-        return len(self.offsets) - 1
-
-    def nodes(self, j: int) -> slice:
-        return slice(int(self.offsets[j]), int(self.offsets[j + 1]))
 
 
 def solve_set_tsp(
@@ -120,21 +97,21 @@ def solve_set_tsp(
     if closed:  # any cluster works; the smallest keeps the batch of sources small
         pinned = visit[0] if order is not None else min(visit, key=lambda k: len(groups[k]))
     free = [k for k in visit if k != pinned]
-    red = _reduce(c, groups, w, start, end, pinned, free)
+    red = reduce_problem(c, groups, w, start, end, pinned, free)
 
     if not free:
         solver, optimal = "trivial", True
-        value, b, picks = _layered(red, [])
+        value, b, picks = layered_path(red, [])
     elif order is not None:
         solver, optimal = "layered-dp", True
-        value, b, picks = _layered(red, list(range(len(free))))
+        value, b, picks = layered_path(red, list(range(len(free))))
     elif _held_karp_fits(red, time_limit_s):
         solver, optimal = "held-karp", True
         value, b, picks = _held_karp(red)
     else:
         solver, optimal = "ils", False
         rng = np.random.default_rng(seed)
-        value, b, picks = _layered(red, search_order(red, rng, deadline=t0 + time_limit_s))
+        value, b, picks = layered_path(red, search_order(red, rng, deadline=t0 + time_limit_s))
     if not np.isfinite(value):
         raise ChainError(
             f"no finite path visits every cluster ({len(groups)} clusters, start={start}, "
@@ -214,50 +191,6 @@ def _validate(costs, clusters, start, end, order, node_costs, time_limit_s):
     if not time_limit_s >= 0:
         raise ValueError(f"time_limit_s must be >= 0, got {time_limit_s}")
     return c, groups, w
-
-
-def _reduce(c, groups, w, start, end, pinned, free) -> Reduced:
-    """Pack the free clusters' nodes and fold node costs into the arcs that enter them."""
-    nodes = np.concatenate([groups[k] for k in free]).astype(int) if free else np.zeros(0, int)
-    offsets = np.concatenate([[0], np.cumsum([len(groups[k]) for k in free])]).astype(int)
-    D = c[np.ix_(nodes, nodes)] + w[nodes][None, :]
-    for j in range(len(free)):
-        D[offsets[j] : offsets[j + 1], offsets[j] : offsets[j + 1]] = np.inf
-    if pinned is not None:
-        pins = groups[pinned]
-        entry = c[np.ix_(pins, nodes)] + w[nodes][None, :] + w[pins][:, None]
-        exit_ = c[np.ix_(nodes, pins)]
-        direct = w[pins].copy()  # single-cluster tour: the closing edge is the diagonal
-    else:
-        n_free = len(nodes)
-        entry = (c[start, nodes] if start is not None else np.zeros(n_free))[None, :] + w[nodes]
-        exit_ = (c[nodes, end] if end is not None else np.zeros(n_free))[:, None]
-        linked = start is not None and end is not None and start != end
-        direct = np.array([c[start, end] if linked else 0.0])
-    return Reduced(D=D, entry=entry, exit=exit_, direct=direct, offsets=offsets, ids=nodes)
-
-
-def _layered(red: Reduced, seq: list[int]) -> tuple[float, int, list[int]]:
-    """Exact cheapest path through free clusters in the order ``seq`` (Viterbi).
-
-    Returns (cost, batch index b, packed node index per cluster).
-    """
-    if not seq:
-        b = int(np.argmin(red.direct))
-        return float(red.direct[b]), b, []
-    F = red.entry[:, red.nodes(seq[0])]  # (B, K)
-    back = []
-    for a, z in itertools.pairwise(seq):
-        cand = F[:, :, None] + red.D[red.nodes(a), red.nodes(z)][None, :, :]
-        back.append(cand.argmin(axis=1))
-        F = cand.min(axis=1)
-    total = F + red.exit[red.nodes(seq[-1])].T
-    b, v = np.unravel_index(int(np.argmin(total)), total.shape)
-    picks = [int(v)]
-    for arg in reversed(back):
-        picks.append(int(arg[b, picks[-1]]))
-    picks.reverse()
-    return float(total[b, v]), int(b), [int(red.offsets[k]) + p for k, p in zip(seq, picks)]
 
 
 def _popcount(x: np.ndarray, bits: int) -> np.ndarray:

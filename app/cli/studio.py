@@ -19,6 +19,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from app.studio_server import run  # viser loads only when the studio starts
+    from app.studio.server import run  # viser loads only when the studio starts
 
     return run(args.scene, args.host, args.port)

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import BSpline
 
+from planner.chain.routes import Route
+from planner.chain.transitions import Node
 from planner.errors import PlanningError
-from planner.routes import Route
+from planner.flight.trajectory import Trajectory
 from planner.safety import Safety, Violation
-from planner.trajectory import Trajectory
-from planner.transitions import Node
 
 DEGREE = 5
 MOVE_STEP_M = 2.0

@@ -14,7 +14,7 @@ import sys
 from planner.errors import FlybyError
 
 # Modules that each add one subcommand; order is the order in ``flyby --help``.
-COMMAND_MODULES = ("app.cmd_studio", "app.cmd_scene", "app.cmd_field", "app.cmd_plan", "app.cmd_upload")
+COMMAND_MODULES = ("app.cli.studio", "app.cli.scene", "app.cli.field", "app.cli.plan", "app.cli.upload")
 
 
 def build_parser() -> argparse.ArgumentParser:

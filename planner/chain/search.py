@@ -16,12 +16,10 @@ larger than any finite path, so the search first minimises how many it uses.
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from planner.chain import Reduced
+from planner.chain.reduced import Reduced
 
 
 def search_order(red: Reduced, rng: np.random.Generator, deadline: float) -> list[int]:

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from app.studio_dronecam import DroneCamera
-from app.studio_geometry import camera_wxyz, vertical_fov_rad
-from app.studio_notify import errors_to
-from planner.flight import Flight
+from app.studio.dronecam import DroneCamera
+from app.studio.geometry import camera_wxyz, vertical_fov_rad
+from app.studio.notify import errors_to
+from planner.flight.timelaw import Flight
 from planner.scene import CameraSpec, Pose
 
 SPEEDS = {"0.5×": 0.5, "1×": 1.0, "2×": 2.0, "4×": 4.0, "8×": 8.0}
@@ -38,7 +38,7 @@ class Playback:
 
     @classmethod
     def of(cls, flight: Flight) -> Playback:
-        """From a flight with its time law (:func:`planner.flight.compute_flight`)."""
+        """From a flight with its time law (:func:`planner.flight.timelaw.compute_flight`)."""
         traj = flight.trajectory
         return cls(np.asarray(traj.t_s, float), np.asarray(traj.positions_m, float),
                    np.unwrap(np.asarray(traj.heading_deg, float), period=360.0),

@@ -16,7 +16,7 @@ get symmetric fields). Voxel edge: cbrt(volume(ball ∩ altitude slab) / TARGET_
 up to 0.1 m, i.e. about 12k voxels before the no-fly zones are cut out; settable.
 
 Quality: each voxel's default view (at C_m when above it, else level towards it) is rendered by
-:mod:`planner.render` and scored by eq. 1; the field is normalised by its best voxel. Fields are
+:mod:`planner.field.render` and scored by eq. 1; the field is normalised by its best voxel. Fields are
 cached on disk (:mod:`planner.cache`) under a hash of everything they depend on.
 """
 
@@ -34,12 +34,12 @@ import shapely
 from scipy.ndimage import map_coordinates
 
 from planner import cache as disk_cache
-from planner.camera import Camera, look_at
 from planner.errors import PlanningError, RequestError
-from planner.occlusion import CELL_M
-from planner.render import SaliencyRenderer
+from planner.field.camera import Camera, look_at
+from planner.field.occlusion import CELL_M
+from planner.field.render import SaliencyRenderer
+from planner.field.saliency import landmark_saliency, landmark_size_m, landmark_structures
 from planner.safety import Safety
-from planner.saliency import landmark_saliency, landmark_size_m, landmark_structures
 from planner.scene import Role, Scene, Structure
 
 CODE_VERSION = "view-quality-1"  # bump whenever the field's values change for the same inputs

@@ -1,8 +1,8 @@
 """Low-resolution renders of a landmark's saliency, scored by composition (paper §4.1, eq. 1, Fig. 5).
 
 For many camera poses at once, the landmark's saliency-carrying surface samples
-(:mod:`planner.saliency`) are projected, back faces culled, samples whose line of sight is
-blocked by any structure (other buildings and the landmark itself, :mod:`planner.occlusion`)
+(:mod:`planner.field.saliency`) are projected, back faces culled, samples whose line of sight is
+blocked by any structure (other buildings and the landmark itself, :mod:`planner.field.occlusion`)
 dropped, and the rest z-buffered at the render resolution so that hidden samples do not count.
 Each visible sample adds saliency x composition weight x the solid angle it subtends,
 a (n . (c - p)) / |c - p|^3: the sum over pixels of I_m(v) . I^w (eq. 1) with every pixel
@@ -10,7 +10,7 @@ weighted by its solid angle, so that neither the holes of point splatting nor th
 lens' stretching of the frame's borders count as content. The weight map is read from tables
 blurred to each sample's projected footprint (mip levels) and reaching past the frame border,
 so that a sample crossing a thirds line or the border changes the score smoothly. The result is
-a fraction of the frame in centre-pixel units ("raw Q"); :mod:`planner.quality` normalises it.
+a fraction of the frame in centre-pixel units ("raw Q"); :mod:`planner.field.quality` normalises it.
 
 Everything is vectorised over (pose, sample) pairs, in chunks small enough for the CPU cache.
 """
@@ -25,9 +25,9 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 
-from planner.camera import Camera
-from planner.occlusion import CELL_M, HorizonOcclusion, probe_clusters
-from planner.saliency import SalientSurface
+from planner.field.camera import Camera
+from planner.field.occlusion import CELL_M, HorizonOcclusion, probe_clusters
+from planner.field.saliency import SalientSurface
 from planner.scene import Structure
 
 PROBES = 64  # about this many occlusion probes per landmark (more where faces turn)

@@ -18,7 +18,7 @@ from planner.export import write_atomic
 from planner.geodesy import to_local
 from planner.io import load_scene, validate_request
 from planner.missions import ALL_FORMATS, fly, mission_files
-from planner.pipeline import PlanResult, Planner, without_landmarks
+from planner.pipeline import Planner, PlanResult, without_landmarks
 from planner.scene import KeyView, Pose, Scene
 
 STAGES = ("field", "moves", "transitions", "chain", "clearance")

@@ -2,8 +2,8 @@
 
 The chain graph has one node per (landmark, move, direction), plus the start and the end view.
 A transition joins the exit of one node to the entry of a node of another landmark along the
-shortest safe route (:mod:`planner.routes`). All routes of a plan are found together and costed
-as arrays; only the transitions the chain picks are smoothed (:mod:`planner.smoothing`).
+shortest safe route (:mod:`planner.chain.routes`). All routes of a plan are found together and costed
+as arrays; only the transitions the chain picks are smoothed (:mod:`planner.flight.smoothing`).
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.camera import view_direction
-from planner.moves import LocalMove, e_rot
-from planner.quality import ViewQualityField
-from planner.routes import Route, RoutePlanner
+from planner.chain.routes import Route, RoutePlanner
+from planner.field.camera import view_direction
+from planner.field.quality import ViewQualityField
+from planner.moves.local import LocalMove, e_rot
 from planner.scene import Pose
 
 SIGMA_SOURCE = 0.05  # σ of eq. (7)

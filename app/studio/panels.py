@@ -12,9 +12,9 @@ from typing import Protocol
 
 import viser
 
-from app.studio_notify import errors_to
-from app.studio_overlays import Layer
-from app.studio_state import Project
+from app.studio.notify import errors_to
+from app.studio.overlays import Layer
+from app.studio.state import Project
 from planner.scene import Scene
 
 UPLOAD_SUFFIXES = ".geojson, .json, .osm, .pbf, .city.json"

@@ -18,7 +18,7 @@ from shapely.geometry import LineString, Polygon
 from shapely.geometry.polygon import orient
 
 from planner.errors import PlanningError, RequestError
-from planner.flight import Flight
+from planner.flight.timelaw import Flight
 from planner.geodesy import to_geographic, to_local
 from planner.safety import Safety
 from planner.scene import GeoOrigin, wrap_heading

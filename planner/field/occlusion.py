@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from planner.saliency import polygons
+from planner.field.saliency import polygons
 from planner.scene import Structure
 
 N_AZIMUTH = 180  # 2 degree sectors

@@ -12,7 +12,7 @@ class Trajectory:
     """A densely sampled camera path in the local frame.
 
     ``segment[i]`` says what sample i belongs to: ``"transition"`` or ``"move:<landmark>"``.
-    ``t_s`` is filled in by the time law (:mod:`planner.flight`); None before that.
+    ``t_s`` is filled in by the time law (:mod:`planner.flight.timelaw`); None before that.
     """
 
     positions_m: np.ndarray  # (N, 3)

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.errors import PlanningError, RequestError
+from planner.flight.trajectory import Trajectory
 from planner.scene import Settings, wrap_heading
-from planner.trajectory import Trajectory
 
 
 @dataclass(frozen=True)

@@ -13,14 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from app.studio_geometry import (
+from app.studio.geometry import (
     BODY_TO_CAMERA_WXYZ,
     body_wxyz,
     pose_from_body,
     vertical_fov_rad,
 )
-from app.studio_notify import errors_to
-from app.studio_scene import scene_size
+from app.studio.notify import errors_to
+from app.studio.scene import scene_size
 from planner.scene import Pose, Scene
 
 START_END_RGB = (139, 90, 43)

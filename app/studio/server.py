@@ -21,20 +21,20 @@ from pathlib import Path
 
 import viser
 
-from app.studio_autosave import Autosave, project_path
-from app.studio_dronecam import DroneCamera
-from app.studio_geometry import pose_from_camera
-from app.studio_notify import notify, report
-from app.studio_overlays import Layer, Overlays
-from app.studio_panels import NO_PLAN, Panels, format_duration
-from app.studio_plan import Outcome, PlanRunner
-from app.studio_preview import Playback, Preview
-from app.studio_scene import SceneView
-from app.studio_state import Change, Project
-from app.studio_views import ViewsView, gizmo_scale
+from app.studio.autosave import Autosave, project_path
+from app.studio.dronecam import DroneCamera
+from app.studio.geometry import pose_from_camera
+from app.studio.notify import notify, report
+from app.studio.overlays import Layer, Overlays
+from app.studio.panels import NO_PLAN, Panels, format_duration
+from app.studio.plan import Outcome, PlanRunner
+from app.studio.preview import Playback, Preview
+from app.studio.scene import SceneView
+from app.studio.state import Change, Project
+from app.studio.views import ViewsView, gizmo_scale
 from planner.errors import FlybyError, SceneError
 from planner.export import FORMATS
-from planner.flight import Flight, compute_flight
+from planner.flight.timelaw import Flight, compute_flight
 from planner.io import load_scene, save_scene
 from planner.missions import mission_files as export_flight
 from planner.pipeline import Planner, PlanResult

@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 
 from planner.errors import RequestError
-from planner.quality import ViewQualityField, compute_field
-from planner.saliency import polygons
+from planner.field.quality import ViewQualityField, compute_field
+from planner.field.saliency import polygons
 from planner.scene import Role, Scene
 
 PANEL_PX = 300

@@ -18,9 +18,9 @@ import shapely
 from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter1d
 
-from planner.camera import look_at, view_direction
 from planner.errors import PlanningError, RequestError
-from planner.quality import ViewQualityField
+from planner.field.camera import look_at, view_direction
+from planner.field.quality import ViewQualityField
 from planner.safety import Safety
 from planner.scene import KeyView, Scene
 
