@@ -45,7 +45,3 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. `flyby scene info ... | head`: the reader has gone
         sys.stderr.close()
         return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
