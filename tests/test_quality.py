@@ -254,3 +254,18 @@ def test_cli_writes_points_quality_and_a_picture(tmp_path, capsys) -> None:
     assert flyby(["field", str(scene_file), "--landmark", "Nope", "--out", str(tmp_path)]) == 2
     assert "unknown landmark" in capsys.readouterr().err
     assert flyby(["field", str(scene_file), "--landmark", "Tower", "--voxel", "-1"]) == 2
+
+
+def test_one_landmark_centre_for_field_and_moves() -> None:
+    """A tower on a wide podium: C_m is the footprint union's centroid at mid height of the whole
+    group (not the volume centroid, low in the podium), and field and moves share it."""
+    from planner.field.saliency import landmark_centre
+    from planner.moves.local import LandmarkFrame
+
+    podium = Structure(box(-60, -20, 60, 20), 15.0, role=Role.LANDMARK, group="Hall", name="Podium")
+    spire = Structure(box(30, -10, 50, 10), 90.0, role=Role.LANDMARK, group="Hall", name="Spire")
+    scene = scene_of(podium, spire)
+    centre = landmark_centre((podium, spire))
+    np.testing.assert_allclose(centre, [0.0, 0.0, 45.0], atol=1e-9)
+    np.testing.assert_array_equal(compute_field(scene, "Hall", cache=False, voxel_m=8.0).centroid_m, centre)
+    np.testing.assert_array_equal(LandmarkFrame.of(scene, "Hall").centroid, centre)

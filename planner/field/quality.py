@@ -6,7 +6,8 @@ field of view fov, so with h_m the landmark's height and w_m its footprint diame
 
     d_max = max(h_m / tan(vfov/2), w_m / tan(hfov/2)) / (2 * 2/3),
 
-measured from the landmark centroid C_m, and never less than R_m + 2 r_s (R_m: farthest
+measured from the landmark centre C_m (:func:`~planner.field.saliency.landmark_centre`, the
+one centre every stage aims at), and never less than R_m + 2 r_s (R_m: farthest
 footprint point from C_m), so that a small landmark keeps an r_s-thick shell of flyable space
 around its no-fly zone.
 
@@ -25,7 +26,6 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -38,11 +38,11 @@ from planner.errors import PlanningError, RequestError
 from planner.field.camera import Camera, look_at
 from planner.field.occlusion import CELL_M
 from planner.field.render import SaliencyRenderer
-from planner.field.saliency import landmark_saliency, landmark_size_m, landmark_structures
+from planner.field.saliency import landmark_centre, landmark_saliency, landmark_size_m, landmark_structures
 from planner.safety import Safety
 from planner.scene import Role, Scene, Structure
 
-CODE_VERSION = "view-quality-1"  # bump whenever the field's values change for the same inputs
+CODE_VERSION = "view-quality-2"  # bump whenever the field's values change for the same inputs
 FILL_FRACTION = 2.0 / 3.0
 TARGET_VOXELS = 12_000
 MAX_GRID_CELLS = 4_000_000  # a requested voxel size giving a bigger grid is refused (memory, time)
@@ -59,7 +59,7 @@ class ViewQualityField:
     voxel_m: float
     quality: np.ndarray  # (nx, ny, nz) float32, 0 outside S(m)
     inside: np.ndarray  # (nx, ny, nz) bool, the viewing space S(m)
-    centroid_m: np.ndarray  # (3,) C_m
+    centroid_m: np.ndarray  # (3,) C_m, :func:`~planner.field.saliency.landmark_centre`
     max_distance_m: float
     scale: float = 1.0
 
@@ -100,16 +100,6 @@ def max_viewing_distance(diameter_m: float, height_m: float, camera: Camera) -> 
     return max(height_m / tan_v, diameter_m / tan_h) / (2.0 * FILL_FRACTION)
 
 
-def landmark_centroid(structures: Sequence[Structure]) -> np.ndarray:
-    """Volume-weighted centroid C_m of a group of prisms."""
-    vols, cents = [], []
-    for s in structures:
-        c = s.footprint.centroid
-        vols.append(s.footprint.area * max(s.height_m - s.base_m, 1e-6))
-        cents.append((c.x, c.y, (s.base_m + s.height_m) / 2.0))
-    return np.average(np.array(cents), axis=0, weights=np.array(vols))
-
-
 def auto_voxel_m(centre_z: float, radius: float, floor_m: float, ceiling_m: float) -> float:
     """Voxel edge giving about TARGET_VOXELS voxels in the ball ∩ altitude slab, up to 0.1 m."""
     lo, hi = np.clip([floor_m - centre_z, ceiling_m - centre_z], -radius, radius)
@@ -135,7 +125,7 @@ class _Setup:
         members = landmark_structures(scene, landmark)
         st = scene.settings
         camera = Camera(st.camera, *RENDER_SIZE)
-        centroid = landmark_centroid(members)
+        centroid = landmark_centre(members)
         diameter, height = landmark_size_m(members)
         corners = shapely.get_coordinates([s.footprint for s in members])
         reach = float(np.max(np.hypot(*(corners - centroid[:2]).T)))  # farthest footprint point

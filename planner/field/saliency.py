@@ -70,6 +70,21 @@ def landmark_size_m(structures: Sequence[Structure]) -> tuple[float, float]:
     return 2.0 * float(shapely.minimum_bounding_radius(corners)), max(s.height_m for s in structures)
 
 
+def landmark_centre(structures: Sequence[Structure]) -> np.ndarray:
+    """The landmark centre C_m (3,): the one point that field, key views, moves and transitions aim at.
+
+    The paper's "geometric centroid" of the landmark. In plan it is the area centroid of the
+    union of the footprints (the origin of the view cells, Fig. 6); in height it is the middle of
+    the landmark's vertical extent, from its lowest base to its highest top, not the volume's
+    centroid, so that a camera aimed at C_m frames the whole landmark: a dome over a low nave
+    (St Paul's: volume centroid at 22 m, top at 111 m) is then not cut at the top of the frame.
+    """
+    union = shapely.union_all([s.footprint for s in structures])
+    c = union.centroid
+    low, high = min(s.base_m for s in structures), max(s.height_m for s in structures)
+    return np.array([c.x, c.y, (low + high) / 2.0])
+
+
 def landmark_saliency(scene: Scene, landmark: str, *, samples: int = SAMPLES_PER_LANDMARK) -> SalientSurface:
     """Surface samples of ``landmark`` with saliency 1 on its features and Gaussian decay elsewhere."""
     structures = landmark_structures(scene, landmark)

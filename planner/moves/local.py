@@ -21,6 +21,7 @@ from scipy.ndimage import gaussian_filter1d
 from planner.errors import PlanningError, RequestError
 from planner.field.camera import look_at, view_direction
 from planner.field.quality import ViewQualityField
+from planner.field.saliency import landmark_centre, landmark_structures
 from planner.safety import Safety
 from planner.scene import KeyView, Scene
 
@@ -96,7 +97,7 @@ def e_rot(q_start: np.ndarray, q_end: np.ndarray, arc_length: np.ndarray) -> np.
 class LandmarkFrame:
     """Centroid, dominant axis, layer geometry and no-fly prisms of one landmark."""
 
-    centroid: np.ndarray  # (3,) C_m: footprint centroid at half the height
+    centroid: np.ndarray  # (3,) C_m, :func:`~planner.field.saliency.landmark_centre`
     axis: np.ndarray  # (3,) D_m: horizontal, length = footprint extent along it
     axis_heading_deg: float
     floor_m: float
@@ -110,7 +111,6 @@ class LandmarkFrame:
         footprint = scene.landmark_footprint(landmark)
         height = scene.landmark_height(landmark)
         r_s, floor = scene.settings.safety_radius_m, scene.settings.floor_m
-        c = footprint.centroid
         rect = np.asarray(footprint.minimum_rotated_rectangle.exterior.coords)[:4]
         edges = np.diff(np.vstack([rect, rect[:1]]), axis=0)
         long_edge = edges[np.argmax(np.linalg.norm(edges, axis=1))]
@@ -122,7 +122,7 @@ class LandmarkFrame:
                         floor_m=floor, ceiling_m=scene.settings.ceiling_m)
         zones, tops = _height_bands(safety.zones, safety.tops)
         return cls(
-            centroid=np.array([c.x, c.y, height / 2.0]),
+            centroid=landmark_centre(landmark_structures(scene, landmark)),
             axis=axis,
             axis_heading_deg=axis_heading,
             floor_m=floor,
