@@ -224,7 +224,7 @@ class Safety:
         """Closed mesh of structure ``index`` (all its polygons), built once."""
         if index not in self._meshes:
             s = self.structures[index]
-            parts = [_prism_mesh(poly, s.base_m, s.height_m) for poly in _polygons(s.footprint)]
+            parts = [prism_mesh(poly, s.base_m, s.height_m) for poly in _polygons(s.footprint)]
             offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
             self._meshes[index] = (
                 np.concatenate([v for v, _ in parts]) if parts else np.empty((0, 3)),
@@ -233,7 +233,7 @@ class Safety:
         return self._meshes[index]
 
 
-def _prism_mesh(poly: Polygon, base: float, top: float) -> tuple[np.ndarray, np.ndarray]:
+def prism_mesh(poly: Polygon, base: float, top: float) -> tuple[np.ndarray, np.ndarray]:
     """Closed triangle mesh of a polygon extruded from ``base`` to ``top`` (walls and caps)."""
     import mapbox_earcut
 

@@ -154,6 +154,47 @@ def test_keyview_option_puts_the_view_on_the_flight(runs):
     assert dist <= 1.0 and d_heading <= 2.0 and d_tilt <= 2.0, (dist, d_heading, d_tilt)
 
 
+def flyby_review(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "app.cli", "review", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=300, check=False)
+
+
+def test_plan_measures_its_shots_and_review_measures_them_again(runs):
+    proc, out = runs("sea_world")
+    doc = runs.plan_json("sea_world")
+    shots = doc["shots"]
+    assert doc["scene_file"] == str(SCENES_DIR / "sea_world.geojson")
+    assert list(shots) == [*doc["landmarks"], "flight"]  # visiting order, then the flight
+    for name in doc["landmarks"]:
+        stats = shots[name]
+        assert stats["frames"] >= 10 and stats["duration_s"] > 0
+        assert 0 <= stats["crop_median"] <= 1 and 0 < stats["coverage_median"] <= 1
+        assert 0 <= stats["in_shot_fraction"] <= 1 and 0 <= stats["centred_fraction"] <= 1
+        assert f"| {name}" in proc.stdout  # the table printed by `flyby plan`
+    flight = shots["flight"]
+    assert flight["heading_rate_max_deg_s"] <= 30.0 + 1e-6 and flight["tilt_rate_max_deg_s"] <= 30.0 + 1e-6
+    assert 0 <= flight["transition_in_shot_fraction"] <= 1
+    again = flyby_review(str(out), "--json")
+    assert again.returncode == 0, again.stderr
+    measured = json.loads(again.stdout)  # from the trajectory as written, rounded to millimetres
+    assert list(measured) == list(shots)
+    for name, stats in shots.items():
+        for key, value in stats.items():
+            assert measured[name][key] == pytest.approx(value, abs=0.2 if key.endswith("_deg_s") else 0.01), \
+                (name, key)
+    table = flyby_review(str(out))
+    assert table.stdout.splitlines()[0].startswith("| landmark")
+
+
+def test_review_of_a_folder_without_a_plan_is_one_error_line(tmp_path):
+    proc = flyby_review(str(tmp_path))
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.startswith("error: ") and "no plan.json" in proc.stderr
+    (tmp_path / "plan.json").write_text('{"trajectory": {"positions_m": [[0, 0, 0]]}}')
+    proc = flyby_review(str(tmp_path), "--scene", str(SCENES_DIR / "sea_world.geojson"))
+    assert proc.returncode == 2 and "trajectory lacks heading_deg" in proc.stderr
+
+
 # ---- refused options -----------------------------------------------------------------------------
 
 

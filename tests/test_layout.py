@@ -23,6 +23,7 @@ PLANNER_LAYERS: tuple[tuple[str, ...], ...] = (
     ("planner.safety",),
     ("planner.io",),
     ("planner.field",),
+    ("planner.shots",),
     ("planner.moves",),
     ("planner.chain",),
     ("planner.flight",),

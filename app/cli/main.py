@@ -14,7 +14,8 @@ import sys
 from planner.errors import FlybyError
 
 # Modules that each add one subcommand; order is the order in ``flyby --help``.
-COMMAND_MODULES = ("app.cli.studio", "app.cli.scene", "app.cli.field", "app.cli.plan", "app.cli.upload")
+COMMAND_MODULES = ("app.cli.studio", "app.cli.scene", "app.cli.field", "app.cli.plan", "app.cli.review",
+                   "app.cli.upload")
 
 
 def build_parser() -> argparse.ArgumentParser:

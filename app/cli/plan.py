@@ -20,6 +20,7 @@ from planner.io import load_scene, validate_request
 from planner.missions import ALL_FORMATS, fly, mission_files
 from planner.pipeline import Planner, PlanResult, without_landmarks
 from planner.scene import KeyView, Pose, Scene
+from planner.shots import measure_flight, shots_table
 
 STAGES = ("field", "moves", "transitions", "chain", "clearance")
 
@@ -60,7 +61,10 @@ def run(args: argparse.Namespace) -> int:
     safety = planner.safety(scene)
     flight = fly(scene, result.trajectory)
     missions = mission_files(flight, safety, scene, formats)
-    doc = plan_document(scene, result, flight.trajectory.t_s, flight.duration_s, missions)
+    traj = flight.trajectory
+    shots = measure_flight(scene, traj.positions_m, traj.heading_deg, traj.tilt_deg, traj.segment, traj.t_s)
+    doc = plan_document(scene, result, traj.t_s, flight.duration_s, missions)
+    doc.update(scene_file=str(Path(args.scene).resolve()), shots=shots)
     ok, png = cv2.imencode(".png", render_overview(scene, result))
     files = {"plan.json": json.dumps(doc).encode(), "overview.png": png.tobytes(), **missions.files}
     write_all(out, files)
@@ -68,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"Flight: {length:.0f} m, {_clock(duration)} ({' -> '.join(result.landmarks)}); "
           f"min clearance {result.min_clearance_m:.1f} m; chain {result.chain.solver}"
           f"{' (optimal)' if result.chain.optimal else ''}; planned in {result.timings_s['total']:.1f} s")
+    print(shots_table(shots))
     for w in result.warnings + missions.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"wrote {', '.join(sorted(files))} to {out}")

@@ -1,0 +1,82 @@
+"""``flyby review PLAN_DIR``: measure the shots of a planned flight again, from its plan.json.
+
+Only the trajectory (with its times) and the scene are needed, so a plan written by an older
+version, or edited by hand, can be judged by today's metrics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from planner.errors import RequestError
+from planner.io import load_scene
+from planner.scene import Scene
+from planner.shots import measure_flight, shots_table
+
+TRAJECTORY_KEYS = ("positions_m", "heading_deg", "tilt_deg", "segment", "t_s")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "review", help="measure the shots of a plan (crop, coverage, centred, in shot, occlusion)",
+        description="Recompute the shot metrics of a plan folder written by `flyby plan` and print "
+        "them as a table. The scene is the one plan.json names, unless --scene gives another.")
+    p.add_argument("plan_dir", metavar="PLAN_DIR", help="a folder holding plan.json")
+    p.add_argument("--scene", metavar="SCENE", help="the scene file (default: plan.json's scene_file)")
+    p.add_argument("--json", action="store_true", help="print the shots as JSON instead of a table")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    doc = read_plan(Path(args.plan_dir))
+    scene = load_scene(scene_path(doc, args.scene, Path(args.plan_dir)))
+    shots = review(scene, doc)
+    print(json.dumps(shots, indent=1) if args.json else shots_table(shots))
+    return 0
+
+
+def read_plan(folder: Path) -> dict:
+    """plan.json of a plan folder, with a clear message when it is missing or not a plan."""
+    path = folder / "plan.json"
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RequestError(f"{path}: no plan.json (is {folder} a folder written by `flyby plan`?)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RequestError(f"{path}: not readable as JSON ({exc})") from None
+    traj = doc.get("trajectory") if isinstance(doc, dict) else None
+    missing = [k for k in TRAJECTORY_KEYS if not isinstance(traj, dict) or k not in traj]
+    if missing:
+        raise RequestError(f"{path}: trajectory lacks {', '.join(missing)}")
+    return doc
+
+
+def scene_path(doc: dict, given: str | None, folder: Path) -> Path:
+    """The scene to measure against: --scene, else the scene_file plan.json records."""
+    if given:
+        return Path(given)
+    if not doc.get("scene_file"):
+        raise RequestError(f"{folder / 'plan.json'} does not name its scene file: pass --scene SCENE")
+    return Path(doc["scene_file"])
+
+
+def review(scene: Scene, doc: dict) -> dict:
+    """The ``shots`` section for plan.json's trajectory in ``scene``."""
+    traj = doc["trajectory"]
+    try:
+        pos, heading, tilt, t = (np.asarray(traj[k], float) for k in ("positions_m", "heading_deg", "tilt_deg", "t_s"))
+        segment = np.asarray(traj["segment"], str)
+        ok = pos.ndim == 2 and pos.shape[1] == 3 and len(pos) >= 2 and \
+            all(len(a) == len(pos) for a in (heading, tilt, t, segment))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not np.isfinite(pos).all() or not np.all(np.diff(t) >= 0):
+        raise RequestError("plan.json: trajectory arrays are not N positions (x, y, z) with N headings, "
+                           "tilts, segments and non-decreasing times")
+    for name in {s.removeprefix("move:") for s in segment if s.startswith("move:")}:
+        scene.landmark(name)
+    return measure_flight(scene, pos, heading, tilt, segment, t)

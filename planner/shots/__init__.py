@@ -1,0 +1,12 @@
+"""Shot metrics: what the drone camera films, measured frame by frame (issue 10).
+
+:mod:`planner.shots.frames` measures a landmark in any camera poses (crop, coverage, centred,
+in shot, occlusion); :mod:`planner.shots.report` turns a timed flight into plan.json's ``shots``.
+The package sits right above :mod:`planner.field` so that the moves and the chain may score what
+they film with it.
+"""
+
+from planner.shots.frames import Frames, ShotMeter
+from planner.shots.report import measure_flight, shots_table
+
+__all__ = ["Frames", "ShotMeter", "measure_flight", "shots_table"]

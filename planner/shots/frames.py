@@ -1,0 +1,211 @@
+"""Per-frame shot metrics: where a landmark sits in the drone camera's frame (issue 10).
+
+The field scores views by what the landmark's surface shows; these metrics say what a viewer of
+the video would see, exactly, frame by frame, so that a plan can be judged (and compared with a
+naive orbit) on the thing the product exists for.
+
+- ``crop`` and ``coverage`` come from the landmark's projected silhouette. A structure's footprint
+  is replaced by its convex hull, which makes its prism convex, so the prism's silhouette is the
+  convex hull of its projected vertices. The part behind the camera is cut off at a near plane
+  first (the vertices in front plus the points where the prism's edges cross the plane): a
+  camera looking down past a wall sees the wall run out of the frame instead of losing it. The
+  silhouettes of a landmark's structures are united (shapely) in the image plane at unit depth,
+  where the frame is [-tan(hfov/2), tan(hfov/2)] x [-tan(vfov/2), tan(vfov/2)].
+- ``centred``: the landmark centre projects inside the frame with a ``CENTRE_MARGIN`` margin.
+- ``in_shot`` and ``occlusion`` cast one ray per camera-facing surface sample inside the frustum
+  (samples as in :mod:`planner.field.saliency`) against the scene's prisms (trimesh, with Embree
+  when ``embreex`` is installed). A sample is hidden when the first hit is another structure
+  before it. ``in_shot``: the unoccluded samples in the frame carry at least ``IN_SHOT_SHARE`` of
+  the area of all camera-facing samples, so a landmark behind the camera, behind another building
+  or mostly outside the frame is not in shot. ``occlusion``: the share of the samples in the frame
+  that are hidden (area-weighted, NaN when none is in the frame).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+import trimesh
+from shapely.geometry import box
+
+from planner.field.camera import Camera
+from planner.field.quality import landmark_centroid
+from planner.field.saliency import landmark_saliency, landmark_structures, polygons
+from planner.safety import prism_mesh
+from planner.scene import Role, Scene, Structure
+
+NEAR_M = 0.5  # near plane of the silhouette clip
+CENTRE_MARGIN = 0.05  # of the frame's width and height, on each side
+IN_SHOT_SHARE = 0.25  # of the camera-facing surface area, visible in the frame
+SURFACE_SAMPLES = 200  # per landmark: ray count per frame, enough to resolve a 25 % share
+_PULL_M = 0.1  # ray targets sit this far out of the wall: a wall shared with a neighbour is hidden
+
+
+@dataclass(frozen=True)
+class Frames:
+    """Shot metrics of one landmark in N frames, each array (N,)."""
+
+    crop: np.ndarray  # share of the silhouette outside the frame; 1 when nothing is in front
+    coverage: np.ndarray  # share of the frame covered by the silhouette
+    centred: np.ndarray  # bool
+    in_shot: np.ndarray  # bool
+    occlusion: np.ndarray  # share of the in-frame surface hidden by other structures; NaN if none
+
+
+@dataclass(frozen=True)
+class _Landmark:
+    """What measuring one landmark needs, prepared once."""
+
+    hulls: tuple[np.ndarray, ...]  # per structure: prism vertices (2k,3), bottom ring then top ring
+    edges: tuple[np.ndarray, ...]  # per structure: (3k,2) vertex index pairs of the prism's edges
+    centre: np.ndarray  # (3,)
+    points: np.ndarray  # (S,3) surface samples
+    normals: np.ndarray  # (S,3)
+    area: np.ndarray  # (S,)
+    members: np.ndarray  # structure indices of the landmark in the scene
+
+
+class ShotMeter:
+    """Measures frames of a scene's landmarks; holds the ray-casting mesh and per-landmark data.
+
+    ``cameras`` (any (P,3) positions), when given, bounds the occluders to the box that holds
+    them and the landmarks: no ray from those cameras to a landmark leaves it.
+    """
+
+    def __init__(self, scene: Scene, cameras: np.ndarray | None = None, *, samples: int = SURFACE_SAMPLES):
+        self.scene = scene
+        self.samples = samples
+        self.camera = Camera(scene.settings.camera)
+        self.tan_half = (math.tan(math.radians(self.camera.hfov) / 2), math.tan(math.radians(self.camera.vfov) / 2))
+        self.frame = box(-self.tan_half[0], -self.tan_half[1], self.tan_half[0], self.tan_half[1])
+        self._cameras = None if cameras is None else np.asarray(cameras, float).reshape(-1, 3)
+        self._landmarks: dict[str, _Landmark] = {}
+
+    def frames(self, landmark: str, positions: np.ndarray, heading_deg: np.ndarray,
+               tilt_deg: np.ndarray) -> Frames:
+        """The metrics of ``landmark`` seen from N poses."""
+        lm = self._landmark(landmark)
+        pos = np.asarray(positions, float).reshape(-1, 3)
+        heading, tilt = np.broadcast_to(heading_deg, len(pos)), np.broadcast_to(tilt_deg, len(pos))
+        crop, coverage = self._silhouette(lm, pos, heading, tilt)
+        x, y, z = self.camera.to_camera(lm.centre, pos, heading, tilt)
+        tx, ty = (1.0 - 2.0 * CENTRE_MARGIN) * np.array(self.tan_half)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            centred = (z[:, 0] > 0) & (np.abs(x[:, 0]) <= tx * z[:, 0]) & (np.abs(y[:, 0]) <= ty * z[:, 0])
+        in_shot, occlusion = self._visibility(lm, pos, heading, tilt)
+        return Frames(crop, coverage, centred, in_shot, occlusion)
+
+    def centre(self, landmark: str) -> np.ndarray:
+        """The landmark centre the metrics use (the planner's one definition)."""
+        return self._landmark(landmark).centre
+
+    def _landmark(self, name: str) -> _Landmark:
+        if name not in self._landmarks:
+            structures = landmark_structures(self.scene, name)
+            hulls, edges = zip(*(_convex_prism(s) for s in structures))
+            surface = landmark_saliency(self.scene, name, samples=self.samples)
+            self._landmarks[name] = _Landmark(hulls, edges, landmark_centroid(structures), surface.points,
+                                              surface.normals, surface.area_m2,
+                                              np.array(self.scene.landmark(name).members))
+        return self._landmarks[name]
+
+    def _silhouette(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray,
+                    tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(crop, coverage) per pose from the union of the structures' clipped silhouettes."""
+        union = np.full(len(pos), shapely.GeometryCollection(), dtype=object)
+        for verts, edges in zip(lm.hulls, lm.edges):
+            cam = np.stack(self.camera.to_camera(verts, pos, heading, tilt), axis=-1)  # (N,V,3)
+            union = shapely.union(union, _clipped_hull(cam, edges))
+        area = shapely.area(union)
+        inside = shapely.area(shapely.intersection(union, self.frame))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            crop = np.where(area > 0, 1.0 - inside / area, 1.0)
+        return np.clip(crop, 0.0, 1.0), inside / self.frame.area
+
+    def _visibility(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray,
+                    tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(in_shot, occlusion) per pose, from rays to the camera-facing samples in the frame."""
+        facing = np.einsum("nsk,sk->ns", pos[:, None, :] - lm.points[None], lm.normals) > 0
+        x, y, z = self.camera.to_camera(lm.points, pos, heading, tilt)
+        tx, ty = self.tan_half
+        framed = facing & (z > 0) & (np.abs(x) <= tx * z) & (np.abs(y) <= ty * z)
+        n, s = np.nonzero(framed)
+        hidden = np.zeros(framed.shape, bool)
+        hidden[n, s] = self._hidden(pos[n], lm.points[s] + _PULL_M * lm.normals[s], lm.members)
+        area = lm.area[None, :]
+        seen = ((framed & ~hidden) * area).sum(axis=1)
+        in_frame = (framed * area).sum(axis=1)
+        in_shot = seen >= IN_SHOT_SHARE * (facing * area).sum(axis=1) - 1e-9
+        with np.errstate(divide="ignore", invalid="ignore"):
+            occlusion = np.where(in_frame > 0, (hidden * area).sum(axis=1) / in_frame, np.nan)
+        return in_shot & (seen > 0), occlusion
+
+    def _hidden(self, origins: np.ndarray, targets: np.ndarray, members: np.ndarray) -> np.ndarray:
+        """True where the first structure a ray from origin to target hits is not the landmark and
+        lies before the target."""
+        if len(origins) == 0 or self._mesh is None:
+            return np.zeros(len(origins), bool)
+        mesh, owner = self._mesh
+        d = targets - origins
+        dist = np.linalg.norm(d, axis=1)
+        loc, ray, tri = mesh.ray.intersects_location(origins, d / dist[:, None], multiple_hits=False)
+        hit_dist = np.linalg.norm(loc - origins[ray], axis=1)
+        blocked = ~np.isin(owner[tri], members) & (hit_dist < dist[ray])
+        out = np.zeros(len(origins), bool)
+        out[ray[blocked]] = True
+        return out
+
+    @cached_property
+    def _mesh(self) -> tuple[trimesh.Trimesh, np.ndarray] | None:
+        """One mesh of every structure that can block a view, with each triangle's structure index."""
+        kept = [i for i, s in enumerate(self.scene.structures) if s.role is not Role.IGNORED]
+        if self._cameras is not None and kept:
+            lm_idx = [i for lm in self.scene.landmarks for i in lm.members]
+            foot = shapely.total_bounds([self.scene.structures[i].footprint for i in lm_idx]) if lm_idx else None
+            lo = np.min([self._cameras[:, :2].min(0), *([foot[:2]] if foot is not None else [])], axis=0)
+            hi = np.max([self._cameras[:, :2].max(0), *([foot[2:]] if foot is not None else [])], axis=0)
+            b = shapely.bounds(np.array([self.scene.structures[i].footprint for i in kept], dtype=object))
+            near = (b[:, 0] <= hi[0]) & (b[:, 2] >= lo[0]) & (b[:, 1] <= hi[1]) & (b[:, 3] >= lo[1])
+            kept = [i for i, ok in zip(kept, near) if ok]
+        parts = [(prism_mesh(p, s.base_m, max(s.height_m, s.base_m + 0.1)), i)
+                 for i in kept for s in (self.scene.structures[i],) for p in polygons(s.footprint)]
+        if not parts:
+            return None
+        offsets = np.cumsum([0] + [len(v) for (v, _), _ in parts[:-1]])
+        verts = np.concatenate([v for (v, _), _ in parts])
+        faces = np.concatenate([f + o for ((_, f), _), o in zip(parts, offsets)])
+        owner = np.concatenate([np.full(len(f), i) for (_, f), i in parts])
+        return trimesh.Trimesh(verts, faces, process=False), owner
+
+
+def _convex_prism(s: Structure) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (2k,3) and edges (3k,2) of the prism over the convex hull of a footprint."""
+    ring = np.asarray(shapely.convex_hull(s.footprint).exterior.coords)[:-1, :2]
+    k = len(ring)
+    verts = np.vstack([np.c_[ring, np.full(k, s.base_m)], np.c_[ring, np.full(k, max(s.height_m, s.base_m))]])
+    i = np.arange(k)
+    j = (i + 1) % k
+    edges = np.vstack([np.c_[i, j], np.c_[i + k, j + k], np.c_[i, i + k]])
+    return verts, edges
+
+
+def _clipped_hull(cam: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Silhouettes (N,) at unit depth of convex polytopes given in camera coordinates (N,V,3),
+    cut at the near plane: hulls of the vertices in front and of the edges' crossings of it."""
+    a, b = cam[:, edges[:, 0]], cam[:, edges[:, 1]]  # (N,E,3)
+    crosses = (a[..., 2] >= NEAR_M) != (b[..., 2] >= NEAR_M)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (NEAR_M - a[..., 2]) / (b[..., 2] - a[..., 2])
+        cut = a + t[..., None] * (b - a)
+    pts = np.concatenate([cam, cut], axis=1)  # (N, V+E, 3)
+    keep = np.concatenate([cam[..., 2] >= NEAR_M, crosses], axis=1)
+    frame, k = np.nonzero(keep)
+    p = pts[frame, k]
+    out = np.full(len(cam), shapely.MultiPoint(), dtype=object)
+    shapely.multipoints(p[:, :2] / p[:, 2:3], indices=frame, out=out)
+    return shapely.convex_hull(out)
+
