@@ -33,8 +33,7 @@ import trimesh
 from shapely.geometry import box
 
 from planner.field.camera import Camera
-from planner.field.quality import landmark_centroid
-from planner.field.saliency import landmark_saliency, landmark_structures, polygons
+from planner.field.saliency import landmark_centre, landmark_saliency, landmark_structures, polygons
 from planner.safety import prism_mesh
 from planner.scene import Role, Scene, Structure
 
@@ -108,7 +107,7 @@ class ShotMeter:
             structures = landmark_structures(self.scene, name)
             hulls, edges = zip(*(_convex_prism(s) for s in structures))
             surface = landmark_saliency(self.scene, name, samples=self.samples)
-            self._landmarks[name] = _Landmark(hulls, edges, landmark_centroid(structures), surface.points,
+            self._landmarks[name] = _Landmark(hulls, edges, landmark_centre(structures), surface.points,
                                               surface.normals, surface.area_m2,
                                               np.array(self.scene.landmark(name).members))
         return self._landmarks[name]
