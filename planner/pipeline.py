@@ -26,7 +26,7 @@ from planner.flight.smoothing import SmoothingError, assemble
 from planner.flight.trajectory import Trajectory
 from planner.moves.local import LocalMove, MoveSet, plan_moves
 from planner.safety import Safety
-from planner.scene import Role, Scene
+from planner.scene import Pose, Role, Scene
 
 Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
@@ -278,3 +278,37 @@ def without_landmarks(scene: Scene, keep: list[str]) -> Scene:
     order = tuple(n for n in req.order if n in keep) if req.order else None
     return dataclasses.replace(scene, structures=structures, request=dataclasses.replace(
         req, order=order, keyviews=tuple(k for k in req.keyviews if k.landmark in keep)))
+
+
+def with_default_views(scene: Scene) -> Scene:
+    """Missing start and end views placed south-west and north-east of the landmarks, facing them.
+
+    For files that carry no flight request (OSM, CityJSON): each view lies ``3 r_s`` beyond a
+    corner of the landmarks' extent at ``h_min + 20 m``, moved outwards until no no-fly zone
+    stands between it and the ground (the drone takes off below its first view); a RequestError
+    asks for the views when no such place is found.
+    """
+    req = scene.request
+    if req.start is not None and req.end is not None:
+        return scene
+    if not scene.landmarks:
+        raise RequestError("the scene has no landmarks: mark at least one building as a landmark")
+    safety = Safety.of(scene)
+    x0, y0, x1, y1 = shapely.union_all([scene.landmark_footprint(lm.name) for lm in scene.landmarks]).bounds
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    alt = min(safety.floor_m + 20.0, safety.ceiling_m)
+    column = np.linspace(0.0, alt, 8)
+
+    def view(corner: np.ndarray, which: str) -> Pose:
+        out = (corner - centre) / (np.linalg.norm(corner - centre) or 1.0)
+        for step in range(3, 40):
+            x, y = corner + out * step * safety.radius_m
+            points = np.column_stack([np.full_like(column, x), np.full_like(column, y), column])
+            if (safety.zone_index(points) < 0).all():
+                dx, dy = centre - (x, y)
+                return Pose((float(x), float(y), alt), float(np.degrees(np.arctan2(dx, dy))), -15.0)
+        raise RequestError(f"no free place for the {which} view near the landmarks; give one")
+
+    return scene.with_request(dataclasses.replace(
+        req, start=req.start or view(np.array([x0, y0]), "start"),
+        end=req.end or view(np.array([x1, y1]), "end")))

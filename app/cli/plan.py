@@ -17,8 +17,9 @@ from planner.errors import RequestError
 from planner.export import write_atomic
 from planner.geodesy import to_local
 from planner.io import load_scene, validate_request
+from planner.io.names import mark_landmarks
 from planner.missions import ALL_FORMATS, fly, mission_files
-from planner.pipeline import Planner, PlanResult, without_landmarks
+from planner.pipeline import Planner, PlanResult, with_default_views, without_landmarks
 from planner.scene import KeyView, Pose, Scene
 from planner.shots import measure_flight, shots_table
 
@@ -80,15 +81,21 @@ def run(args: argparse.Namespace) -> int:
 
 
 def apply_options(scene: Scene, args: argparse.Namespace) -> Scene:
-    """The scene with the command line's landmarks, order and views in place of the file's."""
+    """The scene with the command line's landmarks, order and views in place of the file's.
+
+    Views neither the file nor the options give are placed by :func:`with_default_views`.
+
+    Landmarks are named as the file names them, or by the names of its structures (a raw OSM or
+    CityJSON file tags no landmarks): see :func:`planner.io.names.mark_landmarks`.
+    """
+    chosen = None
     if args.landmarks:
-        scene = without_landmarks(scene, _names(args.landmarks))
-    req = scene.request
+        scene, chosen = mark_landmarks(scene, _names(args.landmarks), "--landmarks")
+        scene = without_landmarks(scene, list(chosen))
     if args.order:
-        order = tuple(_names(args.order))
-        for n in order:
-            scene.landmark(n)
-        req = dataclasses.replace(req, order=order)
+        scene, order = _landmarks_named(scene, args.order.split(","), "--order", chosen)
+        scene = scene.with_request(dataclasses.replace(scene.request, order=order))
+    req = scene.request
     if args.start:
         req = dataclasses.replace(req, start=parse_pose(scene, args.start, "--start"))
     if args.end:
@@ -96,15 +103,25 @@ def apply_options(scene: Scene, args: argparse.Namespace) -> Scene:
     if args.keyview:
         views = []
         for text in args.keyview:
-            name, sep, pose = text.partition(":")
+            name, sep, pose = text.rpartition(":")
             if not sep:
                 raise RequestError(f'--keyview "{text}": expected LANDMARK:LAT,LON,ALT_M,HEADING_DEG,TILT_DEG')
-            scene.landmark(name)
+            scene, (name,) = _landmarks_named(scene, [name], "--keyview", chosen)
             views.append(KeyView(name, parse_pose(scene, pose, f"--keyview {name}", full=True)))
         req = dataclasses.replace(req, keyviews=tuple(views))
-    scene = scene.with_request(req)
+    scene = with_default_views(scene.with_request(req))
     validate_request(scene, "command line")
     return scene
+
+
+def _landmarks_named(scene: Scene, names: list[str], option: str,
+                     chosen: tuple[str, ...] | None) -> tuple[Scene, tuple[str, ...]]:
+    """Names of ``option`` as landmarks; with ``--landmarks`` given they must be among them."""
+    scene, found = mark_landmarks(scene, [n.strip() for n in names if n.strip()], option)
+    extra = [n for n in found if chosen is not None and n not in chosen]
+    if extra:
+        raise RequestError(f'{option}: "{extra[0]}" is not one of --landmarks ({", ".join(chosen)})')
+    return scene, found
 
 
 def parse_pose(scene: Scene, text: str, option: str, *, full: bool = False) -> Pose:

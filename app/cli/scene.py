@@ -8,7 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from planner.errors import RequestError
 from planner.io import load_scene, save_scene
+from planner.io.names import named_structures
 from planner.scene import Pose, Role, Scene
 
 
@@ -20,6 +22,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info.add_argument("scene", metavar="SCENE",
                       help="a .geojson, .city.json, .osm or .osm.pbf file")
     info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.add_argument("--names", action="store_true",
+                      help="list the named structures with their heights, tallest first (the "
+                      "names --landmarks, --order and --keyview of flyby plan take)")
+    info.add_argument("--min-height", metavar="H", type=float, default=0.0,
+                      help="with --names: only structures at least H metres tall")
     info.set_defaults(handler=_info)
     convert = actions.add_parser("convert", help="write any readable scene as GeoJSON")
     convert.add_argument("source", metavar="IN", help="a .geojson, .city.json, .osm or .osm.pbf file")
@@ -68,13 +75,42 @@ def _pose(pose: Pose | None) -> dict[str, Any] | None:
             "tilt_deg": pose.tilt_deg}
 
 
+def names(scene: Scene, min_height_m: float = 0.0) -> list[dict[str, Any]]:
+    """What ``scene info --names --json`` prints: one entry per name, tallest first."""
+    return [{"name": n.name, "height_m": round(n.height_m, 2), "structures": len(n.members),
+             "sites": [scene.structures[site[0]].source_id for site in n.sites],
+             "landmark": n.landmark or None}
+            for n in named_structures(scene) if n.height_m >= min_height_m]
+
+
 def _info(args: argparse.Namespace) -> int:
-    facts = summary(load_scene(args.scene))
+    if args.min_height and not args.names:
+        raise RequestError("--min-height goes with --names")
+    scene = load_scene(args.scene)
+    if args.names:
+        found = names(scene, args.min_height)
+        print(json.dumps(found, ensure_ascii=False) if args.json else _names_text(found))
+        return 0
+    facts = summary(scene)
     if args.json:
         print(json.dumps(facts, ensure_ascii=False))
     else:
         print(_text(facts))
     return 0
+
+
+def _names_text(found: list[dict[str, Any]]) -> str:
+    if not found:
+        return "no named structures"
+    lines = []
+    for n in found:
+        notes = [f"{n['structures']} structures"] if n["structures"] > 1 else []
+        if len(n["sites"]) > 1:
+            notes.append(f"{len(n['sites'])} separate sites: {', '.join(n['sites'])}")
+        if n["landmark"]:
+            notes.append(f"landmark {n['landmark']}" if n["landmark"] != n["name"] else "landmark")
+        lines.append(f"{n['height_m']:7.1f} m  {n['name']}{'  (' + '; '.join(notes) + ')' if notes else ''}")
+    return "\n".join(lines)
 
 
 def _text(facts: dict[str, Any]) -> str:
