@@ -12,18 +12,21 @@ import numpy as np
 import pytest
 
 from planner.errors import PlanningError, RequestError
-from planner.field.camera import look_at, view_direction
+from planner.field.camera import Camera, look_at, view_direction
 from planner.moves.local import (
     LAYERS,
     MIN_CELLS,
     SECTORS,
     LandmarkFrame,
+    fit_layers,
     e_axis,
     e_quality,
     e_rot,
     plan_moves,
 )
+from planner.field.quality import compute_field
 from planner.pipeline import Planner
+from planner.safety import Safety
 from planner.scene import KeyView, Pose
 from tests.planning_fixtures import (
     REAL,
@@ -111,16 +114,19 @@ def test_candidate_views_and_altitudes_in_range(plans, name):
 
 
 def test_automatic_moves_keep_the_camera_on_the_landmark(tower):
-    """Without key views every pose looks at the landmark's centroid C_m (the default view):
-    the tilt exactly, the heading within a few degrees (it is averaged over a few metres of path
-    so that it cannot spin when the camera looks nearly straight down)."""
-    _, _, field, moves = tower
+    """Without key views every pose looks at the landmark centre C_m (the default view): the
+    tilt exactly, the heading nearly (it is averaged over a few metres of path so that it cannot
+    spin when the camera looks nearly straight down), so C_m stays at the frame's centre."""
+    scene, _, field, moves = tower
+    camera = Camera(scene.settings.camera, 1600, 900)
     for m in moves.candidates:
         heading, tilt = look_at(m.positions_m, field.centroid_m)
-        oblique = tilt > -75.0
-        off = np.abs((m.heading_deg - heading + 180.0) % 360.0 - 180.0)
-        assert off[oblique].max() < 5.0
         np.testing.assert_allclose(m.tilt_deg, tilt, atol=1e-6)
+        uv = np.array([camera.project(field.centroid_m[None], p[None], h, t)[0][0, 0]
+                       for p, h, t in zip(m.positions_m, m.heading_deg, m.tilt_deg)])
+        off = np.abs(uv - [800.0, 450.0]) / [800.0, 450.0]  # of the half frame
+        off[tilt == 0.0, 1] = 0.0  # C_m above the camera: the gimbal is level, C_m above the centre
+        assert off.max() < 0.1, f"C_m {off.max():.2f} of the half frame off centre in the {m.regions}-region move"
 
 
 def test_key_views_one_per_cell_and_farther_apart_than_the_safety_radius(tower):
@@ -191,7 +197,40 @@ def test_frame_axis_centroid_and_layers(slab_frame):
     np.testing.assert_allclose(f.centroid, [0.0, 0.0, 65.0], atol=1e-9)
     np.testing.assert_allclose(np.abs(f.axis), [60.0, 0.0, 0.0], atol=1e-9)  # length = extent along it
     assert abs(f.axis_heading_deg) == pytest.approx(90.0)
-    assert f.floor_m == 20.0 and f.layer_m == pytest.approx(30.0)  # max(h_min, (130 + 20) / 5)
+    # its no-fly zone (150 m) is above the 120 m ceiling: five layers fill [20, 120] m, no top region
+    assert f.floor_m == 20.0 and f.layer_m == pytest.approx(20.0) and not f.has_top_region
+
+
+@pytest.mark.parametrize("no_fly_top, ceiling, layer, top", [
+    (50.0, 300.0, 20.0, 20.0),  # the paper's stack fits: max(h_min, 50 / 5), 7 layers up to 160 m
+    (50.0, 120.0, 100 / 7, 100 / 7),  # shrunk alike until the two top layers fit under the ceiling
+    (100.0, 120.0, 16.0, 10.0),  # radial layers still reach the no-fly top; the top gets the 20 m left
+    (112.0, 120.0, 18.4, 0.0),  # 8 m left above the no-fly top: less than a layer, no top region
+    (131.0, 120.0, 20.0, 0.0),  # no-fly top above the ceiling: five layers fill [20, 120] m
+])
+def test_layers_fit_between_floor_and_ceiling(no_fly_top, ceiling, layer, top):
+    assert fit_layers(no_fly_top, 20.0, ceiling) == pytest.approx((layer, top))
+
+
+def test_top_region_exists_when_the_sky_allows_and_is_warned_about_otherwise(plans):
+    """Default settings: an 80 m tower (no-fly top 100 m) and the 82 m Harbour Tower get a top
+    region; a 95 m tower (115 m) cannot, and the moves' warnings say why."""
+    frame = LandmarkFrame.of(constructed_scene([block(-15, -15, 15, 15, 80.0, "T", landmark=True)]), "T")
+    assert frame.has_top_region and frame.top_base_m == pytest.approx(100.0)
+    ring = np.radians(frame.axis_heading_deg + 90.0 * np.arange(4))
+    xy = np.c_[100 * np.sin(ring), 100 * np.cos(ring)]
+    low = frame.cells(np.c_[xy, np.full(4, 25.0)])
+    np.testing.assert_array_equal(frame.cells(np.c_[xy, np.full(4, 105.0)]), low + LAYERS * SECTORS)
+    np.testing.assert_array_equal(frame.cells(np.c_[xy, np.full(4, 115.0)]), low + (LAYERS + 1) * SECTORS)
+    moves = plans.result("single_tower").moves[TOWER]
+    assert SECTORS in set(LandmarkFrame.region_of(moves.key_cells)), "no key view in the top region"
+    assert not moves.warnings and len(moves.candidates) == SECTORS + 1  # K = 5
+    tall = constructed_scene([block(-15, -15, 15, 15, 95.0, "T", landmark=True)], name="tall")
+    safety = Safety.of(tall)
+    warned = plan_moves(tall, "T", compute_field(tall, "T", safety, cache=False), safety)
+    assert warned.warnings == ('no top view region above "T": its no-fly zone reaches 115 m, less than '
+                               "one layer (19 m) below the 120 m ceiling",)
+    assert max(c.regions for c in warned.candidates) <= SECTORS and len(warned.candidates) <= SECTORS  # K <= 4
 
 
 def test_cells_and_regions(slab_frame):
@@ -202,14 +241,13 @@ def test_cells_and_regions(slab_frame):
     def at(z):
         return f.cells(np.c_[ring, np.full(4, z)])
 
-    bottom, third, top = at(20.0 + 15.0), at(20.0 + 2 * 30.0 + 15.0), at(20.0 + LAYERS * 30.0 + 1.0)
+    bottom, third = at(20.0 + 10.0), at(20.0 + 2 * 20.0 + 10.0)
     assert sorted(bottom) == [0, 1, 2, 3]  # four sectors in layer 0
     np.testing.assert_array_equal(third, bottom + 2 * SECTORS)
-    np.testing.assert_array_equal(top, bottom + LAYERS * SECTORS)
     np.testing.assert_array_equal(f.region_of(bottom), bottom)
     np.testing.assert_array_equal(f.region_of(third), bottom)  # a sector is a region at any layer
-    assert set(f.region_of(top)) == {SECTORS}  # the top layers are one region
-    assert set(at(19.0)) == {-1} and set(at(20.0 + 7 * 30.0 + 1.0)) == {-1}
+    assert set(f.region_of(bottom + LAYERS * SECTORS)) == {SECTORS}  # the top layers are one region
+    assert set(at(19.0)) == {-1} and set(at(121.0)) == {-1}
     assert f.region_of(np.array([-1]))[0] == -1
 
 

@@ -1,12 +1,23 @@
 """Field-guided local camera moves around one landmark (paper §4.2, Fig. 6, 7, 11, eqs. 2–5).
 
 The viewing space is cut into S radial sectors (aligned with the landmark's dominant axis) times
-L layers, plus two top layers of S cells each: at most 28 cells in S + 1 regions. One key view
-per cell is picked greedily with r_s exclusion. Every pair of key views gives two moves (the
-heading around the landmark swept either way), interpolated in (heading ψ and tilt φ as seen
-from the centroid, distance d to the landmark's no-fly surface) with four intermediate poses and
-a quintic B-spline. Colliding moves are dropped, the rest are scored with E_local (eq. 2), and
-the best move of each "regions crossed" category is kept: K <= S + 1 candidates.
+L layers, plus two top layers of S cells each above the landmark's no-fly zone: up to
+(L + 2) x S = 28 cells in S + 1 = 5 regions, and K <= 5 candidates; without the top region
+20 cells in 4 regions and K <= 4. One key view per cell is picked greedily with r_s exclusion.
+Every pair of key views gives two moves (the heading around the landmark swept either way),
+interpolated in (heading ψ and tilt φ as seen from C_m, distance d to the landmark's no-fly
+surface) with four intermediate poses and a quintic B-spline. Colliding moves are dropped, the
+rest are scored with E_local (eq. 2), and the best move of each "regions crossed" category is
+kept: K <= S + 1 candidates.
+
+Layers (departs from the paper where the sky is short): the paper stacks L + 2 layers of
+max(h_min, (h_m + r_s) / L) from h_min, which with the defaults (h_min = 20 m, 120 m ceiling)
+puts the top region above the ceiling for every landmark. Here the stack is fitted into
+[h_min, ceiling]: the layers shrink (all alike) until the top two fit under the ceiling, but
+never below the height at which the L radial layers still reach the no-fly top h_m + r_s; the
+top region then gets what is left above that, if it is at least one layer, and otherwise the
+plan's warnings say there is none and why. A landmark whose no-fly zone reaches the ceiling has
+its L radial layers fitted into [h_min, ceiling].
 """
 
 from __future__ import annotations
@@ -101,7 +112,9 @@ class LandmarkFrame:
     axis: np.ndarray  # (3,) D_m: horizontal, length = footprint extent along it
     axis_heading_deg: float
     floor_m: float
-    layer_m: float
+    layer_m: float  # height of the L radial layers
+    top_base_m: float  # where the top region starts (above the landmark's no-fly zone)
+    top_layer_m: float  # height of each of the two top layers; 0: no top region
     zones: tuple  # dilated footprints of the landmark's structures
     tops: np.ndarray
 
@@ -121,12 +134,15 @@ class LandmarkFrame:
         safety = Safety(tuple(scene.structures[i] for i in lm.members), radius_m=r_s,
                         floor_m=floor, ceiling_m=scene.settings.ceiling_m)
         zones, tops = _height_bands(safety.zones, safety.tops)
+        layer, top_layer = fit_layers(height + r_s, floor, scene.settings.ceiling_m)
         return cls(
             centroid=landmark_centre(landmark_structures(scene, landmark)),
             axis=axis,
             axis_heading_deg=axis_heading,
             floor_m=floor,
-            layer_m=max(floor, (height + r_s) / LAYERS),
+            layer_m=layer,
+            top_base_m=floor + LAYERS * layer,
+            top_layer_m=top_layer,
             zones=zones,
             tops=tops,
         )
@@ -136,11 +152,19 @@ class LandmarkFrame:
         p = np.asarray(points, float)
         rel = p[..., :2] - self.centroid[:2]
         azimuth = np.degrees(np.arctan2(rel[..., 0], rel[..., 1]))
-        sector = (((azimuth - self.axis_heading_deg + 45.0) % 360.0) // 90.0).astype(np.int64)
-        layer = np.floor((p[..., 2] - self.floor_m) / self.layer_m).astype(np.int64)
+        # % SECTORS: a float remainder can round up to exactly 360 on a sector boundary
+        sector = (((azimuth - self.axis_heading_deg + 45.0) % 360.0) // 90.0).astype(np.int64) % SECTORS
+        z = p[..., 2]
+        radial = np.floor((z - self.floor_m) / self.layer_m)
+        above = LAYERS + np.floor((z - self.top_base_m) / max(self.top_layer_m, 1e-9))
+        layer = np.where(z < self.top_base_m, radial, above if self.top_layer_m > 0 else -1).astype(np.int64)
         cell = np.where(layer < LAYERS, layer * SECTORS + sector,
                         LAYERS * SECTORS + (layer - LAYERS) * SECTORS + sector)
         return np.where((layer >= 0) & (layer < LAYERS + TOP_LAYERS), cell, -1)
+
+    @property
+    def has_top_region(self) -> bool:
+        return self.top_layer_m > 0
 
     @staticmethod
     def region_of(cells: np.ndarray) -> np.ndarray:
@@ -182,6 +206,20 @@ class LandmarkFrame:
             below = self.surface_distance(self.centroid + mid[:, None] * u) < dist
             lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
         return self.centroid + (0.5 * (lo + hi))[:, None] * u
+
+
+def fit_layers(no_fly_top_m: float, floor_m: float, ceiling_m: float) -> tuple[float, float]:
+    """(radial layer height, top layer height or 0) of the L + 2 layers fitted into [h_min, ceiling].
+
+    The paper's max(h_min, (h_m + r_s) / L) when all seven layers fit; else shrunk to fit, but
+    the L radial layers still reach the no-fly top (or fill [h_min, ceiling] when it is above
+    the ceiling); the two top layers share what is left above, if that is at least one layer.
+    """
+    paper = max(floor_m, no_fly_top_m / LAYERS)
+    sky = ceiling_m - floor_m
+    layer = max(min(paper, sky / (LAYERS + TOP_LAYERS)), min(no_fly_top_m - floor_m, sky) / LAYERS)
+    spare = ceiling_m - (floor_m + LAYERS * layer)
+    return layer, (min(layer, spare / TOP_LAYERS) if spare >= layer - 1e-9 else 0.0)
 
 
 def _height_bands(zones: list, tops: np.ndarray, band_m: float = 5.0) -> tuple[tuple, np.ndarray]:
@@ -462,9 +500,10 @@ def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Saf
                   f"none of the {considered} candidate moves crosses {MIN_CELLS} view cells safely")
         raise PlanningError(f'landmark "{landmark}" admits no collision-free camera move: {reason}')
     warnings = ()
-    top = frame.floor_m + (LAYERS + TOP_LAYERS) * frame.layer_m
-    if top > scene.settings.ceiling_m:
-        warnings = (f'view cells of "{landmark}" above the {scene.settings.ceiling_m:g} m ceiling '
-                    f"(up to {top:.0f} m) are left out",)
+    if not frame.has_top_region:
+        no_fly_top = scene.landmark_height(landmark) + scene.settings.safety_radius_m
+        warnings = (f'no top view region above "{landmark}": its no-fly zone reaches {no_fly_top:.0f} m, '
+                    f"less than one layer ({frame.layer_m:.0f} m) below the {scene.settings.ceiling_m:g} m "
+                    "ceiling",)
     return MoveSet(landmark=landmark, candidates=tuple(moves), warnings=warnings, key_positions_m=keys, key_cells=key_cells,
                    considered=considered, collided=collided)
