@@ -13,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-# The repo is cloned next to a shared/ folder that holds the instances.
-GTSPLIB_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "gtsplib"
+from tests.shared import GTSPLIB_DIR  # the instances live in the shared data folder
 
 # Known optimal closed-tour costs, from GTSPLIB_DIR/README.md.
 OPTIMA = {

@@ -13,8 +13,6 @@ from typing import Any
 from pyproj import CRS, Transformer
 
 LAT0, LON0 = 51.5, -0.1
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"  # the repo is cloned beside shared/
-REAL = SHARED / "scenes" / "real"
 
 _LOCAL = CRS.from_proj4(f"+proj=aeqd +lat_0={LAT0} +lon_0={LON0} +datum=WGS84 +units=m")
 _TO_LONLAT = Transformer.from_crs(_LOCAL, "EPSG:4326", always_xy=True)

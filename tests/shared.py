@@ -18,6 +18,16 @@ GTSPLIB_DIR = SHARED / "gtsplib"
 
 
 def needs(folder: Path) -> pytest.MarkDecorator:
-    """Skip unless ``folder`` (inside the shared data folder) exists."""
-    return pytest.mark.skipif(not folder.is_dir(), reason=f"{folder} is absent: it is the shared data "
-                              "folder beside the repository (CI has it; $FLYBY_SHARED_DIR names another)")
+    """Mark a test to skip unless ``folder`` (inside the shared data folder) exists."""
+    return pytest.mark.skipif(not folder.is_dir(), reason=_absent(folder))
+
+
+def require(folder: Path) -> None:
+    """Skip the calling test or fixture unless ``folder`` exists."""
+    if not folder.is_dir():
+        pytest.skip(_absent(folder))
+
+
+def _absent(folder: Path) -> str:
+    return (f"{folder} is absent: it is in the shared data folder beside the repository (CI has it; "
+            "$FLYBY_SHARED_DIR names another place)")

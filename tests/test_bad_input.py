@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import osmium
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -28,7 +29,6 @@ from planner.io import load_scene
 from tests.scene_files import (
     RD_X,
     RD_Y,
-    REAL,
     box_solid,
     building,
     cityjson,
@@ -86,7 +86,15 @@ def add(*features: dict) -> Callable[[dict], Any]:
 
 
 def truncated_pbf(path: Path) -> None:
-    data = (REAL / "london_city_thames__london.osm.pbf").read_bytes()
+    """The first half of a valid .osm.pbf of a hundred buildings (written by pyosmium)."""
+    xml = path.with_name("whole.osm")
+    xml.write_text(osm_xml([({"building": "yes", "height": "12"}, [square(30.0 * (i % 10), 30.0 * (i // 10), 20)])
+                            for i in range(100)]), encoding="utf-8")
+    whole = path.with_name("whole.osm.pbf")
+    with osmium.SimpleWriter(str(whole)) as writer:
+        for obj in osmium.FileProcessor(str(xml)):
+            writer.add(obj)
+    data = whole.read_bytes()
     path.write_bytes(data[: len(data) // 2])
 
 

@@ -19,13 +19,11 @@ from hypothesis import strategies as st
 from planner.chain.set_tsp import ChainError, ChainSolution, solve_set_tsp
 from tests.bench.bench_chain import drone_instance
 from tests.gtsplib import GTSPLIB_DIR, OPTIMA, load, read_gtsplib, tour_cost
+from tests.shared import needs
 
 INF = np.inf
 
-needs_gtsplib = pytest.mark.skipif(
-    not GTSPLIB_DIR.is_dir(),
-    reason=f"GTSPLIB instances not found at {GTSPLIB_DIR} (the repo is cloned next to shared/)",
-)
+needs_gtsplib = needs(GTSPLIB_DIR)
 
 
 def n_clusters(name: str) -> int:

@@ -31,7 +31,6 @@ from tests.scene_files import (
     LON0,
     RD_X,
     RD_Y,
-    REAL,
     box_solid,
     building,
     cityjson,
@@ -43,6 +42,7 @@ from tests.scene_files import (
     view,
     write_json,
 )
+from tests.shared import REAL, require
 
 REPO = Path(__file__).resolve().parents[1]
 SCENES = REPO / "scenes"
@@ -61,7 +61,7 @@ def by_source(scene: Scene, source_id: str) -> list[Structure]:
 
 @pytest.fixture(scope="module")
 def real_scenes() -> dict[str, tuple[Scene, float]]:
-    assert REAL.is_dir(), f"{REAL} is missing: the repository must sit next to shared/"
+    require(REAL)
     out = {}
     for key, name in [("london", "london_city_thames__london.osm.pbf"),
                       ("nyc", "nyc_west_village__nyc.osm.pbf"),
