@@ -21,7 +21,7 @@ from lxml import etree
 
 from planner.errors import RequestError
 from planner.export import FORMATS, UnsafeMissionError, dji_wpml, export_mission, litchi_csv, write_missions
-from planner.flight.timelaw import compute_flight
+from planner.flight.timelaw import FlightLimits, compute_flight
 from planner.flight.waypoints import sample_waypoints
 from planner.geodesy import to_local
 from planner.safety import Safety
@@ -195,6 +195,18 @@ def test_mavlink_item_order(mission):
     assert commands[-1] == 20 and commands[0] == 22
     for k in range(1, len(nav)):  # each leg: gimbal then yaw, right before its waypoint
         assert commands[nav[k] - 2:nav[k]] == [1000, 115]
+
+
+def test_gimbal_pitch_goes_out_in_whole_degrees(scene, mission):
+    """ArduPilot keeps gimbal angles as whole degrees: sent so, the camera moves at most 0.5 deg
+    and the gimbal rate each leg asks for stays within the time law's limit."""
+    from planner.export.mavlink_items import mission_items
+
+    pitch = np.array([it.params[0] for it in mission_items(mission) if it.command == 1000])
+    assert len(pitch) == len(mission) and np.array_equal(pitch, np.round(pitch))
+    assert np.abs(pitch - mission.tilt_deg).max() <= 0.5
+    rate = np.abs(np.diff(pitch)) / np.diff(mission.t_s)
+    assert rate.max() <= FlightLimits.from_settings(scene.settings).gimbal_rate_deg_s
 
 
 # ---- Litchi --------------------------------------------------------------------------------

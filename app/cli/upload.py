@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from app.upload import upload_plan
@@ -11,19 +12,31 @@ from app.upload import upload_plan
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "upload", help="upload a .plan mission to a vehicle over MAVLink and read it back",
-        description="Upload the mission items of a QGroundControl .plan with the MAVLink mission "
-        "protocol, read the mission back from the vehicle and compare it with what was sent.")
+        description="Upload the mission items, geofence and rally points of a QGroundControl .plan "
+        "with the MAVLink mission protocol, read them back from the vehicle and compare them with "
+        "what was sent, at the precision the autopilot stores them.")
     p.add_argument("plan", type=Path, metavar="MISSION.plan")
     p.add_argument("--connect", required=True, metavar="URL",
                    help="MAVLink connection, e.g. tcp:127.0.0.1:5760 (SITL) or udpin:0.0.0.0:14550")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="seconds to wait for each answer from the vehicle (default 5)")
+                   help="seconds to wait for the vehicle to get ready (heartbeat, then its mission "
+                   "protocol answering) and for each answer after that (default 5)")
+    p.add_argument("--no-fence", action="store_true",
+                   help="upload only the mission; leave the vehicle's geofence and rally points "
+                   "as they are")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    report = upload_plan(args.plan, args.connect, timeout_s=args.timeout)
+    progress = _terminal_progress if sys.stderr.isatty() else None
+    report = upload_plan(args.plan, args.connect, timeout_s=args.timeout,
+                         fence=not args.no_fence, progress=progress)
     print(f"uploaded {report.sent} items to {args.connect}; read back {report.stored}")
+    if report.fenced:
+        print(f"uploaded {report.fence_sent} geofence items and {report.rally_sent} rally points; "
+              f"read back {report.fence_stored} and {report.rally_stored}")
+    for line in report.warnings:
+        print(f"warning: {line}", file=sys.stderr)
     for line in report.mismatches:
         print(f"mismatch: {line}")
     if report.mismatches:
@@ -31,3 +44,9 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print("the vehicle holds the mission as planned")
     return 0
+
+
+def _terminal_progress(what: str, done: int, total: int) -> None:
+    """One line per transfer on the terminal, rewritten for each item."""
+    end = "\n" if done == total else ""
+    print(f"\r{what}: item {done}/{total}", end=end, file=sys.stderr, flush=True)

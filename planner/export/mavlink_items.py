@@ -7,6 +7,11 @@ speed, the gimbal pitch for k, and a CONDITION_YAW (ArduCopter ignores the waypo
 turning to k's heading at the rate that gets there on time. CONDITION_YAW goes last because it
 holds later items until the turn is done. Video starts on reaching the first filmed waypoint and
 stops on reaching the last.
+
+Gimbal pitch goes out in whole degrees: ArduPilot keeps DO_GIMBAL_MANAGER_PITCHYAW angles as
+int8/int16 degrees (AP_Mission's gimbal_manager_pitchyaw_Command), so a fraction would be cut off
+toward the horizon on the vehicle and the mission read back would differ from the file. Rounding
+moves the camera by at most 0.5 deg, a tenth of the waypoint sampler's default angle tolerance.
 """
 
 from __future__ import annotations
@@ -62,7 +67,7 @@ def mission_items(m: Mission) -> list[Item]:
         if speed is None or abs(leg_speed - speed) > SPEED_STEP_M_S:
             items.append(_do(DO_CHANGE_SPEED, SPEED_TYPE_GROUND, leg_speed, -1))
             speed = leg_speed
-        items.append(_do(DO_GIMBAL_MANAGER_PITCHYAW, float(m.tilt_deg[k]), 0, 0, 0,
+        items.append(_do(DO_GIMBAL_MANAGER_PITCHYAW, float(round(m.tilt_deg[k])), 0, 0, 0,
                          GIMBAL_EARTH_LEVEL))
         items.append(_do(CONDITION_YAW, float(m.heading_deg[k]) % 360.0, _turn_rate(m, k), 0, 0))
         items.append(Item(NAV_WAYPOINT, FRAME_RELATIVE,

@@ -8,6 +8,7 @@ Layout per QGC's plan-file spec and loader (reference/mission_formats.md §2b): 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -64,6 +65,35 @@ def read_items(data: bytes) -> tuple[tuple[float, float, float], int, list[Item]
         return home, int(mission["firmwareType"]), items
     except (ValueError, KeyError, TypeError) as exc:
         raise UnsafeMissionError(f"not a readable QGroundControl plan: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class Zone:
+    """A geofence zone of a .plan: a polygon of (lat, lon) vertices, or a circle (one vertex, the
+    centre, and a radius)."""
+
+    inclusion: bool
+    vertices: tuple[tuple[float, float], ...]
+    radius_m: float | None = None
+
+
+def read_fence(data: bytes) -> tuple[list[Zone], list[tuple[float, float, float]]]:
+    """The geofence zones and the rally points (lat, lon, metres above home) of a .plan.
+
+    Both sections are optional in QGC's loader; a plan without them has neither.
+    """
+    try:
+        plan = json.loads(data, parse_constant=_refuse)
+        fence, rally = plan.get("geoFence") or {}, plan.get("rallyPoints") or {}
+        zones = [Zone(bool(p["inclusion"]), tuple((float(a), float(b)) for a, b in p["polygon"]))
+                 for p in fence.get("polygons", [])]
+        zones += [Zone(bool(c["inclusion"]), ((float(c["circle"]["center"][0]),
+                                                float(c["circle"]["center"][1])),),
+                       float(c["circle"]["radius"])) for c in fence.get("circles", [])]
+        points = [(float(lat), float(lon), float(alt)) for lat, lon, alt in rally.get("points", [])]
+        return zones, points
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise UnsafeMissionError(f"not a readable QGroundControl plan fence: {exc}") from exc
 
 
 def read(data: bytes) -> FlownPath:
