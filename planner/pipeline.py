@@ -19,7 +19,7 @@ import shapely
 
 from planner.chain.routes import RoutePlanner, ZoneGraphs
 from planner.chain.set_tsp import ChainSolution, solve_set_tsp
-from planner.chain.transitions import Node, edge_pairs, transition_table
+from planner.chain.transitions import Node, edge_pairs, transition_camera, transition_table
 from planner.errors import PlanningError, RequestError
 from planner.field.quality import ViewQualityField, compute_field
 from planner.flight.smoothing import SmoothingError, assemble
@@ -166,8 +166,10 @@ class Planner:
             solution = self._solve(costs, clusters, cluster_order, node_costs, names, nodes)
             chain_nodes = [nodes[i] for i in solution.path]
             chain_routes = [routes[(a, b)] for a, b in zip(solution.path[:-1], solution.path[1:])]
+            cameras = [transition_camera(a, b, r, fields, scene.settings.transition_speed_m_s)
+                       for a, b, r in zip(chain_nodes[:-1], chain_nodes[1:], chain_routes)]
             try:
-                trajectory = assemble(chain_nodes, chain_routes, safety)
+                trajectory = assemble(chain_nodes, chain_routes, cameras, safety)
                 break
             except SmoothingError as exc:
                 warnings.append(f"replanned: {exc}")

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from planner import pipeline
+from planner import fly, pipeline
+from planner.field.camera import Camera
 from planner.errors import PlanningError, RequestError
 from planner.flight.trajectory import Trajectory
 from planner.pipeline import without_landmarks
@@ -98,6 +99,26 @@ def test_camera_heading_turns_smoothly(plans, name):
     traj = plans.result(name).trajectory
     turn = angle_diff_deg(traj.heading_deg[1:], traj.heading_deg[:-1])  # wraps at ±180
     assert turn.max() < 10.0, f"heading turns {turn.max():.1f} deg in 0.5 m at sample {turn.argmax()}"
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_transitions_keep_a_landmark_in_frame_and_pan_gently(plans, name):
+    """DESIGN §7: the camera keeps the landmark it leaves, then the one it approaches, in shot."""
+    result = plans.result(name)
+    flight = fly(sample_scene(name), result.trajectory)
+    traj = flight.trajectory
+    on = traj.segment == "transition"
+    camera = Camera(sample_scene(name).settings.camera)
+    centres = np.array([result.fields[n].centroid_m for n in result.landmarks])
+    uv, depth = camera.project(centres, traj.positions_m[on], traj.heading_deg[on], traj.tilt_deg[on])
+    margin = 0.05 * np.array([camera.width, camera.height])
+    framed = (depth > 0) & np.all((uv >= margin) & (uv <= np.array([camera.width, camera.height]) - margin), axis=-1)
+    dt = np.gradient(traj.t_s)[on]
+    share = float((dt * framed.any(axis=1)).sum() / dt.sum())
+    assert share >= 0.8, f"a landmark centre is in frame during only {share:.0%} of the transitions"
+    rate = angle_diff_deg(traj.heading_deg[1:], traj.heading_deg[:-1]) / np.diff(traj.t_s)
+    pan = rate[on[1:] & on[:-1]]
+    assert np.percentile(pan, 95) <= 15.0 and pan.max() <= 30.0, (np.percentile(pan, 95), pan.max())
 
 
 @pytest.mark.parametrize("name", ALL)

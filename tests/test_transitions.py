@@ -12,7 +12,8 @@ import pytest
 import shapely
 
 from planner.chain.routes import Route, RoutePlanner, ZoneGraphs
-from planner.chain.transitions import SIGMA_DEST, SIGMA_SOURCE, Node, e_turn, edge_pairs, transition_table
+from planner.chain.transitions import (TransitionCamera, Node, e_turn, edge_pairs, reveal_switch,
+                                      transition_table)
 from planner.field.quality import compute_field
 from planner.moves.local import plan_moves
 from planner.safety import Safety
@@ -107,8 +108,71 @@ def test_e_turn_is_vectorised_over_rows():
     np.testing.assert_allclose(out, [0.0, 0.5])
 
 
-def test_joint_quality_sigmas_are_the_papers():
-    assert (SIGMA_SOURCE, SIGMA_DEST) == (0.05, 0.3)  # eq. (7): biased towards the destination
+# ---- the camera on a transition ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("q_src, q_dst, tie, k, mean", [
+    ([0.8, 0.6, 0.1, 0.0], [0.0, 0.2, 0.5, 0.9], [0, 0, 0, 0], 2, (0.8 + 0.6 + 0.5 + 0.9) / 4),
+    ([0.0, 0.0, 0.0], [0.3, 0.3, 0.3], [0, 0, 0], 0, 0.3),  # from the start view: look ahead
+    ([0.4, 0.4, 0.0], [0.0, 0.0, 0.0], [-1e-6] * 3, 3, 0.8 / 3),  # to the end view: keep looking back
+    ([0.0] * 4, [0.0] * 4, [-1e-6, -1e-6, 0, 0], 2, 0.0),  # nothing in view: pan at the halfway point
+])
+def test_reveal_switch_hand_computed(q_src, q_dst, tie, k, mean):
+    ks, means = reveal_switch(np.array(q_src, float), np.array(q_dst, float), np.array(tie, float),
+                              np.array([len(q_src)]))
+    assert int(ks[0]) == k
+    assert float(means[0]) == pytest.approx(mean, abs=1e-5)
+
+
+def test_reveal_switch_is_vectorised_over_transitions():
+    q_src = np.array([1.0, 0.0, 0.0, 1.0, 1.0])
+    q_dst = np.array([0.0, 1.0, 1.0, 0.0, 0.0])
+    ks, means = reveal_switch(q_src, q_dst, np.zeros(5), np.array([3, 2]))
+    assert ks.tolist() == [1, 2] and means.tolist() == pytest.approx([1.0, 1.0])
+
+
+def _camera(exit_view=(90.0, -10.0), entry_view=(90.0, -10.0), switch_m=200.0):
+    return TransitionCamera(source=np.array([0.0, 50.0, 20.0]), target=np.array([400.0, 50.0, 20.0]),
+                            switch_m=switch_m, exit_view=exit_view, entry_view=entry_view, m_per_deg=1.0)
+
+
+ROUTE = np.c_[np.linspace(0.0, 400.0, 201), np.zeros(201), np.full(201, 40.0)]  # 2 m steps, due east
+
+
+def test_transition_camera_looks_back_then_reveals_the_next_landmark():
+    cam = _camera(exit_view=(0.0, -10.0), entry_view=(0.0, -10.0))
+    heading, tilt = cam.views(ROUTE)
+    assert heading[0] == pytest.approx(0.0) and heading[-1] == pytest.approx(0.0)  # joins the moves
+    # a quarter of the way it looks back at the landmark left (west of north), at three quarters
+    # ahead at the one approached (east of north): the landmark left stays in shot, then the pan
+    quarter, three_quarters = 50, 150
+    bearing = lambda i, c: np.degrees(np.arctan2(c[0] - ROUTE[i, 0], c[1] - ROUTE[i, 1]))
+    assert heading[quarter] == pytest.approx(bearing(quarter, cam.source), abs=1.0)
+    assert heading[three_quarters] == pytest.approx(bearing(three_quarters, cam.target), abs=1.0)
+    assert np.all((tilt <= 0.0) & (tilt >= -90.0))
+
+
+# 2 m steps; the heading follows its target at <= 1 deg/m, the ease into the entry view adds at
+# most 1.5 deg/m (a smoothstep's peak over a span of 1 m per degree)
+MAX_STEP_DEG = 2.0 * (1.0 + 1.5) + 1e-6
+
+
+def test_transition_camera_turns_no_faster_than_its_pan_rate_and_joins_both_views():
+    for exit_view, entry_view in (((0.0, -10.0), (0.0, -10.0)), ((170.0, -80.0), (-100.0, 0.0))):
+        heading, tilt = _camera(exit_view, entry_view).views(ROUTE)
+        assert (heading[0], tilt[0]) == pytest.approx(exit_view)
+        assert (heading[-1], tilt[-1]) == pytest.approx(entry_view)
+        step = np.abs((np.diff(heading) + 180.0) % 360.0 - 180.0)
+        assert step.max() <= MAX_STEP_DEG
+        assert np.abs(np.diff(tilt)).max() <= MAX_STEP_DEG
+
+
+def test_transition_camera_passing_over_its_landmark_does_not_spin():
+    over = TransitionCamera(source=np.array([200.0, 0.0, 0.0]), target=None, switch_m=400.0,
+                            exit_view=(-90.0, -10.0), entry_view=(90.0, -10.0), m_per_deg=1.0)
+    heading, _ = over.views(ROUTE)
+    step = np.abs((np.diff(heading) + 180.0) % 360.0 - 180.0)
+    assert step.max() <= MAX_STEP_DEG, "the look-at heading flips 180 degrees right above it"
 
 
 def _line_node(landmark: str | None, move: int, reverse: bool, x0: float) -> Node:

@@ -4,6 +4,14 @@ The chain graph has one node per (landmark, move, direction), plus the start and
 A transition joins the exit of one node to the entry of a node of another landmark along the
 shortest safe route (:mod:`planner.chain.routes`). All routes of a plan are found together and costed
 as arrays; only the transitions the chain picks are smoothed (:mod:`planner.flight.smoothing`).
+
+The camera on a transition films (DESIGN §7): it keeps looking at the landmark it leaves, then
+pans to the one it approaches (a reveal), and eases out of the exit view and into the entry view.
+The pan is placed where it loses least view quality: with Q_m and Q_m' the two fields, the switch
+sample k maximises sum_{i<k} Q_m(v_i) + sum_{i>=k} Q_m'(v_i), and eq. (8) averages exactly that
+flown quality. This departs from the paper's joint field (eq. 7), whose Gaussian weights
+(σ = 0.05, σ' = 0.3 of the landmarks' distance) stood in for where the camera looks; here the
+camera that is scored is the camera that is flown, so the weights are not needed.
 """
 
 from __future__ import annotations
@@ -13,14 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.chain.routes import Route, RoutePlanner
-from planner.field.camera import view_direction
+from planner.field.camera import look_at, view_direction
 from planner.field.quality import ViewQualityField
 from planner.moves.local import LocalMove, e_rot
 from planner.scene import Pose
 
-SIGMA_SOURCE = 0.05  # σ of eq. (7)
-SIGMA_DEST = 0.3  # σ' of eq. (7)
 SAMPLE_STEP_M = 4.0  # spacing of the samples the transition cost is averaged over
+PAN_RATE_DEG_S = 10.0  # planned mean pan rate; a smoothstep peaks at 1.5x, so 15 deg/s, half the limit
+MIN_BLEND_M = 20.0  # shortest stretch over which the camera eases between two views
 
 
 @dataclass(frozen=True)
@@ -123,7 +131,6 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
         return TransitionTable(found, cost, eq_m, er_m, et_m)
     names = sorted(fields)
     lm_index = np.array([names.index(nd.landmark) if nd.landmark else -1 for nd in nodes])
-    centroids = np.array([fields[name].centroid_m for name in names])
     exit_pt = np.array([nd.exit for nd in nodes])
     entry_pt = np.array([nd.entry for nd in nodes])
     d_out = np.array([nd.direction_out() for nd in nodes])
@@ -135,31 +142,187 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
 
     u, v = (np.array(x) for x in zip(*found))
     pts, owner, counts = _resample_all([r.points for r in found.values()], SAMPLE_STEP_M)
-    src, dst = lm_index[u], lm_index[v]
-    # eq. (7) span d(m, m'); from the start view or to the end view, the distance to that view
-    span = np.where((src >= 0) & (dst >= 0),
-                    np.linalg.norm(centroids[src] - centroids[dst], axis=1),
-                    np.where(src >= 0, np.linalg.norm(centroids[src] - entry_pt[v], axis=1),
-                             np.linalg.norm(centroids[dst] - exit_pt[u], axis=1)))
-    span = np.maximum(span, 1.0)
-    joint = np.zeros(len(pts))
-    for lm, sigma in ((src, SIGMA_SOURCE), (dst, SIGMA_DEST)):
-        which = lm[owner]
-        has = np.flatnonzero(which >= 0)
-        d2 = ((pts[has] - centroids[which[has]]) ** 2).sum(axis=1)
-        weight = np.exp(-d2 / (sigma**2 * span[owner[has]] ** 2))
-        for i, name in enumerate(names):  # the field is only looked up where its weight counts
-            sel = (which[has] == i) & (weight > 1e-4)
-            joint[has[sel]] += weight[sel] * fields[name].sample(pts[has[sel]])
-    mean_q = np.bincount(owner, weights=joint) / counts
+    _, mean_q = _switches(pts, owner, counts, lm_index[u], lm_index[v], fields)
     length = np.array([r.length_m for r in found.values()])
     mid = pts[np.r_[0, np.cumsum(counts)[:-1]] + counts // 2]
-    eq = 1.0 - np.minimum(mean_q, 1.0)  # eq. (8)
+    eq = 1.0 - np.minimum(mean_q, 1.0)  # eq. (8), the flown camera's quality
     er = e_rot(q_exit[u], q_entry[v], np.maximum(length, 1.0))  # eq. (5)
     et = e_turn(d_out[u], _units(mid - exit_pt[u]), _units(entry_pt[v] - mid), d_in[v])  # eq. (9)
     eq_m[u, v], er_m[u, v], et_m[u, v] = eq, er, et
     cost[u, v] = eq + er + et  # eq. (6)
     return TransitionTable(found, cost, eq_m, er_m, et_m)
+
+
+def reveal_switch(q_src: np.ndarray, q_dst: np.ndarray, tie: np.ndarray,
+                  counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each transition pans from the landmark left to the one approached, and its quality.
+
+    ``q_src``/``q_dst`` are the two fields at every sample, transitions one after another with
+    ``counts`` samples each; switch k means samples 0..k-1 look at the source, k.. at the
+    destination. ``tie`` (small, per sample, <= 0) breaks ties between equally good switches.
+    Returns k per transition (0..count) and the mean flown quality (the average in eq. 8).
+    """
+    first = np.r_[0, np.cumsum(counts)[:-1]]
+    n_opts = counts + 1
+    owner = np.repeat(np.arange(len(counts)), n_opts)
+    k = np.arange(n_opts.sum()) - np.repeat(np.r_[0, np.cumsum(n_opts)[:-1]], n_opts)
+    cum_src = np.r_[0.0, np.cumsum(q_src)]
+    cum_dst = np.r_[0.0, np.cumsum(q_dst)]
+    at = first[owner] + k  # global index of the first destination-looking sample
+    end = (first + counts)[owner]
+    score = (cum_src[at] - cum_src[first[owner]]) + (cum_dst[end] - cum_dst[at])
+    score = score + np.r_[tie, 0.0][np.minimum(at, len(tie))] * (k < counts[owner])
+    best = np.full(len(counts), -np.inf)
+    np.maximum.at(best, owner, score)
+    pick = np.flatnonzero(score >= best[owner])
+    k_best = np.full(len(counts), -1)
+    k_best[owner[pick][::-1]] = k[pick][::-1]  # the first best switch of each transition
+    flown = best - _at_switch(tie, first, k_best, counts)
+    return k_best, flown / counts
+
+
+def _at_switch(tie: np.ndarray, first: np.ndarray, k: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The tie-break term that :func:`reveal_switch` added to the chosen switch's score."""
+    inside = k < counts
+    out = np.zeros(len(k))
+    out[inside] = tie[first[inside] + k[inside]]
+    return out
+
+
+def _switches(pts: np.ndarray, owner: np.ndarray, counts: np.ndarray, src: np.ndarray, dst: np.ndarray,
+              fields: dict[str, ViewQualityField]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`reveal_switch` for resampled routes whose ends look at landmarks ``src``/``dst``.
+
+    ``src``/``dst`` index the sorted landmark names per route, -1 for the start/end view.
+    """
+    names = sorted(fields)
+    centroids = np.array([fields[name].centroid_m for name in names])
+    q_src, q_dst = _looked_at(pts, src[owner], names, fields), _looked_at(pts, dst[owner], names, fields)
+    return reveal_switch(q_src, q_dst, _tie_break(pts, owner, src, dst, centroids), counts)
+
+
+def _looked_at(pts: np.ndarray, which: np.ndarray, names: list[str],
+               fields: dict[str, ViewQualityField]) -> np.ndarray:
+    """Q of landmark ``which[i]`` (index into names, -1 for none) at each sample, 0 where none."""
+    q = np.zeros(len(pts))
+    for i, name in enumerate(names):
+        f = fields[name]
+        sel = np.flatnonzero(which == i)
+        near = np.linalg.norm(pts[sel] - f.centroid_m, axis=1) <= f.max_distance_m + 2.0 * f.voxel_m
+        sel = sel[near]  # the field is 0 beyond its viewing space
+        q[sel] = f.sample(pts[sel])
+    return q
+
+
+def _tie_break(pts: np.ndarray, owner: np.ndarray, src: np.ndarray, dst: np.ndarray,
+               centroids: np.ndarray) -> np.ndarray:
+    """-1e-6 per sample still nearer the source than the destination, at or after the switch.
+
+    Where both fields are 0 (far from either landmark) every switch scores the same; this
+    places the pan where the drone passes the halfway point between the two landmarks.
+    """
+    s, d = src[owner], dst[owner]
+    nearer_src = np.zeros(len(pts), bool)
+    both = (s >= 0) & (d >= 0)
+    d_src = np.linalg.norm(pts[both] - centroids[s[both]], axis=1)
+    d_dst = np.linalg.norm(pts[both] - centroids[d[both]], axis=1)
+    nearer_src[both] = d_src < d_dst
+    nearer_src[(s >= 0) & (d < 0)] = True  # towards the end view: keep the landmark to the end
+    return -1e-6 * nearer_src
+
+
+@dataclass(frozen=True)
+class TransitionCamera:
+    """Where the camera looks along one transition route (see the module docstring).
+
+    ``source``/``target`` are the centres of the landmark left and approached (None from the
+    start view / to the end view); the pan between them is centred ``switch_m`` along the route.
+    """
+
+    source: np.ndarray | None
+    target: np.ndarray | None
+    switch_m: float
+    exit_view: tuple[float, float]  # (heading, tilt) the route starts with
+    entry_view: tuple[float, float]  # (heading, tilt) it ends with
+    m_per_deg: float  # metres of route per degree of pan: cruise speed / PAN_RATE_DEG_S
+
+    def views(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Heading and tilt (degrees) at each point of the route's polyline ``points`` (n, 3)."""
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+        length = s[-1]
+        a = self.source if self.source is not None else self.target
+        b = self.target if self.target is not None else self.source
+        heading, tilt = np.full(len(s), self.exit_view[0]), np.full(len(s), self.exit_view[1])
+        if a is not None:
+            (h_a, t_a), (h_b, t_b) = look_at(points, a), look_at(points, b)
+            at = int(np.clip(np.searchsorted(s, self.switch_m), 0, len(s) - 1))
+            turn = _wrap(h_b[at] - h_a[at])
+            d_h = turn + _wrap(h_b - h_a - turn)  # unwrapped around the pan's own turn
+            w = self._ease(s, self.switch_m, max(abs(turn), abs(t_b[at] - t_a[at])), length)
+            heading = _rate_limited(h_a + w * d_h, s, 1.0 / self.m_per_deg, self.exit_view[0])
+            off_t = self.exit_view[1] - t_a[0]  # ease out of the exit view's tilt
+            tilt = t_a + w * (t_b - t_a) + (1.0 - _smoothstep(s / self._span(abs(off_t), length))) * off_t
+        off_h, off_t = _wrap(self.entry_view[0] - heading[-1]), self.entry_view[1] - tilt[-1]
+        f = _smoothstep((s - length) / self._span(max(abs(off_h), abs(off_t)), length) + 1.0)
+        heading, tilt = heading + f * off_h, tilt + f * off_t  # ease into the entry view
+        return _wrap(heading), np.clip(tilt, -90.0, 0.0)
+
+    def _span(self, angle_deg: float, length: float) -> float:
+        """Route length over which the camera eases through ``angle_deg`` at the pan rate."""
+        return float(np.clip(angle_deg * self.m_per_deg, MIN_BLEND_M, max(length / 2.0, 1e-6)))
+
+    def _ease(self, s: np.ndarray, centre: float, angle_deg: float, length: float) -> np.ndarray:
+        """0 before the pan, 1 after, smooth across a window sized by the pan rate."""
+        if self.source is None or self.target is None:
+            return np.ones(len(s)) if self.source is None else np.zeros(len(s))
+        width = float(np.clip(angle_deg * self.m_per_deg, MIN_BLEND_M, max(length, 1e-6)))
+        centre = float(np.clip(centre, width / 2.0, max(length - width / 2.0, width / 2.0)))
+        return _smoothstep((s - (centre - width / 2.0)) / width)
+
+
+def transition_camera(u: Node, v: Node, route: Route, fields: dict[str, ViewQualityField],
+                      speed_m_s: float) -> TransitionCamera:
+    """The camera of the chosen transition u -> v, with the same switch eq. (8) scored."""
+    pts, owner, counts = _resample_all([route.points], SAMPLE_STEP_M)
+    names = sorted(fields)
+    index = [np.array([names.index(n.landmark) if n.landmark else -1]) for n in (u, v)]
+    k, _ = _switches(pts, owner, counts, index[0], index[1], fields)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    k0 = int(k[0])
+    switch_m = 0.0 if k0 == 0 else s[-1] if k0 >= len(s) else 0.5 * (s[k0 - 1] + s[k0])
+    return TransitionCamera(
+        source=fields[u.landmark].centroid_m if u.landmark else None,
+        target=fields[v.landmark].centroid_m if v.landmark else None,
+        switch_m=float(switch_m),
+        exit_view=(float(u.heading_deg[-1]), float(u.tilt_deg[-1])),
+        entry_view=(float(v.heading_deg[0]), float(v.tilt_deg[0])),
+        m_per_deg=speed_m_s / PAN_RATE_DEG_S,
+    )
+
+
+def _rate_limited(heading_deg: np.ndarray, s: np.ndarray, deg_per_m: float, start_deg: float) -> np.ndarray:
+    """``heading_deg`` followed from ``start_deg``, turning at most ``deg_per_m`` per metre of route.
+
+    Passing over a landmark it looks at, a look-at heading spins (100 degrees in 30 m on Sea
+    World): the image would rotate about its centre. Looking that steeply the landmark stays in
+    frame whatever the heading, so the camera turns no faster than it pans elsewhere.
+    """
+    out = np.array(heading_deg, dtype=float)
+    out[0] = start_deg
+    limit = deg_per_m * np.diff(s)
+    for i in range(1, len(out)):  # a sequential filter; only the chosen routes' control points
+        out[i] = out[i - 1] + np.clip(_wrap(heading_deg[i] - out[i - 1]), -limit[i - 1], limit[i - 1])
+    return out
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _wrap(deg: np.ndarray | float) -> np.ndarray:
+    """Angles wrapped into [-180, 180)."""
+    return (np.asarray(deg, dtype=float) + 180.0) % 360.0 - 180.0
 
 
 def _resample_all(polylines: list[np.ndarray], step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 
 from planner.chain.routes import Route
-from planner.chain.transitions import Node
+from planner.chain.transitions import Node, TransitionCamera
 from planner.errors import PlanningError
 from planner.flight.trajectory import Trajectory
 from planner.safety import Safety, Violation
@@ -47,14 +47,16 @@ class _Piece:
     label: str
 
 
-def assemble(nodes: list[Node], routes: list[Route], safety: Safety) -> Trajectory:
+def assemble(nodes: list[Node], routes: list[Route], cameras: list[TransitionCamera],
+             safety: Safety) -> Trajectory:
     """Smooth nodes[0] -> routes[0] -> nodes[1] -> ... -> nodes[-1] into one safe trajectory.
 
-    Raises SmoothingError naming the piece (even = node, odd = route) that stays unsafe.
+    ``cameras[k]`` says where the camera looks along ``routes[k]``. Raises SmoothingError
+    naming the piece (even = node, odd = route) that stays unsafe.
     """
     steps = [ROUTE_STEP_M] * len(routes)
     for _ in range(REPAIRS + 1):
-        pieces = _pieces(nodes, routes, steps)
+        pieces = _pieces(nodes, routes, cameras, steps)
         traj, piece_of = _smooth(pieces)
         bad = safety.polyline_violation(traj.positions_m)
         if bad is None:
@@ -74,22 +76,17 @@ def _nearest_route(piece: int, n_pieces: int) -> int:
     return piece - 1 if piece > 0 else min(piece + 1, n_pieces - 1)
 
 
-def _pieces(nodes: list[Node], routes: list[Route], steps: list[float]) -> list[_Piece]:
+def _pieces(nodes: list[Node], routes: list[Route], cameras: list[TransitionCamera],
+            steps: list[float]) -> list[_Piece]:
     out: list[_Piece] = []
     for k, node in enumerate(nodes):
         label = f"move:{node.landmark}" if node.landmark else "transition"
         pts, idx = _resample(node.positions_m, MOVE_STEP_M)
         out.append(_Piece(pts, _interp_angle(idx, node.heading_deg), np.interp(idx, np.arange(len(node.tilt_deg)), node.tilt_deg), label))
         if k < len(routes):
-            nxt = nodes[k + 1]
             pts, _ = _resample_legs(routes[k].points, steps[k])
-            s = _arc(pts)
-            f = s / s[-1] if s[-1] > 0 else np.zeros(len(s))
-            f = f * f * (3.0 - 2.0 * f)  # ease in and out of the camera blend
-            h0, h1 = node.heading_deg[-1], nxt.heading_deg[0]
-            dh = ((h1 - h0 + 180.0) % 360.0) - 180.0
-            out.append(_Piece(pts, h0 + f * dh, node.tilt_deg[-1] + f * (nxt.tilt_deg[0] - node.tilt_deg[-1]),
-                              "transition"))
+            heading, tilt = cameras[k].views(pts)
+            out.append(_Piece(pts, heading, tilt, "transition"))
     return out
 
 
