@@ -21,6 +21,7 @@ from planner.export import FORMATS
 from planner.geodesy import to_geographic
 from planner.missions import ALL_FORMATS
 from planner.safety import Safety
+from planner.shots.storyboard import CAPTION_PX, PER_MOVE, WIDTH
 from planner.scene import Pose
 from tests.planning_fixtures import SCENES_DIR, pose_miss, sample_scene, steps_m
 
@@ -184,6 +185,19 @@ def test_plan_measures_its_shots_and_review_measures_them_again(runs):
                 (name, key)
     table = flyby_review(str(out))
     assert table.stdout.splitlines()[0].startswith("| landmark")
+
+
+def test_plan_writes_a_storyboard_row_per_move(runs):
+    _, out = runs("sea_world")
+    board = cv2.imread(str(out / "storyboard.png"))
+    assert board is not None, "storyboard.png is not a readable PNG"
+    moves = len(runs.plan_json("sea_world")["landmarks"])
+    cell_h = round(WIDTH / (16 / 9)) + CAPTION_PX
+    assert board.shape[1] == (PER_MOVE + 1) * WIDTH
+    assert board.shape[0] in (moves * cell_h, (moves + 1) * cell_h)  # + the way out after the last move
+    for row in range(moves):
+        frames = board[row * cell_h:row * cell_h + cell_h - CAPTION_PX, WIDTH:]
+        assert frames.std() > 10.0, f"row {row} of the storyboard is blank"
 
 
 def test_review_of_a_folder_without_a_plan_is_one_error_line(tmp_path):

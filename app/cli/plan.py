@@ -1,4 +1,4 @@
-"""``flyby plan``: plan a flight headless and write plan.json, overview.png and the missions."""
+"""``flyby plan``: plan a flight headless and write plan.json, overview.png, storyboard.png and the missions."""
 
 from __future__ import annotations
 
@@ -21,14 +21,15 @@ from planner.io.names import mark_landmarks
 from planner.missions import ALL_FORMATS, fly, mission_files
 from planner.pipeline import Planner, PlanResult, with_default_views, without_landmarks
 from planner.scene import KeyView, Pose, Scene
-from planner.shots import measure_flight, shots_table
+from planner.shots import ShotMeter, measure_flight, shots_table
+from planner.shots.storyboard import render_storyboard
 
 STAGES = ("field", "moves", "transitions", "chain", "clearance")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "plan", help="plan a flight and write plan.json, overview.png and mission files",
+        "plan", help="plan a flight and write plan.json, overview.png, storyboard.png and mission files",
         description="Plan one smooth, collision-free flight through the scene's landmarks. Options "
         "override the scene file's own flight request. Positions are LAT,LON,ALT_M with the "
         "altitude above the ground; headings are compass degrees, tilts gimbal pitch in [-90, 0].")
@@ -63,11 +64,14 @@ def run(args: argparse.Namespace) -> int:
     flight = fly(scene, result.trajectory)
     missions = mission_files(flight, safety, scene, formats)
     traj = flight.trajectory
-    shots = measure_flight(scene, traj.positions_m, traj.heading_deg, traj.tilt_deg, traj.segment, traj.t_s)
+    views = (traj.positions_m, traj.heading_deg, traj.tilt_deg, traj.segment, traj.t_s)
+    meter = ShotMeter(scene, traj.positions_m)  # one ray-casting mesh for the metrics and the storyboard
+    shots = measure_flight(scene, *views, meter=meter)
     doc = plan_document(scene, result, traj.t_s, flight.duration_s, missions)
     doc.update(scene_file=str(Path(args.scene).resolve()), shots=shots)
-    ok, png = cv2.imencode(".png", render_overview(scene, result))
-    files = {"plan.json": json.dumps(doc).encode(), "overview.png": png.tobytes(), **missions.files}
+    board, _ = render_storyboard(scene, *views, meter=meter)
+    files = {"plan.json": json.dumps(doc).encode(), "overview.png": _png(render_overview(scene, result)),
+             "storyboard.png": _png(board[..., ::-1]), **missions.files}
     write_all(out, files)
     length, duration = result.length_m, flight.duration_s
     print(f"Flight: {length:.0f} m, {_clock(duration)} ({' -> '.join(result.landmarks)}); "
@@ -175,6 +179,10 @@ def write_all(out: Path, files: dict[str, bytes]) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for name, data in files.items():
         write_atomic(out / name, data)
+
+
+def _png(bgr: np.ndarray) -> bytes:
+    return cv2.imencode(".png", bgr)[1].tobytes()
 
 
 def _names(text: str) -> list[str]:

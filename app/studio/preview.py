@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from app.studio.dronecam import DroneCamera
+from planner.shots.picture import DronePicture
 from app.studio.geometry import camera_wxyz, vertical_fov_rad
 from app.studio.notify import errors_to
 from planner.flight.timelaw import Flight
@@ -61,7 +61,7 @@ class Preview:
     def __init__(self, client: viser.ClientHandle, *, order: float):
         self.client = client
         self.flight: Playback | None = None
-        self.camera: DroneCamera | None = None
+        self.camera: DronePicture | None = None
         self.spec = CameraSpec()
         self.frustum_scale = 20.0
         self.t = 0.0
@@ -90,7 +90,7 @@ class Preview:
 
     # ---- driven by the studio -------------------------------------------------------------
 
-    def set_flight(self, flight: Playback, camera: DroneCamera, spec: CameraSpec,
+    def set_flight(self, flight: Playback, camera: DronePicture, spec: CameraSpec,
                    frustum_scale: float) -> None:
         """Preview a new flight, keeping the playhead where it can."""
         with self._lock:

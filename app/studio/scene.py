@@ -16,11 +16,9 @@ import viser
 from app.studio.geometry import Picker, merge_meshes, structure_mesh
 from app.studio.notify import errors_to
 from planner.scene import Role, Scene
+from planner.shots.picture import CONTEXT_RGB, LANDMARK_RGB, OBSTACLE_RGB  # the drone picture's colours
 
 CHUNK = 256
-OBSTACLE_RGB = (165, 165, 170)
-LANDMARK_RGB = (215, 45, 40)
-CONTEXT_RGB = (190, 210, 225)
 GROUND_RGB = (222, 226, 214)
 
 PickHandler = Callable[[int], object]  # gets the index of the clicked structure

@@ -22,7 +22,7 @@ from pathlib import Path
 import viser
 
 from app.studio.autosave import Autosave, project_path
-from app.studio.dronecam import DroneCamera
+from planner.shots.picture import DronePicture
 from app.studio.geometry import pose_from_camera
 from app.studio.notify import notify, report
 from app.studio.overlays import Layer, Overlays
@@ -52,7 +52,7 @@ class Planned:
 
     result: PlanResult
     flight: Flight
-    camera: DroneCamera  # draws the drone's picture of this scene
+    camera: DronePicture  # draws the drone's picture of this scene
 
 
 def bundled_scenes() -> dict[str, Path]:
@@ -209,7 +209,7 @@ class Studio:
     def _run_pipeline(self, scene: Scene, progress) -> Planned:
         result = self.planner.plan(scene, progress)
         progress("timing", 1.0)
-        return Planned(result, compute_flight(result.trajectory, scene.settings), DroneCamera(scene))
+        return Planned(result, compute_flight(result.trajectory, scene.settings), DronePicture(scene))
 
     def _planned(self, outcome: Outcome[Planned]) -> None:
         with self._draw_lock:

@@ -10,7 +10,7 @@ import pytest
 from shapely.geometry import box
 
 from app.studio.autosave import Autosave
-from app.studio.dronecam import DroneCamera
+from planner.shots.picture import DronePicture
 from app.studio.geometry import (
     Picker,
     body_wxyz,
@@ -103,7 +103,7 @@ def test_plan_runner_drops_results_whose_inputs_changed(scene):
 
 def test_drone_camera_sees_a_landmark(scene):
     scene = scene.with_landmark(0, "B0")
-    picture = DroneCamera(scene, width=320).render(Pose((15, -150, 40), 0.0, -5.0))
+    picture = DronePicture(scene, width=320).render(Pose((15, -150, 40), 0.0, -5.0))
     assert picture.shape == (180, 320, 3) and picture.std() > 10
     red = (picture[..., 0] > 120) & (picture[..., 1] < 80) & (picture[..., 2] < 80)
     assert red[:, 120:200].sum() > 100  # the red landmark in the middle of the frame
