@@ -238,11 +238,12 @@ def test_no_fence_leaves_the_vehicles_fence_alone(plan_file, capsys):
     assert "geofence" not in capsys.readouterr().out
 
 
-def test_progress_per_item_on_a_terminal(plan_file, monkeypatch, capsys):
-    class Terminal(io.StringIO):
-        def isatty(self) -> bool:
-            return True
+class Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
 
+
+def test_progress_per_item_on_a_terminal(plan_file, monkeypatch):
     term = Terminal()
     monkeypatch.setattr("sys.stderr", term)
     with FakeVehicle() as vehicle:
@@ -252,6 +253,15 @@ def test_progress_per_item_on_a_terminal(plan_file, monkeypatch, capsys):
     assert all(f"\ruploading mission: item {k}/{n}" in shown for k in range(1, n + 1))
     assert f"\rreading back mission: item {n}/{n}\n" in shown
     assert "uploading geofence: item" in shown
+
+
+def test_error_after_progress_starts_on_its_own_line(plan_file, monkeypatch):
+    term = Terminal()
+    monkeypatch.setattr("sys.stderr", term)
+    with FakeVehicle(reject={GIMBAL}) as vehicle:
+        assert main(["upload", str(plan_file), "--connect", vehicle.url]) == 2
+    assert "\ruploading mission: item 2/" in term.getvalue()
+    assert "\nerror: the vehicle rejected the mission" in term.getvalue()
 
 
 def test_no_progress_when_not_a_terminal(plan_file, capsys):

@@ -28,9 +28,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    progress = _terminal_progress if sys.stderr.isatty() else None
-    report = upload_plan(args.plan, args.connect, timeout_s=args.timeout,
-                         fence=not args.no_fence, progress=progress)
+    progress = TerminalProgress() if sys.stderr.isatty() else None
+    try:
+        report = upload_plan(args.plan, args.connect, timeout_s=args.timeout,
+                             fence=not args.no_fence, progress=progress)
+    finally:
+        if progress:
+            progress.end_line()
     print(f"uploaded {report.sent} items to {args.connect}; read back {report.stored}")
     if report.fenced:
         print(f"uploaded {report.fence_sent} geofence items and {report.rally_sent} rally points; "
@@ -46,7 +50,19 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _terminal_progress(what: str, done: int, total: int) -> None:
-    """One line per transfer on the terminal, rewritten for each item."""
-    end = "\n" if done == total else ""
-    print(f"\r{what}: item {done}/{total}", end=end, file=sys.stderr, flush=True)
+class TerminalProgress:
+    """One stderr line per transfer, rewritten for each item; a broken-off line is ended, so an
+    error after it starts on a line of its own."""
+
+    def __init__(self) -> None:
+        self.open = False
+
+    def __call__(self, what: str, done: int, total: int) -> None:
+        self.open = done < total
+        print(f"\r{what}: item {done}/{total}", end="" if self.open else "\n", file=sys.stderr,
+              flush=True)
+
+    def end_line(self) -> None:
+        if self.open:
+            print(file=sys.stderr)
+            self.open = False

@@ -60,9 +60,10 @@ def upload_plan(plan: Path, connect: str, *, timeout_s: float = 5.0, fence: bool
     mission = [Wire.of(it) for it in items]
     link = Link(connect, timeout_s)
     try:
-        link.wait_ready(time.monotonic() + timeout_s)
+        ready_by = time.monotonic() + timeout_s
+        link.wait_ready(ready_by)
         ardupilot = link.autopilot == MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
-        link.send_when_ready(MISSION, mission, time.monotonic() + timeout_s, progress)
+        link.send_when_ready(MISSION, mission, ready_by, progress)
         stored = link.receive(MISSION, progress)
         mismatches = differences("item", mission, stored, ardupilot, skip=home)
         if not fence:
