@@ -139,7 +139,7 @@ class FakeVehicle(threading.Thread):
     ``reject`` holds commands it refuses with MAV_MISSION_UNSUPPORTED (ArduPilot aborts the whole
     upload on the first refused item); ``tamper`` may change each mission item before it is
     stored; ``drop`` is a mission item it acknowledges but loses; ``fence_bytes`` its fence
-    storage size.
+    storage size; ``fence_protocol`` False makes it a build without fence and rally points.
     """
 
     def __init__(self, reject: set[int] = frozenset(), tamper: Callable[[Any], None] | None = None,
@@ -159,6 +159,7 @@ class FakeVehicle(threading.Thread):
         self.rally: list[tuple] = []  # (x, y, int16 metres)
         self.counts = {0: 0, 1: 0, 2: 0}  # uploads completed per mission type
         self.ignored_lists = self.refused_counts = 0
+        self.fence_protocol = True  # False: a build without fence and rally points
         self.halt = threading.Event()
         self._incoming: tuple[int, list] | None = None
 
@@ -209,6 +210,8 @@ class FakeVehicle(threading.Thread):
         kind = msg.mission_type
         if kind and msg.get_msgbuf()[0] != MAV.PROTOCOL_MARKER_V2:
             return self._ack(MAV.MAV_MISSION_UNSUPPORTED, kind)  # "Need mavlink2"
+        if kind and not self.fence_protocol:  # GCS_MAVLINK: no protocol for that mission type
+            return self._ack(MAV.MAV_MISSION_UNSUPPORTED, kind)
         if starting:
             self.refused_counts += 1
             return self._ack(MAV.MAV_MISSION_NO_SPACE, kind)
@@ -238,6 +241,8 @@ class FakeVehicle(threading.Thread):
         elif kind == 1:
             if m.command not in (5001, 5002, 5003, 5004):
                 return self._ack(MAV.MAV_MISSION_UNSUPPORTED, kind)
+            if m.command < 5003 and not 0 <= m.param1 <= 255:  # a uint8 vertex count
+                return self._ack(MAV.MAV_MISSION_INVALID_PARAM1, kind)
             size = c_int(m.param1, "B") if m.command < 5003 else f32(m.param1)
             got.append((m.command, size, m.x, m.y))
         else:

@@ -229,6 +229,34 @@ def test_small_fence_storage_gets_the_zones_nearest_the_flight(plan_file, tmp_pa
                                                 for a, b in own + square(200)]
 
 
+def test_polygon_too_big_for_ardupilot_is_left_out_with_a_warning(plan_file, tmp_path, capsys):
+    def add(plan):
+        a = np.linspace(0, 2 * np.pi, 300, endpoint=False)
+        lon, lat = to_geographic(ORIGIN, 400 + 30 * np.sin(a), 30 * np.cos(a))
+        plan["geoFence"]["polygons"].append(
+            {"polygon": [[float(p), float(q)] for p, q in zip(lat, lon)], "inclusion": False,
+             "version": 1})
+
+    path = edited_plan(plan_file, tmp_path, add)
+    with FakeVehicle() as vehicle:
+        assert main(["upload", path, "--connect", vehicle.url]) == 0
+        held = vehicle.items(1)
+    own = json.loads(plan_file.read_text())["geoFence"]["polygons"][0]["polygon"]
+    assert len(held) == len(own)
+    assert "warning: 1 geofence zone(s) of more than 255 vertices left out" in \
+        capsys.readouterr().err
+
+
+def test_vehicle_without_a_fence_protocol_says_the_mission_went_up(plan_file):
+    refusal = (r"rejected the geofence: MAV_MISSION_UNSUPPORTED \(the mission itself was "
+               r"uploaded; --no-fence")
+    with FakeVehicle() as vehicle:
+        vehicle.fence_protocol = False
+        with pytest.raises(UploadError, match=refusal):
+            upload_plan(plan_file, vehicle.url, timeout_s=2)
+        assert vehicle.counts[0] == 1
+
+
 def test_no_fence_leaves_the_vehicles_fence_alone(plan_file, capsys):
     with FakeVehicle() as vehicle:
         vehicle.fence = [(5003, 500.0, 473769000, 85417000)]

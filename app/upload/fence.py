@@ -27,6 +27,7 @@ CIRCLE_INCLUSION, CIRCLE_EXCLUSION = 5003, 5004
 RALLY_POINT = 5100
 FRAME_GLOBAL, FRAME_RELATIVE = 0, 3
 NO_SPACE, ERROR = 4, 1  # MAV_MISSION_RESULT
+MAX_POLYGON_VERTICES = 255  # ArduPilot keeps a polygon's vertex count in one byte
 
 
 def fence_items(zones: list[Zone]) -> list[Wire]:
@@ -70,6 +71,21 @@ def nearest_first(zones: list[Zone], track: list[tuple[float, float]]) -> list[Z
 
     inclusion = [z for z in zones if z.inclusion]
     return inclusion + sorted((z for z in zones if not z.inclusion), key=distance)
+
+
+def storable(zones: list[Zone], ardupilot: bool) -> tuple[list[Zone], str | None]:
+    """The zones the autopilot can store at all, and a warning naming those it cannot.
+
+    ArduPilot refuses a polygon of more than 255 vertices (MissionItemProtocol_Fence checks
+    param1 against uint8, AC_PolyFenceItem::vertex_count).
+    """
+    big = [z for z in zones if ardupilot and z.radius_m is None
+           and len(z.vertices) > MAX_POLYGON_VERTICES]
+    if not big:
+        return zones, None
+    return [z for z in zones if z not in big], (
+        f"{len(big)} geofence zone(s) of more than {MAX_POLYGON_VERTICES} vertices left out: "
+        "ArduPilot cannot store such a polygon (the mission itself avoids every zone)")
 
 
 def upload_fence(link: Link, zones: list[Zone], progress: Progress | None = None

@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.upload.fence import nearest_first, rally_items, upload_fence
+from app.upload.fence import nearest_first, rally_items, storable, upload_fence
 from app.upload.link import (
     FENCE,
     GLOBAL_FRAMES,
@@ -70,15 +70,20 @@ def upload_plan(plan: Path, connect: str, *, timeout_s: float = 5.0, fence: bool
             return UploadReport(len(mission), len(stored), tuple(mismatches))
         track = [(lat, lon)] + [(w.x * 1e-7, w.y * 1e-7) for w in mission
                                 if w.frame in GLOBAL_FRAMES and w.command == NAV_WAYPOINT]
-        fence_sent, warning = upload_fence(link, nearest_first(zones, track), progress)
-        fence_stored = link.receive(FENCE, progress)
-        rally = rally_items(points)
-        link.send(RALLY, rally, progress)
-        rally_stored = link.receive(RALLY, progress)
+        zones, too_big = storable(zones, ardupilot)
+        try:
+            fence_sent, too_many = upload_fence(link, nearest_first(zones, track), progress)
+            fence_stored = link.receive(FENCE, progress)
+            rally = rally_items(points)
+            link.send(RALLY, rally, progress)
+            rally_stored = link.receive(RALLY, progress)
+        except UploadError as exc:
+            raise UploadError(f"{exc} (the mission itself was uploaded; --no-fence leaves the "
+                              "geofence and rally points out)") from None
     finally:
         link.close()
     mismatches += differences("fence item", fence_sent, fence_stored, ardupilot)
     mismatches += differences("rally point", rally, rally_stored, ardupilot)
     return UploadReport(len(mission), len(stored), tuple(mismatches), len(fence_sent),
                         len(fence_stored), len(rally), len(rally_stored), True,
-                        (warning,) if warning else ())
+                        tuple(w for w in (too_big, too_many) if w))
