@@ -18,9 +18,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("plan", type=Path, metavar="MISSION.plan")
     p.add_argument("--connect", required=True, metavar="URL",
                    help="MAVLink connection, e.g. tcp:127.0.0.1:5760 (SITL) or udpin:0.0.0.0:14550")
-    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
+    p.add_argument("--timeout", type=float, default=15.0, metavar="S",
                    help="seconds to wait for the vehicle to get ready (heartbeat, then its mission "
-                   "protocol answering) and for each answer after that (default 5)")
+                   "protocol answering) and for each answer after that (default 15)")
     p.add_argument("--no-fence", action="store_true",
                    help="upload only the mission; leave the vehicle's geofence and rally points "
                    "as they are")
