@@ -114,11 +114,20 @@ class Session:
         time.sleep(0.35)  # clicks closer together get dropped by the client
 
     def drag_world(self, start, end, steps: int = 15) -> None:
+        """Drag with the mouse from one world point to another, at a pace a loaded page follows.
+
+        The gizmo is picked on the frame rendered after the pointer arrives, so the pointer
+        hovers before pressing, and moves in steps that each get a frame.
+        """
         x0, y0 = self.pixel(start)
         x1, y1 = self.pixel(end)
         self.page.mouse.move(x0, y0)
+        time.sleep(0.3)
         self.page.mouse.down()
-        self.page.mouse.move(x1, y1, steps=steps)
+        time.sleep(0.2)
+        for f in np.linspace(0.0, 1.0, steps + 1)[1:]:
+            self.page.mouse.move(x0 + f * (x1 - x0), y0 + f * (y1 - y0))
+            time.sleep(0.03)
         self.page.mouse.up()
 
     def node_position(self, name: str) -> list[float] | None:

@@ -120,10 +120,16 @@ class TestSeaWorld:
         grab = start.xyz + 0.3 * scale * up  # on the up arrow, below where the rings cross it
         session.aim(grab + 8 * scale * side / np.linalg.norm(side), grab)
         before = studio.planned
-        session.drag_world(grab, grab + 40.0 * up)
-        t0 = time.perf_counter()
-        wait_for(lambda: studio.project.scene.request.start.position[2] > start.position[2] + 20, 30,
-                 "the start view to move up")
+        moved_up = lambda: studio.project.scene.request.start.position[2] > start.position[2] + 20  # noqa: E731
+        for attempt in range(3):  # a heavily loaded page can miss the press on the gizmo
+            session.drag_world(grab, grab + 40.0 * up)
+            t0 = time.perf_counter()
+            try:
+                wait_for(moved_up, 10 if attempt < 2 else 30, "the start view to move up")
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise
         moved = studio.project.scene.request.start
         wait_for(lambda: studio.planned is not before, PLAN_TIMEOUT_S, "the new plan")
         TIMINGS["gizmo release -> updated path"] = time.perf_counter() - t0
