@@ -21,8 +21,8 @@ from planner.io.names import mark_landmarks
 from planner.missions import ALL_FORMATS, fly, mission_files
 from planner.pipeline import Planner, PlanResult, with_default_views, without_landmarks
 from planner.scene import KeyView, Pose, Scene
-from planner.shots import ShotMeter, measure_flight, shots_table
-from planner.shots.storyboard import render_storyboard
+from planner.shots import shots_table
+from planner.shots.storyboard import film
 
 STAGES = ("field", "moves", "transitions", "chain", "clearance")
 
@@ -63,21 +63,17 @@ def run(args: argparse.Namespace) -> int:
     safety = planner.safety(scene)
     flight = fly(scene, result.trajectory)
     missions = mission_files(flight, safety, scene, formats)
-    traj = flight.trajectory
-    views = (traj.positions_m, traj.heading_deg, traj.tilt_deg, traj.segment, traj.t_s)
-    meter = ShotMeter(scene, traj.positions_m)  # one ray-casting mesh for the metrics and the storyboard
-    shots = measure_flight(scene, *views, meter=meter)
-    doc = plan_document(scene, result, traj.t_s, flight.duration_s, missions)
-    doc.update(scene_file=str(Path(args.scene).resolve()), shots=shots)
-    board, _ = render_storyboard(scene, *views, meter=meter)
+    filmed = film(scene, flight.trajectory)
+    doc = plan_document(scene, result, flight.trajectory.t_s, flight.duration_s, missions)
+    doc.update(scene_file=str(Path(args.scene).resolve()), shots=filmed.shots)
     files = {"plan.json": json.dumps(doc).encode(), "overview.png": _png(render_overview(scene, result)),
-             "storyboard.png": _png(board[..., ::-1]), **missions.files}
+             "storyboard.png": _png(filmed.storyboard[..., ::-1]), **missions.files}
     write_all(out, files)
     length, duration = result.length_m, flight.duration_s
     print(f"Flight: {length:.0f} m, {_clock(duration)} ({' -> '.join(result.landmarks)}); "
           f"min clearance {result.min_clearance_m:.1f} m; chain {result.chain.solver}"
           f"{' (optimal)' if result.chain.optimal else ''}; planned in {result.timings_s['total']:.1f} s")
-    print(shots_table(shots))
+    print(shots_table(filmed.shots))
     for w in result.warnings + missions.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"wrote {', '.join(sorted(files))} to {out}")

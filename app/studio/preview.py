@@ -129,6 +129,16 @@ class Preview:
             self.t = 0.0
         self._set_playing(True)
 
+    def seek(self, t: float) -> None:
+        """Pause and show flight time ``t`` (clamped to the flight)."""
+        self._set_playing(False)
+        with self._lock:
+            if self.flight is None:
+                return
+            self.t = min(max(t, 0.0), self.flight.duration_s)
+        self.timeline.value = round(self.t, 1)
+        self._show(self.t, picture=True)
+
     def close(self) -> None:
         self._closed = True
         self._playing.set()

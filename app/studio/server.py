@@ -31,6 +31,8 @@ from app.studio.plan import Outcome, PlanRunner
 from app.studio.preview import Playback, Preview
 from app.studio.scene import SceneView
 from app.studio.state import Change, Project
+from app.studio.storyboard import WIDTH as STORYBOARD_WIDTH
+from app.studio.storyboard import StoryboardView, shots_markdown
 from app.studio.views import ViewsView, gizmo_scale
 from planner.errors import FlybyError, SceneError
 from planner.export import FORMATS
@@ -40,6 +42,7 @@ from planner.missions import mission_files as export_flight
 from planner.pipeline import Planner, PlanResult
 from planner.safety import Safety
 from planner.scene import Scene
+from planner.shots.storyboard import Filmed, film
 
 SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
 DEFAULT_SCENE = SCENES_DIR / "sea_world.geojson"
@@ -53,6 +56,7 @@ class Planned:
     result: PlanResult
     flight: Flight
     camera: DronePicture  # draws the drone's picture of this scene
+    filmed: Filmed  # shot metrics and the storyboard (frames STORYBOARD_WIDTH wide)
 
 
 def bundled_scenes() -> dict[str, Path]:
@@ -79,6 +83,7 @@ class Studio:
         self.overlays = Overlays(self.server)
         self.panels = Panels(self.server, self.project, self, bundled=list(self.scenes),
                              formats=list(FORMATS))
+        self.storyboard = StoryboardView(self.server, self.seek, order=4.5)
         self.autosave = Autosave(save_scene, project_path(),
                                  on_error=lambda exc: report(self._clients(), exc))
         self.runner: PlanRunner = PlanRunner(
@@ -128,6 +133,7 @@ class Studio:
         self.playback = None
         self.wants_plan = False
         self.overlays.clear()
+        self.storyboard.clear()
         self.panels.show_summary(NO_PLAN)
         self.panels.set_progress(None)
         for preview in list(self.previews.values()):
@@ -193,6 +199,11 @@ class Studio:
             name, data = f"{slug(scene.name)}-{fmt}.zip", zipped(files)
         client.send_file_download(name, data, save_immediately=True)
 
+    def seek(self, client: viser.ClientHandle, t: float) -> None:
+        """Move that tab's preview to flight time ``t`` (a storyboard frame was clicked)."""
+        if client.client_id in self.previews:
+            self.previews[client.client_id].seek(t)
+
     def show_layer(self, layer: Layer, on: bool) -> None:
         self.overlays.set_visible(layer, on)
         if layer is Layer.FIELD and on:
@@ -209,7 +220,9 @@ class Studio:
     def _run_pipeline(self, scene: Scene, progress) -> Planned:
         result = self.planner.plan(scene, progress)
         progress("timing", 1.0)
-        return Planned(result, compute_flight(result.trajectory, scene.settings), DronePicture(scene))
+        flight = compute_flight(result.trajectory, scene.settings)
+        progress("shots", 0.0)
+        return Planned(result, flight, DronePicture(scene), film(scene, flight.trajectory, width=STORYBOARD_WIDTH))
 
     def _planned(self, outcome: Outcome[Planned]) -> None:
         with self._draw_lock:
@@ -219,6 +232,7 @@ class Studio:
             planned = self.planned = outcome.result
             self.planned_revision = revision
             self.overlays.show_plan(planned.result)
+            self.storyboard.show(planned.filmed.storyboard, planned.filmed.panels)
             self.show_field()
             self.panels.set_progress(None)
             self.panels.show_summary(summary_line(planned, outcome.seconds),
@@ -257,7 +271,7 @@ def summary_line(planned: Planned, seconds: float) -> str:
     result, chain = planned.result, planned.result.chain
     solver = f"{chain.solver} ({'optimal' if chain.optimal else 'not proven optimal'})"
     return (f"**{summary_text(planned.flight)}**  \nClearance {result.min_clearance_m:.1f} m · "
-            f"solver {solver} · planned in {seconds:.1f} s")
+            f"solver {solver} · planned in {seconds:.1f} s  \n{shots_markdown(planned.filmed.shots)}")
 
 
 def slug(name: str) -> str:

@@ -11,6 +11,7 @@ and named in the same place. A transition frame is measured against the landmark
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from planner.scene import Pose, Scene
 from planner.shots.frames import ShotMeter
 from planner.shots.picture import DronePicture
-from planner.shots.report import runs
+from planner.shots.report import measure_flight, runs
 
 PER_MOVE = 6
 WIDTH = 320  # pixels per frame
@@ -108,6 +109,33 @@ def render_storyboard(scene: Scene, positions_m: np.ndarray, heading_deg: np.nda
                         colour if k else _TEXT, 1, cv2.LINE_AA)
         cv2.rectangle(img, (x, y), (x + width - 1, y + cell_h - 1), _BACKGROUND, 2)
     return img, shown
+
+
+class TimedPath(Protocol):
+    """What :func:`film` reads of a trajectory with its time law (planner.flight's Trajectory)."""
+
+    positions_m: np.ndarray
+    heading_deg: np.ndarray
+    tilt_deg: np.ndarray
+    segment: np.ndarray
+    t_s: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Filmed:
+    """A flight's shot metrics (plan.json ``shots``) and its storyboard."""
+
+    shots: dict[str, dict]
+    storyboard: np.ndarray  # RGB
+    panels: list[Panel]
+
+
+def film(scene: Scene, path: TimedPath, *, width: int = WIDTH) -> Filmed:
+    """The shots and the storyboard of a timed flight, with one ray-casting mesh for both."""
+    views = (path.positions_m, path.heading_deg, path.tilt_deg, path.segment, path.t_s)
+    meter = ShotMeter(scene, path.positions_m)
+    shots = measure_flight(scene, *views, meter=meter)
+    return Filmed(shots, *render_storyboard(scene, *views, width=width, meter=meter))
 
 
 def _nearest(t: np.ndarray, start: int, stop: int, fraction: float) -> int:
