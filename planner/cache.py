@@ -1,21 +1,32 @@
-"""A small on-disk cache of numpy arrays, keyed by a content hash (DESIGN §1).
+"""Caches of stage results: on disk by content hash (DESIGN §1), and in memory bounded by bytes.
 
-Entries are ``<key>.npz`` files in :func:`cache_dir` (the user cache directory, or
+Disk entries are ``<key>.npz`` files in :func:`cache_dir` (the user cache directory, or
 ``$FLYBY_CACHE_DIR`` when set, as tests do). Writes are atomic (temporary file + rename), so a
 crash or a concurrent writer never leaves a half-written entry; an unreadable entry is a miss.
+:func:`save_object` stores the planner's result dataclasses there too; :func:`source_version`
+makes keys change with the code that computed an entry. :class:`MemoryCache` keeps a planning
+session's results within a memory budget.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import hashlib
+import importlib
+import importlib.util
+import json
 import os
 import tempfile
+import threading
 import zipfile
-from collections.abc import Iterable, Mapping
+from collections import OrderedDict
+from collections.abc import Hashable, Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
 import platformdirs
+import shapely
 
 ENV_VAR = "FLYBY_CACHE_DIR"
 
@@ -64,3 +75,220 @@ def save(key: str, arrays: Mapping[str, np.ndarray]) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+# ---- code versions -------------------------------------------------------------------------
+
+_SOURCE_DIGESTS: dict[tuple[str, ...], str] = {}
+
+
+def source_version(*modules: str) -> str:
+    """A digest of the named modules' source files (packages: every ``.py`` file in them).
+
+    Part of the keys of cached stage results, so that any edit to the code that computes them
+    invalidates the entries: nobody has to remember to bump a version constant.
+    """
+    names = tuple(sorted(modules))
+    if names not in _SOURCE_DIGESTS:
+        files: list[Path] = []
+        for name in names:
+            spec = importlib.util.find_spec(name)
+            if spec is None or spec.origin is None:
+                raise ValueError(f"no source for module {name!r}")
+            origin = Path(spec.origin)
+            files += sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
+        _SOURCE_DIGESTS[names] = digest([p.read_bytes() for p in files])[:16]
+    return _SOURCE_DIGESTS[names]
+
+
+# ---- objects on disk -------------------------------------------------------------------------
+
+
+def save_object(key: str, obj: object) -> Path:
+    """Store a tree of frozen dataclasses, tuples, dicts, arrays and scalars under ``key``.
+
+    Arrays go into the npz as they are; the structure is a JSON document beside them. Only
+    dataclasses of this package are rebuilt on loading (no pickle: the cache directory is
+    just files).
+    """
+    arrays: dict[str, np.ndarray] = {}
+    tree = _encode(obj, arrays)
+    arrays["__tree__"] = np.array(json.dumps(tree, allow_nan=True))
+    return save(key, arrays)
+
+
+def load_object(key: str) -> object | None:
+    """What :func:`save_object` stored under ``key``, or None when there is no usable entry."""
+    arrays = load(key)
+    if arrays is None or "__tree__" not in arrays:
+        return None
+    try:
+        return _decode(json.loads(str(arrays["__tree__"])), arrays)
+    except (KeyError, TypeError, ValueError, AttributeError, ImportError):
+        return None  # written by other code: a miss
+
+
+def _encode(obj: object, arrays: dict[str, np.ndarray]) -> object:
+    if isinstance(obj, np.ndarray):
+        name = f"a{len(arrays)}"
+        arrays[name] = obj
+        return {"array": name}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        cls = type(obj)
+        return {"class": f"{cls.__module__}:{cls.__qualname__}",
+                "fields": {f.name: _encode(getattr(obj, f.name), arrays)
+                           for f in dataclasses.fields(obj) if f.init}}
+    if isinstance(obj, (tuple, list)):
+        return {"tuple" if isinstance(obj, tuple) else "list": [_encode(v, arrays) for v in obj]}
+    if isinstance(obj, dict):
+        return {"dict": [[_encode(k, arrays), _encode(v, arrays)] for k, v in obj.items()]}
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return {"value": obj}
+    raise TypeError(f"cannot store a {type(obj).__name__} in the cache")
+
+
+def _decode(tree: dict, arrays: dict[str, np.ndarray]) -> object:
+    if "array" in tree:
+        return arrays[tree["array"]]
+    if "class" in tree:
+        module, _, qualname = tree["class"].partition(":")
+        if module.split(".")[0] != __name__.split(".")[0]:
+            raise ValueError(f"refusing to build {tree['class']}")
+        cls: object = importlib.import_module(module)
+        for part in qualname.split("."):
+            cls = getattr(cls, part)
+        return cls(**{k: _decode(v, arrays) for k, v in tree["fields"].items()})  # type: ignore[operator]
+    if "tuple" in tree:
+        return tuple(_decode(v, arrays) for v in tree["tuple"])
+    if "list" in tree:
+        return [_decode(v, arrays) for v in tree["list"]]
+    if "dict" in tree:
+        return {_hashable(_decode(k, arrays)): _decode(v, arrays) for k, v in tree["dict"]}
+    return tree["value"]
+
+
+def _hashable(key: object) -> object:
+    return tuple(key) if isinstance(key, list) else key
+
+
+# ---- memory ----------------------------------------------------------------------------------
+
+
+class MemoryCache:
+    """An in-memory LRU cache bounded by bytes that never evicts what the current request uses.
+
+    :meth:`begin` starts a request; every entry it reads or writes is pinned until the next
+    one, so a request always finds the results it produced and reused, even above the budget.
+    Values that grow after they are stored (lazily built graphs) are measured again by
+    :meth:`settle`. Thread-safe: the studio plans in a worker while the UI reads results.
+    """
+
+    def __init__(self, budget_bytes: int):
+        self.budget_bytes = int(budget_bytes)
+        self.nbytes = 0
+        self.evictions = 0
+        self._entries: OrderedDict[Hashable, list] = OrderedDict()  # key -> [value, bytes, request, grows]
+        self._request = 0
+        self._lock = threading.RLock()
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __contains__(self, key: Hashable) -> bool:
+        return key in self._entries
+
+    def begin(self) -> None:
+        """A new request: entries the last one pinned may now be evicted."""
+        with self._lock:
+            self._request += 1
+            self._evict()
+
+    def get(self, key: Hashable, default: object = None) -> object:
+        with self._lock:
+            entry = self._entries.get(key)
+            if entry is None:
+                return default
+            self._entries.move_to_end(key)
+            entry[2] = self._request
+            return entry[0]
+
+    def put(self, key: Hashable, value: object, *, grows: bool = False) -> object:
+        """Store ``value`` (pinned for this request) and return it."""
+        size = nbytes_of(value)
+        with self._lock:
+            old = self._entries.pop(key, None)
+            if old is not None:
+                self.nbytes -= old[1]
+            self._entries[key] = [value, size, self._request, grows]
+            self.nbytes += size
+            self._evict()
+        return value
+
+    def settle(self) -> None:
+        """Measure again the growing values this request used, then evict down to the budget."""
+        with self._lock:
+            for entry in self._entries.values():
+                if entry[3] and entry[2] == self._request:
+                    size = nbytes_of(entry[0])
+                    self.nbytes += size - entry[1]
+                    entry[1] = size
+            self._evict()
+
+    def _evict(self) -> None:
+        while self.nbytes > self.budget_bytes and self._entries:
+            key, entry = next(iter(self._entries.items()))
+            if entry[2] == self._request:
+                return  # everything left is pinned (entries are in order of last use)
+            del self._entries[key]
+            self.nbytes -= entry[1]
+            self.evictions += 1
+
+
+def nbytes_of(obj: object) -> int:
+    """Bytes an object holds: numpy buffers (each counted once), geometry coordinates, and a
+    rough per-object overhead; attributes a class lists in ``_NOT_OWNED`` are references to
+    things owned (and counted) elsewhere."""
+    seen: set[int] = set()
+    total = 0
+    geometries = []
+    stack = [obj]
+    while stack:
+        o = stack.pop()
+        if isinstance(o, np.ndarray):
+            while isinstance(o.base, np.ndarray):
+                o = o.base
+            if id(o) not in seen:
+                seen.add(id(o))
+                total += o.nbytes + 112
+                if o.dtype == object:
+                    stack.extend(o.ravel().tolist())
+            continue
+        if id(o) in seen or o is None or isinstance(o, (bool, int, float, type, enum.Enum)):
+            continue
+        seen.add(id(o))
+        if isinstance(o, (str, bytes)):
+            total += 49 + len(o)
+        elif isinstance(o, shapely.Geometry):
+            geometries.append(o)
+        elif isinstance(o, dict):
+            total += 64 + 48 * len(o)
+            stack.extend(o.keys())
+            stack.extend(o.values())
+        elif isinstance(o, (tuple, list, set, frozenset)):
+            total += 56 + 8 * len(o)
+            stack.extend(o)
+        elif hasattr(o, "__dict__") or hasattr(type(o), "__slots__"):
+            skip = getattr(type(o), "_NOT_OWNED", ())
+            attrs = dict(vars(o)) if hasattr(o, "__dict__") else {}
+            for name in getattr(type(o), "__slots__", ()):
+                if hasattr(o, name):
+                    attrs[name] = getattr(o, name)
+            total += 56
+            stack.extend(v for k, v in attrs.items() if k not in skip)
+        else:
+            total += 64
+    if geometries:
+        total += 100 * len(geometries) + 16 * int(shapely.get_num_coordinates(np.array(geometries)).sum())
+    return total

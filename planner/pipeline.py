@@ -2,8 +2,11 @@
 
 field -> moves -> transitions -> chain -> smoothing. A :class:`Planner` keeps every stage's
 results keyed by exactly what they depend on, so that after one key view moves only that
-landmark's moves and the transitions touching them are recomputed. Fields are also cached on
-disk by :mod:`planner.field.quality`.
+landmark's moves and the transitions touching them are recomputed. In memory the results live
+in one :class:`planner.cache.MemoryCache`, bounded by bytes, that keeps whatever the current
+request uses, so a long editing session does not grow without end. On disk, fields are cached
+by :mod:`planner.field.quality`, moves and transitions here, under keys that include a digest of
+the code computing them: a restarted studio plans the same scene from disk.
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from typing import Callable
 import numpy as np
 import shapely
 
-from planner.chain.routes import RoutePlanner, ZoneGraphs
+from planner import cache
+from planner.chain.routes import LevelClearance, Route, RoutePlanner, ZoneGraphs
 from planner.chain.set_tsp import ChainSolution, solve_set_tsp
 from planner.chain.transitions import Node, edge_pairs, transition_camera, transition_table
 from planner.errors import PlanningError, RequestError
@@ -30,6 +34,10 @@ from planner.scene import Pose, Role, Scene
 
 Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
+MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
+# code that moves and transitions depend on: an edit to any of it invalidates their disk entries
+_MOVES_CODE = ("planner.moves", "planner.field", "planner.safety", "planner.scene")
+_EDGES_CODE = _MOVES_CODE + ("planner.chain.routes", "planner.chain.transitions")
 
 
 @dataclass(frozen=True)
@@ -73,30 +81,42 @@ def _digest(*parts: object) -> str:
 
 def scene_key(scene: Scene) -> str:
     """Hash of the geometry and settings every stage depends on (not the flight request)."""
-    parts = [(s.footprint.wkb, s.height_m, s.base_m, s.role.value, s.group) for s in scene.structures]
-    return _digest(parts, scene.settings)
+    st = scene.structures
+    footprints = shapely.to_wkb(np.array([s.footprint for s in st], dtype=object)) if st else []
+    numbers = np.array([(s.height_m, s.base_m) for s in st], float)
+    return cache.digest([*footprints, numbers.tobytes(), repr([(s.role.value, s.group) for s in st]),
+                         repr(scene.settings)])
+
+
+@dataclass(frozen=True)
+class EdgeBlock:
+    """The chain edges from one node group to another (start view, end view, a landmark's moves)."""
+
+    cost: np.ndarray  # (n_from, n_to), inf where there is no edge or no route
+    routes: tuple[Route | None, ...]  # row-major over (from, to)
 
 
 class Planner:
     """Plans flights for successive edits of a scene, reusing what an edit did not change."""
 
-    def __init__(self, *, disk_cache: bool = True):
+    def __init__(self, *, disk_cache: bool = True, memory_bytes: int = MEMORY_BUDGET_BYTES):
         self.disk_cache = disk_cache
-        self._safety: dict[str, Safety] = {}
-        self._graphs: dict[str, ZoneGraphs] = {}
-        self._fields: dict[tuple[str, str], ViewQualityField] = {}
-        self._moves: dict[str, MoveSet] = {}
-        self._edges: dict[str, tuple[float, np.ndarray | None, tuple[float, float, float]]] = {}
+        self.memory = cache.MemoryCache(memory_bytes)
 
     def safety(self, scene: Scene) -> Safety:
-        key = scene_key(scene)
-        if key not in self._safety:
-            self._safety[key] = Safety.of(scene)
-        return self._safety[key]
+        key = ("safety", scene_key(scene))
+        found = self.memory.get(key)
+        return found if found is not None else self.memory.put(key, Safety.of(scene), grows=True)
 
     def plan(self, scene: Scene, progress: Progress | None = None) -> PlanResult:
         """Plan the scene's flight request; raises RequestError / PlanningError with a reason."""
-        report = progress or (lambda stage, fraction: None)
+        self.memory.begin()
+        try:
+            return self._plan(scene, progress or (lambda stage, fraction: None))
+        finally:
+            self.memory.settle()
+
+    def _plan(self, scene: Scene, report: Progress) -> PlanResult:
         t_total = time.perf_counter()
         timings: dict[str, float] = {}
         req = scene.request
@@ -126,10 +146,10 @@ class Planner:
         fields = {}
         for i, name in enumerate(names):
             report("field", i / len(names))
-            key = (skey, name)
-            if key not in self._fields:
-                self._fields[key] = compute_field(scene, name, safety, cache=self.disk_cache)
-            fields[name] = self._fields[key]
+            key = ("field", skey, name)
+            found = self.memory.get(key)
+            fields[name] = found if found is not None else self.memory.put(
+                key, compute_field(scene, name, safety, cache=self.disk_cache))
         timings["field"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -137,10 +157,7 @@ class Planner:
         for i, name in enumerate(names):
             report("moves", i / len(names))
             mine = tuple(k for k in req.keyviews if k.landmark == name)
-            key = _digest(skey, name, mine)
-            if key not in self._moves:
-                self._moves[key] = plan_moves(scene, name, fields[name], safety, mine)
-            moves[name] = self._moves[key]
+            moves[name] = self._moves(scene, skey, name, fields[name], safety, mine)
         timings["moves"] = time.perf_counter() - t
         warnings: list[str] = [w for name in names for w in moves[name].warnings]
 
@@ -220,46 +237,97 @@ class Planner:
                                     "(is it walled in by buildings above the ceiling?)") from exc
             raise
 
+    def _recall(self, key: tuple, code: tuple[str, ...]) -> object | None:
+        """The result stored under ``key`` in memory, else on disk (then kept in memory), else None."""
+        found = self.memory.get(key)
+        if found is None and self.disk_cache:
+            found = cache.load_object(self._disk_key(key, code))
+            if found is not None:
+                self.memory.put(key, found)
+        return found
+
+    def _keep(self, key: tuple, value: object, code: tuple[str, ...]) -> object:
+        if self.disk_cache:
+            cache.save_object(self._disk_key(key, code), value)
+        return self.memory.put(key, value)
+
+    @staticmethod
+    def _disk_key(key: tuple, code: tuple[str, ...]) -> str:
+        return f"{key[0]}-" + cache.digest([cache.source_version(*code), *key])[:32]
+
+    def _moves(self, scene: Scene, skey: str, name: str, field: ViewQualityField, safety: Safety,
+               mine: tuple) -> MoveSet:
+        key = ("moves", skey, name, repr(mine))
+        found = self._recall(key, _MOVES_CODE)
+        if found is None:
+            found = self._keep(key, plan_moves(scene, name, field, safety, mine), _MOVES_CODE)
+        return found
+
     def _transitions(self, scene: Scene, skey: str, safety: Safety, nodes: list[Node],
                      fields: dict[str, ViewQualityField], names: list[str]):
-        """Cost matrix and routes of every chain edge, reusing edges whose ends did not change."""
+        """Cost matrix and routes of every chain edge, reusing blocks whose node groups did not change.
+
+        A group is the start view, the end view or one landmark's moves; the edges between two
+        groups are cached (in memory and on disk) as one :class:`EdgeBlock`. The missing blocks'
+        edges are routed together, in one batch.
+        """
+        groups = [[0], [1]] + [[i for i, n in enumerate(nodes) if n.landmark == name] for name in names]
+        group_of = {i: g for g, members in enumerate(groups) for i in members}
         keys = [_digest(n.landmark, n.positions_m, n.heading_deg, n.tilt_deg) for n in nodes]
+        gkeys = [_digest(*(keys[i] for i in members)) for members in groups]
         pairs = edge_pairs(nodes)
-        todo = [(u, v) for u, v in pairs if f"{skey}|{keys[u]}|{keys[v]}" not in self._edges]
-        if todo:
-            graphs = self._zone_graphs(scene, skey, safety, fields)
+        wanted = sorted({(group_of[u], group_of[v]) for u, v in pairs})
+        block_key = {b: ("edges", skey, gkeys[b[0]], gkeys[b[1]]) for b in wanted}
+        blocks = {b: self._recall(block_key[b], _EDGES_CODE) for b in wanted}
+        missing = [b for b in wanted if blocks[b] is None]
+        graphs = self._zone_graphs(scene, skey, safety, fields, build=bool(missing))
+        if missing:
+            todo = [(u, v) for u, v in pairs if blocks[(group_of[u], group_of[v])] is None]
             points = np.array([nodes[u].exit for u in range(len(nodes))] +
                               [nodes[v].entry for v in range(len(nodes))])
             endpoint_of = {(i, "exit"): i for i in range(len(nodes))}
             endpoint_of.update({(i, "entry"): len(nodes) + i for i in range(len(nodes))})
-            planner = RoutePlanner(graphs, points)
-            table = transition_table(nodes, fields, planner, endpoint_of, todo)
-            for u, v in todo:
-                route = table.routes.get((u, v))
-                self._edges[f"{skey}|{keys[u]}|{keys[v]}"] = (
-                    float(table.cost[u, v]), route,
-                    (table.e_quality[u, v], table.e_rot[u, v], table.e_turn[u, v]))
+            table = transition_table(nodes, fields, RoutePlanner(graphs, points), endpoint_of, todo)
+            for b in missing:
+                rows, cols = groups[b[0]], groups[b[1]]
+                block = EdgeBlock(table.cost[np.ix_(rows, cols)].copy(),
+                                  tuple(table.routes.get((u, v)) for u in rows for v in cols))
+                blocks[b] = self._keep(block_key[b], block, _EDGES_CODE)
         n = len(nodes)
         costs = np.full((n, n), np.inf)
         routes = {}
         for u, v in pairs:
-            cost, route, _ = self._edges[f"{skey}|{keys[u]}|{keys[v]}"]
+            gu, gv = group_of[u], group_of[v]
+            i, j = groups[gu].index(u), groups[gv].index(v)
+            block = blocks[(gu, gv)]
+            route = block.routes[i * len(groups[gv]) + j]
             if route is not None:
-                costs[u, v] = cost
+                costs[u, v] = block.cost[i, j]
                 routes[(u, v)] = route
         return costs, routes
 
-    def _zone_graphs(self, scene: Scene, skey: str, safety: Safety,
-                     fields: dict[str, ViewQualityField]) -> ZoneGraphs:
-        """Route graphs over the area around the landmarks' viewing spaces and the views."""
+    def _zone_graphs(self, scene: Scene, skey: str, safety: Safety, fields: dict[str, ViewQualityField],
+                     build: bool = True) -> ZoneGraphs | None:
+        """Route graphs over the area around the landmarks' viewing spaces and the views.
+
+        With ``build=False`` only what is in memory (None if not), so that a plan whose edges
+        are all cached still keeps its scene's graphs from being evicted.
+        """
         req = scene.request
         pad = 300.0 + max((f.max_distance_m for f in fields.values()), default=0.0)
         pts = [req.start.xyz[:2], req.end.xyz[:2]] + [f.centroid_m[:2] for f in fields.values()]
         lo, hi = np.min(pts, axis=0) - pad, np.max(pts, axis=0) + pad
-        key = _digest(skey, np.round(lo, -1), np.round(hi, -1))
-        if key not in self._graphs:
-            self._graphs[key] = ZoneGraphs(safety, shapely.box(*np.round(lo, -1), *np.round(hi, -1)))
-        return self._graphs[key]
+        key = ("graphs", _digest(skey, np.round(lo, -1), np.round(hi, -1)))
+        clearance = self.memory.get(("clearance", skey))
+        graphs = self.memory.get(key)
+        if graphs is not None and graphs.clearance is clearance:
+            return graphs
+        if not build:
+            return None
+        if clearance is None:
+            clearance = self.memory.put(("clearance", skey), LevelClearance(safety), grows=True)
+        return self.memory.put(key, ZoneGraphs(safety, shapely.box(*np.round(lo, -1), *np.round(hi, -1)),
+                                               clearance), grows=True)
 
 
 def plan(scene: Scene, *, progress: Progress | None = None, planner: Planner | None = None) -> PlanResult:

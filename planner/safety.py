@@ -42,6 +42,8 @@ class Violation:
 class Safety:
     """No-fly zones of a scene plus floor and ceiling, with vectorised point and segment tests."""
 
+    _NOT_OWNED = ("structures",)  # the scene's (for planner.cache.nbytes_of)
+
     def __init__(self, structures: tuple[Structure, ...], *, radius_m: float, floor_m: float,
                  ceiling_m: float):
         self.radius_m = float(radius_m)

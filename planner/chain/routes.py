@@ -43,7 +43,9 @@ class _LevelGraph:
     an endpoint's sight lines are cached by its coordinates.
     """
 
-    def __init__(self, safety: Safety, level_m: float, region: Polygon):
+    _NOT_OWNED = ("raster", "free_m")  # the safety's and the LevelClearance's (cache.nbytes_of)
+
+    def __init__(self, safety: Safety, level_m: float, region: Polygon, free_m: np.ndarray):
         tall = [i for i, (z, top) in enumerate(zip(safety.zones, safety.tops))
                 if top >= level_m and z.intersects(region)]
         # Mitred corners: a box building keeps 4 corners, each outside the round zone.
@@ -53,14 +55,7 @@ class _LevelGraph:
             for i in tall]) if tall else Polygon()
         grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
         self.raster = safety.raster
-        blocked = (safety.raster.touched >= level_m).astype(np.uint8)
-        # two cells of dilation cover sight lines that clip a cell between two samples taken
-        # up to MIN_STEP_CELLS apart
-        blocked = cv2.dilate(blocked, np.ones((5, 5), np.uint8))
-        # distance from a free cell to the nearest blocked one, less a cell's half-diagonal
-        # (the 5x5 mask overestimates true distances by under 2 %, hence the 0.97)
-        free = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5)
-        self.free_m = np.where(blocked == 1, 0.0, np.maximum(0.97 * free - 0.75, 1e-3) * self.raster.cell)
+        self.free_m = free_m
         self.stub_m = 3.5 * self.raster.cell  # beyond the dilated cells next to an endpoint
         self.corners = _convex_corners(grown)
         i, j = np.triu_indices(len(self.corners), 1)
@@ -146,17 +141,45 @@ class _LevelGraph:
         return dist, pred, pts
 
 
+class LevelClearance:
+    """Per altitude level, metres from each raster cell to the nearest one a zone that tall
+    touches: the same for every region, so the region graphs of a scene share it."""
+
+    _NOT_OWNED = ("safety",)
+
+    def __init__(self, safety: Safety):
+        self.safety = safety
+        self._free: dict[float, np.ndarray] = {}
+
+    def free_m(self, level_m: float) -> np.ndarray:
+        if level_m not in self._free:
+            raster = self.safety.raster
+            blocked = (raster.touched >= level_m).astype(np.uint8)
+            # two cells of dilation cover sight lines that clip a cell between two samples taken
+            # up to MIN_STEP_CELLS apart
+            blocked = cv2.dilate(blocked, np.ones((5, 5), np.uint8))
+            # distance from a free cell to the nearest blocked one, less a cell's half-diagonal
+            # (the 5x5 mask overestimates true distances by under 2 %, hence the 0.97)
+            free = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5)
+            self._free[level_m] = np.where(blocked == 1, 0.0, np.maximum(0.97 * free - 0.75, 1e-3) * raster.cell)
+        return self._free[level_m]
+
+
 class ZoneGraphs:
     """The level graphs of one scene region, built on first use and kept for later plans."""
 
-    def __init__(self, safety: Safety, region: Polygon):
+    _NOT_OWNED = ("safety", "clearance")
+
+    def __init__(self, safety: Safety, region: Polygon, clearance: LevelClearance | None = None):
         self.safety = safety
         self.region = region
+        self.clearance = clearance or LevelClearance(safety)
         self._levels: dict[float, _LevelGraph] = {}
 
     def level(self, level_m: float) -> _LevelGraph:
         if level_m not in self._levels:
-            self._levels[level_m] = _LevelGraph(self.safety, level_m, self.region)
+            self._levels[level_m] = _LevelGraph(self.safety, level_m, self.region,
+                                                self.clearance.free_m(level_m))
         return self._levels[level_m]
 
 

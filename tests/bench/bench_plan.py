@@ -1,4 +1,4 @@
-"""Benchmark of the whole planner on every sample scene: cold, fields cached, and one key view moved.
+"""Benchmark of the whole planner on every sample scene: cold, restarted on disk caches, one key view moved.
 
 Run: ``python -m tests.bench.bench_plan [SCENE ...]``. Prints one table; the paper's Table 1
 (field 5–10 min, local moves 15–50 s, global 10–38 s per scene) is the comparison.
@@ -34,39 +34,45 @@ def _moved_keyview(scene, result):
             pose]
 
 
+def _timed(fn):
+    """(result, wall seconds, CPU seconds) of ``fn()``: on a shared machine the CPU time is the steadier one."""
+    t, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t, time.process_time() - c
+
+
 def run(paths: list[Path]) -> None:
     from planner.io import load_scene
     from planner.pipeline import Planner
 
-    header = (f"{'scene':24} {'lm':>3} {'bldg':>5} {'field':>6} {'moves':>6} {'trans':>6} {'chain':>6} "
-              f"{'cold':>6} {'cached':>7} {'keyview':>8} {'length':>7} {'clear':>6}  solver")
+    header = (f"{'scene':22} {'lm':>3} {'bldg':>5} {'field':>6} {'moves':>6} {'trans':>6} {'chain':>6} "
+              f"{'cold':>11} {'restart':>11} {'keyview':>11} {'length':>7} {'clear':>6}  solver")
+    print(f"load average at start: {os.getloadavg()[0]:.1f} (2 cores)")
     print(header)
     print("-" * len(header))
     for path in paths:
         with tempfile.TemporaryDirectory() as cache:
             os.environ["FLYBY_CACHE_DIR"] = cache
             scene = load_scene(path)
-            t = time.perf_counter()
-            result = Planner().plan(scene)
-            cold = time.perf_counter() - t
-            t = time.perf_counter()
-            planner = Planner()
-            planner.plan(scene)  # fields from the disk cache
-            cached = time.perf_counter() - t
+            result, cold, cold_cpu = _timed(lambda: Planner().plan(scene))
+            planner = Planner()  # a restarted studio: fields, moves and transitions from disk
+            _, restart, restart_cpu = _timed(lambda: planner.plan(scene))
             try:
                 moved, _ = _moved_keyview(scene, result)
-                t = time.perf_counter()
-                planner.plan(moved)
-                keyview = f"{time.perf_counter() - t:8.2f}"
+                _, wall, cpu = _timed(lambda: planner.plan(moved))
+                keyview = f"{wall:5.2f}/{cpu:5.2f}"
             except Exception as exc:  # a moved view may land somewhere unflyable: say so
-                keyview = f"{'n/a':>8}"
+                keyview = f"{'n/a':>11}"
                 print(f"  ({path.stem}: key view replan failed: {exc})", file=sys.stderr)
         ts = result.timings_s
-        print(f"{path.stem:24} {len(result.landmarks):3d} {len(scene.structures):5d} {ts['field']:6.2f} "
-              f"{ts['moves']:6.2f} {ts['transitions']:6.2f} {ts['chain']:6.2f} {cold:6.2f} {cached:7.2f} "
-              f"{keyview} {result.length_m:7.0f} {result.min_clearance_m:6.1f}  {result.chain.solver}")
-    print("\nseconds; 'cold' = empty cache, 'cached' = fields on disk, 'keyview' = replan after one key "
-          "view moved.\nPaper (Table 1): field 5-10 min, local moves 15-50 s, global 10-38 s per scene.")
+        print(f"{path.stem:22} {len(result.landmarks):3d} {len(scene.structures):5d} {ts['field']:6.2f} "
+              f"{ts['moves']:6.2f} {ts['transitions']:6.2f} {ts['chain']:6.2f} {cold:5.2f}/{cold_cpu:5.2f} "
+              f"{restart:5.2f}/{restart_cpu:5.2f} {keyview} {result.length_m:7.0f} {result.min_clearance_m:6.1f}"
+              f"  {result.chain.solver}")
+    print(f"\nseconds, wall/CPU; stages of the cold plan (wall); 'cold' = empty cache, 'restart' = a new "
+          "Planner\nwith fields, moves and transitions on disk, 'keyview' = replan after one key view moved."
+          f"\nload average at end: {os.getloadavg()[0]:.1f}. "
+          "Paper (Table 1): field 5-10 min, local moves 15-50 s, global 10-38 s per scene.")
 
 
 if __name__ == "__main__":

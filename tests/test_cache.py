@@ -1,0 +1,158 @@
+"""The planner's caches: the byte-bounded memory LRU, objects on disk, and code-versioned keys.
+
+The 500-edit memory figure and the timings are benchmarks (tests/bench/bench_memory.py,
+bench_plan.py); here the bound's bookkeeping and the disk round trips are checked, fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planner import cache, pipeline
+from planner.chain.routes import Route
+from planner.moves.local import MoveSet
+from planner.scene import Pose
+from tests.planning_fixtures import sample_scene, with_request
+
+MB = 2**20
+
+
+def _array(mb: float) -> np.ndarray:
+    return np.zeros(int(mb * MB) // 8)
+
+
+def test_memory_cache_counts_bytes_and_evicts_least_recently_used():
+    memo = cache.MemoryCache(3.5 * MB)
+    for k in "abc":
+        memo.begin()
+        memo.put(k, _array(1))
+    assert memo.nbytes == sum(cache.nbytes_of(_array(1)) for _ in range(3))
+    assert 3 * MB < memo.nbytes < 3 * MB + 4096
+    memo.begin()
+    assert memo.get("a") is not None  # a is now the most recently used
+    memo.put("d", _array(1))
+    assert "b" not in memo and {"a", "c", "d"} <= set(memo._entries)
+    assert memo.evictions == 1 and memo.nbytes <= memo.budget_bytes
+
+
+def test_memory_cache_keeps_what_the_current_request_uses_even_over_budget():
+    memo = cache.MemoryCache(1 * MB)
+    memo.begin()
+    memo.put("old", _array(0.5))
+    memo.begin()
+    memo.put("x", _array(2))
+    memo.put("y", _array(2))
+    assert "old" not in memo, "an entry of an earlier request goes first"
+    assert memo.get("x") is not None and memo.get("y") is not None, "this request's entries stay"
+    assert memo.nbytes > memo.budget_bytes
+    memo.begin()  # the next request may evict them
+    assert len(memo) == 0 and memo.nbytes == 0
+
+
+def test_memory_cache_measures_growing_values_again():
+    memo = cache.MemoryCache(10 * MB)
+    memo.begin()
+    grows: dict[str, np.ndarray] = {}
+    memo.put("g", grows, grows=True)
+    small = memo.nbytes
+    grows["level"] = _array(4)
+    memo.settle()
+    assert memo.nbytes >= small + 4 * MB
+
+
+def test_nbytes_counts_shared_buffers_once_and_skips_what_is_not_owned():
+    a = _array(1)
+
+    class Holder:
+        _NOT_OWNED = ("borrowed",)
+
+        def __init__(self):
+            self.mine, self.view, self.borrowed = a, a[10:], _array(5)
+
+    assert MB < cache.nbytes_of(Holder()) < 1.01 * MB
+
+
+def test_objects_round_trip_through_the_disk_cache(plans):
+    moves = plans.result("single_tower").moves
+    name, original = next(iter(moves.items()))
+    cache.save_object("test-moves", original)
+    loaded = cache.load_object("test-moves")
+    assert isinstance(loaded, MoveSet) and loaded.landmark == name
+    assert loaded.considered == original.considered and loaded.warnings == original.warnings
+    for a, b in zip(loaded.candidates, original.candidates, strict=True):
+        for f in dataclasses.fields(b):
+            assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f.name
+    route = Route(np.arange(12.0).reshape(4, 3), 3.5, 40.0, True)
+    cache.save_object("test-route", {"r": (route, None)})
+    back = cache.load_object("test-route")
+    assert back["r"][1] is None and back["r"][0].climbs and np.array_equal(back["r"][0].points, route.points)
+
+
+def test_disk_cache_refuses_classes_from_elsewhere():
+    cache.save_object("test-foreign", np.arange(3))
+    arrays = cache.load("test-foreign")
+    arrays["__tree__"] = np.array('{"class": "subprocess:Popen", "fields": {"args": {"value": "ls"}}}')
+    cache.save("test-foreign", arrays)
+    assert cache.load_object("test-foreign") is None
+    with pytest.raises(TypeError, match="cannot store a object"):
+        cache.save_object("test-bad", object())
+
+
+def test_source_version_follows_the_code(tmp_path, monkeypatch):
+    (tmp_path / "probe_mod.py").write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    before = cache.source_version("probe_mod")
+    cache._SOURCE_DIGESTS.clear()
+    (tmp_path / "probe_mod.py").write_text("X = 2\n")
+    assert cache.source_version("probe_mod") != before
+    assert cache.source_version("planner.moves") != cache.source_version("planner.chain.routes")
+
+
+def _start_moved(scene, k: int):
+    s = scene.request.start
+    return with_request(scene, start=Pose(tuple(np.array(s.xyz) + [-23.0 * k, -14.0 * k, 0.0]),
+                                          s.heading_deg, s.tilt_deg))
+
+
+def test_planner_memory_stays_within_budget_and_plans_do_not_change(plans):
+    scene = sample_scene("single_tower")
+    bounded = pipeline.Planner(memory_bytes=2 * MB)
+    unbounded = plans.planner("single_tower")
+    for k in range(5):
+        edited = _start_moved(scene, k)
+        got = bounded.plan(edited)
+        want = unbounded.plan(edited)
+        assert np.array_equal(got.trajectory.positions_m, want.trajectory.positions_m)
+        memo = bounded.memory
+        # over this small budget, what is left after a request is what it used, nothing older
+        assert all(entry[2] == memo._request for entry in memo._entries.values())
+        assert memo.nbytes == sum(entry[1] for entry in memo._entries.values())
+        assert memo.nbytes == sum(cache.nbytes_of(entry[0]) for entry in memo._entries.values())
+    assert bounded.memory.evictions > 0
+
+
+def test_a_restarted_planner_plans_from_disk(plans, monkeypatch):
+    scene = sample_scene("sea_world")
+    first = plans.result("sea_world")
+    calls = []
+    monkeypatch.setattr(pipeline, "plan_moves", lambda *a: calls.append("moves"))
+    monkeypatch.setattr(pipeline, "transition_table", lambda *a: calls.append("transitions"))
+    again = pipeline.Planner().plan(scene)  # a new process would find the same files
+    assert calls == [], "moves and transitions come from the disk cache"
+    assert np.array_equal(again.trajectory.positions_m, first.trajectory.positions_m)
+    assert again.landmarks == first.landmarks and again.chosen == first.chosen
+
+
+def test_disk_entries_of_other_code_are_not_used(plans, monkeypatch):
+    scene = sample_scene("single_tower")
+    plans.result("single_tower")
+    real = cache.source_version
+    monkeypatch.setattr(cache, "source_version", lambda *modules: "edited-" + real(*modules))
+    calls = []
+    real_moves = pipeline.plan_moves
+    monkeypatch.setattr(pipeline, "plan_moves", lambda *a: calls.append("moves") or real_moves(*a))
+    pipeline.Planner().plan(scene)
+    assert calls == ["moves"], "a code change invalidates the stored moves"
