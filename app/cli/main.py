@@ -15,7 +15,7 @@ from planner.errors import FlybyError
 
 # Modules that each add one subcommand; order is the order in ``flyby --help``.
 COMMAND_MODULES = ("app.cli.studio", "app.cli.scene", "app.cli.field", "app.cli.plan", "app.cli.review",
-                   "app.cli.upload")
+                   "app.cli.render", "app.cli.upload")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,12 +10,13 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 from planner.errors import RequestError
 from planner.io import load_scene
+from planner.io.names import mark_landmarks
+from planner.pipeline import without_landmarks
 from planner.scene import Scene
 from planner.shots import measure_flight, shots_table
+from planner.shots.video import Timeline
 
 TRAJECTORY_KEYS = ("positions_m", "heading_deg", "tilt_deg", "segment", "t_s")
 
@@ -33,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     doc = read_plan(Path(args.plan_dir))
-    scene = load_scene(scene_path(doc, args.scene, Path(args.plan_dir)))
+    scene = planned_scene(load_scene(scene_path(doc, args.scene, Path(args.plan_dir))), doc)
     shots = review(scene, doc)
     print(json.dumps(shots, indent=1) if args.json else shots_table(shots))
     return 0
@@ -64,19 +65,19 @@ def scene_path(doc: dict, given: str | None, folder: Path) -> Path:
     return Path(doc["scene_file"])
 
 
+def planned_scene(scene: Scene, doc: dict) -> Scene:
+    """The scene with plan.json's landmarks as landmarks, as ``flyby plan`` marked them by name."""
+    names = doc.get("landmarks")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise RequestError("plan.json: landmarks must be a list of names")
+    scene, found = mark_landmarks(scene, names, "plan.json landmarks")
+    return without_landmarks(scene, list(found))
+
+
 def review(scene: Scene, doc: dict) -> dict:
     """The ``shots`` section for plan.json's trajectory in ``scene``."""
-    traj = doc["trajectory"]
-    try:
-        pos, heading, tilt, t = (np.asarray(traj[k], float) for k in ("positions_m", "heading_deg", "tilt_deg", "t_s"))
-        segment = np.asarray(traj["segment"], str)
-        ok = pos.ndim == 2 and pos.shape[1] == 3 and len(pos) >= 2 and \
-            all(len(a) == len(pos) for a in (heading, tilt, t, segment))
-    except (TypeError, ValueError):
-        ok = False
-    if not ok or not np.isfinite(pos).all() or not np.all(np.diff(t) >= 0):
-        raise RequestError("plan.json: trajectory arrays are not N positions (x, y, z) with N headings, "
-                           "tilts, segments and non-decreasing times")
-    for name in {s.removeprefix("move:") for s in segment if s.startswith("move:")}:
+    flight = Timeline.from_plan(doc["trajectory"])
+    for name in {s.removeprefix("move:") for s in flight.segment if s.startswith("move:")}:
         scene.landmark(name)
-    return measure_flight(scene, pos, heading, tilt, segment, t)
+    return measure_flight(scene, flight.positions_m, flight.heading_deg, flight.tilt_deg, flight.segment,
+                          flight.t_s)
