@@ -21,7 +21,7 @@ from planner.io import load_scene
 from planner.scene import Pose
 from planner.shots import video
 from planner.shots.picture import DronePicture
-from planner.shots.video import Timeline, render_video
+from planner.shots.video import Timeline, paint_frames, render_video
 
 REPO = Path(__file__).resolve().parents[1]
 SCENE = REPO / "scenes" / "single_tower.geojson"
@@ -134,11 +134,12 @@ def test_two_painters_give_the_frames_of_one(tmp_path):
     folder = orbit_plan(tmp_path / "plan")
     timeline = Timeline.from_plan(json.loads((folder / "plan.json").read_text())["trajectory"])
     scene = load_scene(SCENE)
-    one = render_video(scene, timeline, tmp_path / "one.mp4", fps=12, width=160, workers=1)
-    two = render_video(scene, timeline, tmp_path / "two.mp4", fps=12, width=160, workers=2)
-    assert one.frames == two.frames == 49
-    a, b = read_video(one.path)[0], read_video(two.path)[0]
-    assert len(a) == 49 and all(np.array_equal(x, y) for x, y in zip(a, b))
+    times = timeline.frame_times(12.0)
+    one = list(paint_frames(scene, timeline, times, 160, 90, True, 1))
+    two = list(paint_frames(scene, timeline, times, 160, 90, True, 2))
+    assert len(one) == len(two) == 49
+    assert all(np.array_equal(x, y) for x, y in zip(one, two))  # same pictures, same order
+    assert not np.array_equal(one[0], one[-1])
 
 
 def test_without_pyav_the_video_is_mpeg4_part_2(tmp_path, monkeypatch):

@@ -113,7 +113,7 @@ def render_video(scene: Scene, timeline: Timeline, path: str | os.PathLike[str],
     target.parent.mkdir(parents=True, exist_ok=True)
     try:
         with _Encoder(partial, fps, width, height) as encoder:
-            for n, frame in enumerate(_frames(scene, timeline, times, width, height, overlay, workers), 1):
+            for n, frame in enumerate(paint_frames(scene, timeline, times, width, height, overlay, workers), 1):
                 encoder.write(frame)
                 if n % _CHUNK == 0 or n == len(times):
                     report(n / len(times))
@@ -123,7 +123,7 @@ def render_video(scene: Scene, timeline: Timeline, path: str | os.PathLike[str],
     return VideoInfo(target, len(times), fps, width, height, encoder.codec)
 
 
-def _frames(scene: Scene, timeline: Timeline, times: np.ndarray, width: int, height: int,
+def paint_frames(scene: Scene, timeline: Timeline, times: np.ndarray, width: int, height: int,
             overlay: bool, workers: int | None) -> Iterator[np.ndarray]:
     """RGB frames in order, painted here or by worker processes in chunks."""
     pos, heading, tilt = timeline.poses(times)
