@@ -20,6 +20,7 @@ from planner.scene import Scene
 UPLOAD_SUFFIXES = ".geojson, .json, .osm, .pbf, .city.json"
 PICK_SAMPLE = "Open a sample…"
 NO_PLAN = "No flight planned yet."
+VIDEO_SIZES = {"1280 x 720": 1280, "640 x 360": 640, "1920 x 1080": 1920}  # 30 fps, the camera's 16:9
 
 
 class Actions(Protocol):
@@ -31,6 +32,7 @@ class Actions(Protocol):
     def add_keyview(self, client: viser.ClientHandle) -> None: ...
     def plan(self) -> None: ...
     def download(self, client: viser.ClientHandle, fmt: str) -> None: ...
+    def download_video(self, client: viser.ClientHandle, width: int) -> None: ...
     def show_layer(self, layer: Layer, on: bool) -> None: ...
     def show_field(self) -> None: ...
 
@@ -92,6 +94,11 @@ class Panels:
             self.format = gui.add_dropdown("Format", formats or ("(none)",))
             self.download = gui.add_button("Download mission", icon=viser.Icon.DOWNLOAD,
                                            disabled=not formats)
+            self.video_size = gui.add_dropdown("Video size", tuple(VIDEO_SIZES),
+                                               hint="Frame size of the preview video (30 fps)")
+            self.video = gui.add_button("Download preview video", icon=viser.Icon.MOVIE,
+                                        hint="The flight through the drone camera, as an H.264 .mp4")
+            self.video_progress = gui.add_progress_bar(0.0, animated=False, visible=False)
         self._wire()
 
     def _wire(self) -> None:
@@ -120,6 +127,7 @@ class Panels:
         on(self.field_of, lambda e: a.show_field())
         on(self.threshold, lambda e: a.show_field())
         on(self.download, lambda e: a.download(e.client, self.format.value))
+        on(self.video, lambda e: a.download_video(e.client, VIDEO_SIZES[self.video_size.value]))
 
     def _sample_chosen(self, client: viser.ClientHandle) -> None:
         choice = self.scene_choice.value
@@ -179,6 +187,11 @@ class Panels:
         self.summary.content = text + (f"  \n⚠ {len(notes)} planner note(s) below" if notes else "")
         self.notes.content = "\n".join(f"- {n}" for n in notes)
         self.notes_folder.visible = bool(notes)
+
+    def set_video_progress(self, fraction: float | None) -> None:
+        """Show how much of the preview video is rendered (None hides the bar)."""
+        self.video_progress.visible = fraction is not None
+        self.video_progress.value = 100.0 * min(max(fraction or 0.0, 0.0), 1.0)
 
     def set_progress(self, stage: str | None, fraction: float = 0.0) -> None:
         """Show planning progress (``stage`` None hides the bar)."""

@@ -24,7 +24,7 @@ import viser
 from app.studio.autosave import Autosave, project_path
 from planner.shots.picture import DronePicture
 from app.studio.geometry import pose_from_camera
-from app.studio.notify import notify, report
+from app.studio.notify import errors_to, notify, report
 from app.studio.overlays import Layer, Overlays
 from app.studio.panels import NO_PLAN, Panels, format_duration
 from app.studio.plan import Outcome, PlanRunner
@@ -43,6 +43,7 @@ from planner.pipeline import Planner, PlanResult
 from planner.safety import Safety
 from planner.scene import Scene
 from planner.shots.storyboard import Filmed, film
+from planner.shots.video import Timeline, render_video
 
 SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
 DEFAULT_SCENE = SCENES_DIR / "sea_world.geojson"
@@ -75,6 +76,7 @@ class Studio:
         self.planned_revision = -1  # the project revision self.planned was made for
         self.wants_plan = False  # after the first "Plan flight", every edit replans
         self.previews: dict[int, Preview] = {}
+        self._rendering = False  # a preview video is being rendered
         self.playback: Playback | None = None  # what the previews play
         self._draw_lock = threading.RLock()
         self.scenes = bundled_scenes()
@@ -185,19 +187,47 @@ class Studio:
         self.runner.request(*self.project.snapshot())
 
     def download(self, client: viser.ClientHandle, fmt: str) -> None:
-        planned = self.planned
-        scene, revision = self.project.snapshot()
-        if planned is None:
-            raise FlybyError("plan a flight first: there is no mission to download yet")
-        if revision != self.planned_revision:
-            raise FlybyError("the flight shown is out of date after your last edit: wait for the new "
-                             "plan (or click Plan flight) and download again")
+        scene, planned = self._current_plan("mission")
         files = mission_files(scene, planned.flight, fmt, self.planner.safety(scene))
         if len(files) == 1:
             (name, data), = files.items()
         else:
             name, data = f"{slug(scene.name)}-{fmt}.zip", zipped(files)
         client.send_file_download(name, data, save_immediately=True)
+
+    def download_video(self, client: viser.ClientHandle, width: int) -> None:
+        """Render the preview video in a thread (progress in the Export panel), then send it."""
+        scene, planned = self._current_plan("preview video")
+        with self._draw_lock:
+            if self._rendering:
+                raise FlybyError("a preview video is being rendered: wait for its download")
+            self._rendering = True
+        traj = planned.flight.trajectory
+        timeline = Timeline(traj.t_s, traj.positions_m, traj.heading_deg, traj.tilt_deg, traj.segment)
+        self.panels.set_video_progress(0.0)
+
+        def render() -> None:
+            try:
+                with errors_to(client, self.server), tempfile.TemporaryDirectory(prefix="flyby-video-") as tmp:
+                    path = Path(tmp) / f"{slug(scene.name)}-preview.mp4"
+                    render_video(scene, timeline, path, width=width, progress=self.panels.set_video_progress)
+                    client.send_file_download(path.name, path.read_bytes(), save_immediately=True)
+            finally:
+                self._rendering = False
+                self.panels.set_video_progress(None)
+
+        threading.Thread(target=render, name="flyby-video", daemon=True).start()
+
+    def _current_plan(self, what: str) -> tuple[Scene, Planned]:
+        """The scene and the plan drawn for it; a FlybyError when there is none or it is stale."""
+        planned = self.planned
+        scene, revision = self.project.snapshot()
+        if planned is None:
+            raise FlybyError(f"plan a flight first: there is no {what} to download yet")
+        if revision != self.planned_revision:
+            raise FlybyError("the flight shown is out of date after your last edit: wait for the new "
+                             "plan (or click Plan flight) and download again")
+        return scene, planned
 
     def seek(self, client: viser.ClientHandle, t: float) -> None:
         """Move that tab's preview to flight time ``t`` (a storyboard frame was clicked)."""
