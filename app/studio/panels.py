@@ -65,7 +65,8 @@ class Panels:
                                        hint="GeoJSON with landmarks, views, order and settings")
             self.scene_info = gui.add_markdown("")
         with gui.add_folder("Landmarks", order=2):
-            gui.add_markdown("Click a building to make it a landmark; click again to undo.")
+            gui.add_markdown("Click a building to make it a landmark, click again to take it back; "
+                             "shift-click adds it to the landmark chosen under Edit.")
             self.fixed_order = gui.add_checkbox("Fixed order", False,
                                                 hint="Visit the landmarks in the listed order")
             self.landmark_list = gui.add_folder("Visiting order")

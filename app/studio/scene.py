@@ -45,7 +45,7 @@ def overview_camera(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 class SceneView:
     """The building and ground nodes of the shared scene, and building picking."""
 
-    def __init__(self, server: viser.ViserServer, on_pick: PickHandler):
+    def __init__(self, server: viser.ViserServer, on_pick: PickHandler, on_shift_pick: PickHandler):
         # Two plain lights, no shadows and no environment map: a city stays cheap to draw, even in
         # software WebGL; the sun from the south-west makes walls facing different ways distinct.
         server.scene.configure_default_lights(enabled=False)
@@ -55,6 +55,7 @@ class SceneView:
         server.scene.add_light_directional("/lights/sun", intensity=1.4, position=(-0.5, -0.7, 1.0))
         self.server = server
         self.on_pick = on_pick
+        self.on_shift_pick = on_shift_pick  # shift-click: add to the selected landmark
         self.scene: Scene | None = None
         self.meshes: list[tuple[np.ndarray, np.ndarray]] = []
         self.picker: Picker | None = None
@@ -125,16 +126,17 @@ class SceneView:
         handle = self.server.scene.add_mesh_simple(name, verts, faces, color=color, flat_shading=True,
                                                    cast_shadow=False, receive_shadow=False)
         if clickable:
-            handle.on_click(self._clicked)
+            handle.on_click(lambda event: self._clicked(event, self.on_pick))
+            handle.on_click(modifier="shift")(lambda event: self._clicked(event, self.on_shift_pick))
         self.nodes[name] = handle
 
-    def _clicked(self, event: viser.SceneNodePointerEvent) -> None:
+    def _clicked(self, event: viser.SceneNodePointerEvent, handler: PickHandler) -> None:
         if self.picker is None or event.client is None:
             return
         with errors_to(event.client):
             index = self.picker.pick(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
             if index is not None:
-                self.on_pick(index)
+                handler(index)
 
     def _aim_cameras(self, scene: Scene) -> None:
         position, look_at = overview_camera(scene)

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import viser
 
-from app.studio.autosave import Autosave, project_path
-from planner.shots.picture import DronePicture
+from app.studio.autosave import Autosave, project_path, read_history
+from app.studio.edit_panel import EditPanel
 from app.studio.geometry import pose_from_camera
+from app.studio.hover import Hover
 from app.studio.notify import errors_to, notify, report
 from app.studio.overlays import Layer, Overlays
 from app.studio.panels import NO_PLAN, Panels, format_duration
@@ -41,7 +42,8 @@ from planner.io import load_scene, save_scene
 from planner.missions import mission_files as export_flight
 from planner.pipeline import Planner, PlanResult
 from planner.safety import Safety
-from planner.scene import Scene
+from planner.scene import Role, Scene
+from planner.shots.picture import DronePicture
 from planner.shots.storyboard import Filmed, film
 from planner.shots.video import Timeline, render_video
 
@@ -77,23 +79,27 @@ class Studio:
         self.wants_plan = False  # after the first "Plan flight", every edit replans
         self.previews: dict[int, Preview] = {}
         self._rendering = False  # a preview video is being rendered
+        self.hovers: dict[int, Hover] = {}
         self.playback: Playback | None = None  # what the previews play
         self._draw_lock = threading.RLock()
         self.scenes = bundled_scenes()
-        self.scene_view = SceneView(self.server, self.project.toggle_landmark)
+        self.scene_view = SceneView(self.server, self._picked, self._shift_picked)
         self.views = ViewsView(self.server, self.project.set_view)
         self.overlays = Overlays(self.server)
         self.panels = Panels(self.server, self.project, self, bundled=list(self.scenes),
                              formats=list(FORMATS))
         self.storyboard = StoryboardView(self.server, self.seek, order=4.5)
+        self.edit_panel = EditPanel(self.server, self.project, order=1.5)
         self.autosave = Autosave(save_scene, project_path(),
                                  on_error=lambda exc: report(self._clients(), exc))
+        history = read_history(project_path())
+        if history is not None:
+            self.project.restore_history(history)  # only if saved with this very project
         self.runner: PlanRunner = PlanRunner(
             self._run_pipeline, is_current=lambda rev: rev == self.project.revision,
             on_progress=self.panels.set_progress, on_done=self._planned, on_error=self._plan_failed)
         self.server.on_client_connect(self._connected)
-        self.server.on_client_disconnect(lambda c: self.previews.pop(c.client_id).close()
-                                         if c.client_id in self.previews else None)
+        self.server.on_client_disconnect(self._disconnected)
         self.project.subscribe(self._changed)
         self._changed(*self.project.snapshot(), Change.SCENE)
 
@@ -126,7 +132,8 @@ class Studio:
             elif change is Change.VIEWS:
                 self.views.show(scene)
             self.panels.refresh(scene)
-        self.autosave.schedule(scene)
+            self.edit_panel.refresh(scene)
+        self.autosave.schedule(scene, self.project.history_json())
         if change is not Change.SCENE and self.wants_plan:
             self.runner.request(scene, revision)
 
@@ -142,6 +149,20 @@ class Studio:
             preview.clear()
 
     # ---- user actions (called by the panels) ------------------------------------------------
+
+    def _picked(self, index: int) -> None:
+        """A click toggles a landmark; a new one is where shift-clicks add buildings."""
+        name = self.project.toggle_landmark(index)
+        if self.project.scene.structures[index].role is Role.LANDMARK:
+            self.edit_panel.select(name)
+
+    def _shift_picked(self, index: int) -> None:
+        """A shift-click adds the building to the selected landmark (or starts one)."""
+        selected = self.edit_panel.selected()
+        if selected is None:
+            self._picked(index)
+        else:
+            self.project.add_to_landmark(index, selected)
 
     def open_bundled(self, client: viser.ClientHandle, name: str) -> None:
         self.project.replace_scene(load_scene(self.scenes[name]))
@@ -280,10 +301,17 @@ class Studio:
     # ---- clients ---------------------------------------------------------------------------
 
     def _connected(self, client: viser.ClientHandle) -> None:
+        self.hovers[client.client_id] = Hover(client, lambda: (self.scene_view.scene, self.scene_view.picker))
         preview = Preview(client, order=5)
         self.previews[client.client_id] = preview
         if self.playback is not None:
             self._preview(preview, self.project.scene)
+
+    def _disconnected(self, client: viser.ClientHandle) -> None:
+        self.hovers.pop(client.client_id, None)
+        preview = self.previews.pop(client.client_id, None)
+        if preview is not None:
+            preview.close()
 
     def _preview(self, preview: Preview, scene: Scene) -> None:
         """Give a tab's preview the current flight."""

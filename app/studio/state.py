@@ -16,6 +16,7 @@ from enum import Enum
 import numpy as np
 
 from app.studio.geometry import forward
+from app.studio.history import EditState, History
 from planner.errors import RequestError
 from planner.scene import FlightRequest, KeyView, Pose, Role, Scene
 
@@ -65,6 +66,7 @@ class Project:
         self._listeners: list[Listener] = []
         self._scene = scene.with_request(default_views(scene))
         self._revision = 0
+        self.history = History()
 
     # ---- reading ---------------------------------------------------------------------------
 
@@ -96,14 +98,53 @@ class Project:
             listener(scene, revision, change)
 
     def _edit(self, fn: Callable[[Scene], Scene], change: Change) -> Scene:
+        """Apply ``fn``; an edit that changes something becomes an undo step."""
         with self._lock:
-            scene = fn(self._scene)
+            before = self._scene
+            scene = fn(before)
+            state = EditState.of(before)
+            if EditState.of(scene) != state:
+                self.history.record(state)
             self._commit(scene, change)
             return scene
 
     def replace_scene(self, scene: Scene) -> None:
         """Start editing another scene (a bundled one, an upload, or a restored project)."""
-        self._commit(scene.with_request(default_views(scene)), Change.SCENE)
+        with self._lock:
+            self.history.clear()
+            self._commit(scene.with_request(default_views(scene)), Change.SCENE)
+
+    def undo(self) -> bool:
+        """Go back one edit; False when there is nothing to undo."""
+        return self._step(self.history.undo)
+
+    def redo(self) -> bool:
+        """Do again the edit last undone; False when there is none."""
+        return self._step(self.history.redo)
+
+    def _step(self, move: Callable[[EditState], EditState | None]) -> bool:
+        with self._lock:
+            current = EditState.of(self._scene)
+            target = move(current)
+            if target is None:
+                return False
+            self._commit(target.applied_to(self._scene), change_between(current, target))
+            return True
+
+    def can_undo_redo(self) -> tuple[bool, bool]:
+        """Whether there is something to undo, and something to redo."""
+        with self._lock:
+            return bool(self.history.undo_stack), bool(self.history.redo_stack)
+
+    def history_json(self) -> dict:
+        """The undo history as saved beside the autosaved project."""
+        with self._lock:
+            return self.history.to_json(EditState.of(self._scene), len(self._scene.structures))
+
+    def restore_history(self, doc: dict) -> bool:
+        """Take a saved history if it was saved for the scene being edited; whether it was."""
+        with self._lock:
+            return self.history.restore(doc, EditState.of(self._scene), len(self._scene.structures))
 
     def toggle_landmark(self, index: int) -> str:
         """Make structure ``index`` a landmark, or an obstacle again if it was one; returns its name."""
@@ -115,6 +156,28 @@ class Project:
 
         scene = self._edit(toggle, Change.LANDMARKS)
         return scene.structures[index].group or structure_name(scene, index)
+
+    def add_to_landmark(self, index: int, name: str) -> str:
+        """Shift-click: structure ``index`` joins landmark ``name`` (or leaves it, if a member).
+
+        Returns the landmark the structure now belongs to ("" when it left)."""
+        def apply(scene: Scene) -> Scene:
+            s = scene.structures[index]
+            if s.role is Role.LANDMARK and s.group == name:
+                return scene.with_landmark(index, None)
+            return scene.with_landmark(index, name)
+
+        scene = self._edit(apply, Change.LANDMARKS)
+        return scene.structures[index].group
+
+    def make_landmark(self, indices: list[int], name: str) -> None:
+        """Make the structures ``indices`` one landmark called ``name`` (a found building's parts)."""
+        def apply(scene: Scene) -> Scene:
+            for i in indices:
+                scene = scene.with_landmark(i, name)
+            return scene
+
+        self._edit(apply, Change.LANDMARKS)
 
     def remove_landmark(self, name: str) -> None:
         """Make every structure of landmark ``name`` an obstacle again."""
@@ -172,6 +235,16 @@ class Project:
             return scene.with_request(dataclasses.replace(scene.request, keyviews=keys))
 
         self._edit(apply, Change.VIEWS)
+
+
+def change_between(a: EditState, b: EditState) -> Change:
+    """What going from state ``a`` to ``b`` touches (landmarks redraw the views too)."""
+    if a.landmarks != b.landmarks:
+        return Change.LANDMARKS
+    ra, rb = a.request, b.request
+    if (ra.start, ra.end, ra.keyviews) != (rb.start, rb.end, rb.keyviews):
+        return Change.VIEWS
+    return Change.ORDER
 
 
 def key_index(view: str) -> int:

@@ -51,6 +51,13 @@ def has_node(page: Page, name: str) -> bool:
         name)
 
 
+def label_text(page: Page, name: str) -> str | None:
+    """Text of the label node ``name`` as the browser shows it (None if absent or hidden)."""
+    return page.evaluate(
+        "n => { const e = window.__viserSceneTree.getState()[n];"
+        " return e && e.effectiveVisibility ? e.message.props.text : null; }", name)
+
+
 class Session:
     """One browser tab on a studio, with the studio's handle for that tab."""
 
@@ -139,6 +146,10 @@ class Session:
     def wait_text(self, text: str, timeout_s: float = 30.0) -> None:
         """Wait until ``text`` shows anywhere in the page (panel, notification)."""
         self.page.get_by_text(text, exact=False).first.wait_for(timeout=timeout_s * 1000)
+
+    def text_input(self, label: str):
+        """The text box of the panel labelled ``label``."""
+        return self.page.locator(f"xpath=//*[normalize-space(text())='{label}']/following::input[1]")
 
     def button(self, name: str):
         return self.page.get_by_role("button", name=name, exact=True)

@@ -3,14 +3,14 @@ worker's stale-result rule, the drone-camera picture and autosave (fast; not mar
 
 from __future__ import annotations
 
+import json
 import threading
 
 import numpy as np
 import pytest
 from shapely.geometry import box
 
-from app.studio.autosave import Autosave
-from planner.shots.picture import DronePicture
+from app.studio.autosave import Autosave, history_path, read_history
 from app.studio.geometry import (
     Picker,
     body_wxyz,
@@ -23,6 +23,7 @@ from app.studio.state import Change, Project
 from planner.errors import RequestError
 from planner.io import load_scene, save_scene
 from planner.scene import GeoOrigin, Pose, Role, Scene, Structure
+from planner.shots.picture import DronePicture
 
 
 @pytest.fixture
@@ -119,3 +120,77 @@ def test_autosave_writes_a_scene_that_reopens(scene, tmp_path):
     assert not errors
     restored = load_scene(path)
     assert [s.role for s in restored.structures] == [Role.OBSTACLE, Role.LANDMARK, Role.OBSTACLE]
+
+
+def test_undo_and_redo_walk_every_edit_back_and_forth(scene):
+    project = Project(scene)
+    states = [project.scene]
+    project.toggle_landmark(0)
+    states.append(project.scene)
+    project.add_to_landmark(1, "B0")  # shift-click: one landmark of two structures
+    states.append(project.scene)
+    project.set_view("start", Pose((-50, -50, 60), 45.0, -20.0))
+    states.append(project.scene)
+    project.set_order_fixed(True)
+    states.append(project.scene)
+    assert project.scene.landmark("B0").members == (0, 1)
+    for expected in reversed(states[:-1]):
+        assert project.undo()
+        assert project.scene == expected
+    assert not project.undo() and project.can_undo_redo() == (False, True)
+    for expected in states[1:]:
+        assert project.redo()
+        assert project.scene == expected
+    assert not project.redo()
+    project.undo()
+    project.toggle_landmark(2)  # a new edit forgets what was undone
+    assert project.can_undo_redo() == (True, False)
+
+
+def test_undo_keeps_at_least_a_hundred_steps(scene):
+    project = Project(scene)
+    first = project.scene
+    for k in range(150):
+        project.set_view("end", Pose((200 + k, 200, 60), 0.0, -10.0))
+    undone = 0
+    while project.undo():
+        undone += 1
+    assert undone >= 100
+    assert undone == 150 and project.scene == first
+
+
+def test_no_op_edits_are_not_undo_steps(scene):
+    project = Project(scene)
+    project.set_order_fixed(False)  # already free
+    assert project.can_undo_redo() == (False, False)
+
+
+def test_undo_history_survives_a_restart(scene, tmp_path):
+    project = Project(scene)
+    project.toggle_landmark(2)
+    project.add_keyview(Pose((15, 0, 40), 0.0, -10.0))
+    project.undo()
+    saved = tmp_path / "project.geojson"
+    save_scene(project.scene, saved)
+    doc = json.loads(json.dumps(project.history_json()))
+    restarted = Project(load_scene(saved))
+    assert restarted.restore_history(doc)
+    assert restarted.redo() and restarted.scene.request.keyviews[0].landmark == "B2"
+    assert restarted.undo() and restarted.undo()
+    assert not any(s.role is Role.LANDMARK for s in restarted.scene.structures)
+    other = Project(scene.with_landmark(0, "B0"))  # another project: its history is not this one
+    assert not other.restore_history(doc)
+
+
+def test_autosave_keeps_the_undo_history_beside_the_project(scene, tmp_path):
+    path = tmp_path / "state" / "project.geojson"
+    project = Project(scene)
+    project.toggle_landmark(1)
+    saver = Autosave(save_scene, path, delay_s=0.01, on_error=pytest.fail)
+    saver.schedule(project.scene, project.history_json())
+    saver.flush()
+    restarted = Project(load_scene(path))
+    assert restarted.restore_history(read_history(path))
+    assert restarted.undo() and restarted.scene.landmarks == ()
+    history_path(path).write_text("{not json")
+    assert read_history(path) is None  # a damaged history: the studio starts a fresh one
