@@ -120,6 +120,18 @@ class Session:
         self.page.mouse.click(x, y)
         time.sleep(0.35)  # clicks closer together get dropped by the client
 
+    def click_until(self, world, done: Callable[[], object], what: str, tries: int = 3,
+                    wait_s: float = 8.0) -> None:
+        """Click a world point until ``done()``: under heavy load the client can drop a click."""
+        for attempt in range(tries):
+            self.click_world(world)
+            try:
+                wait_for(done, wait_s, what)
+                return
+            except AssertionError:
+                if attempt == tries - 1:
+                    raise
+
     def drag_world(self, start, end, steps: int = 15) -> None:
         """Drag with the mouse from one world point to another, at a pace a loaded page follows.
 

@@ -85,10 +85,16 @@ def test_hover_shows_the_name_and_height(session):
     c = st.footprint.centroid
     s.aim((c.x, c.y - 300.0, 250.0), (c.x, c.y, st.height_m / 2))
     x, y = s.pixel(wall_point(s, i))
-    s.page.mouse.move(x - 30, y)
-    s.page.mouse.move(x, y, steps=5)
     text = f"{FOUND} · {st.height_m:.0f} m"
-    wait_for(lambda: label_text(s.page, "/hover") == text, 15, "the hover label")
+    for attempt in range(3):  # under heavy load a pointer move can be lost, like a click
+        s.page.mouse.move(x - 30 - attempt, y)
+        s.page.mouse.move(x, y + attempt, steps=5)
+        try:
+            wait_for(lambda: label_text(s.page, "/hover") == text, 8, "the hover label")
+            break
+        except AssertionError:
+            if attempt == 2:
+                raise
     s.text_input("Find building").hover()  # off the 3D view: the label goes
     wait_for(lambda: label_text(s.page, "/hover") is None, 15, "the hover label to go")
 
@@ -104,9 +110,11 @@ def test_shift_click_adds_a_building_to_the_selected_landmark(session):
     c = st.footprint.centroid
     s.aim((c.x, c.y - 300.0, 250.0), (c.x, c.y, st.height_m / 2))
     s.page.keyboard.down("Shift")
-    s.click_world(wall_point(s, j))
-    s.page.keyboard.up("Shift")
-    wait_for(lambda: j in members(s, FOUND), 15, "the shift-clicked building to join the landmark")
+    try:
+        s.click_until(wall_point(s, j), lambda: j in members(s, FOUND),
+                      "the shift-clicked building to join the landmark")
+    finally:
+        s.page.keyboard.up("Shift")
     assert len(members(s, FOUND)) == 2 and s.studio.project.scene.structures[j].group == FOUND
     assert NEIGHBOUR not in {lm.name for lm in s.studio.project.scene.landmarks}
 
