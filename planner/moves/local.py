@@ -289,7 +289,12 @@ def _control_poses(frame: LandmarkFrame, anchors: np.ndarray, sweeps: np.ndarray
         ipsi = psi[:, k, None] + f * sweeps[:, k, None]
         iphi = phi[:, k, None] + f * (phi[:, k + 1, None] - phi[:, k, None])
         idist = dist[:, k, None] + f * (dist[:, k + 1, None] - dist[:, k, None])
-        mids = frame.from_polar(ipsi.ravel(), iphi.ravel(), idist.ravel()).reshape(n_cand, INTERMEDIATE, 3)
+        # candidates through mandatory key views share pieces: each distinct one is found once
+        polar = np.concatenate([ipsi, iphi, idist], axis=1)
+        distinct, which = np.unique(polar, axis=0, return_inverse=True)
+        d = INTERMEDIATE
+        mids = frame.from_polar(distinct[:, :d].ravel(), distinct[:, d:2 * d].ravel(),
+                                distinct[:, 2 * d:].ravel()).reshape(len(distinct), d, 3)[which.ravel()]
         pieces += [anchors[:, k : k + 1], mids]
     pieces.append(anchors[:, -1:])
     return np.concatenate(pieces, axis=1)
@@ -308,20 +313,35 @@ def _sample_splines(controls: np.ndarray, n_samples: int) -> tuple[np.ndarray, n
     return spline(u).reshape(n_samples, n_cand, 3).transpose(1, 0, 2), knots_u
 
 
+def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """``np.interp(x, xp, row)`` for every row of ``fp`` at once (xp increasing, fp finite).
+
+    The same arithmetic as numpy's loop (slope * (x - xp[j]) + fp[j], fp[j] where x hits xp[j],
+    the end values outside), so the same values, without a Python loop over thousands of rows.
+    """
+    j = np.searchsorted(xp, x, side="right") - 1
+    jc = np.clip(j, 0, len(xp) - 2)
+    x0, y0, y1 = xp[jc], fp[:, jc], fp[:, jc + 1]
+    out = (y1 - y0) / (xp[jc + 1] - x0) * (x - x0) + y0
+    out = np.where(x0 == x, y0, out)
+    out[:, j < 0] = fp[:, :1]
+    out[:, j >= len(xp) - 1] = fp[:, -1:]
+    return out
+
+
 def _view_offsets(frame: LandmarkFrame, anchors: np.ndarray, anchor_views: np.ndarray,
-                  anchor_u: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  anchor_u: np.ndarray, samples: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Heading and tilt along the samples: look at C_m, plus the anchors' own offsets blended.
 
     Looking almost straight down, the look-at heading is ill-defined and would spin the camera;
     the heading follows the horizontal part of the view direction averaged over HEADING_SMOOTH_M
     of path, which near vertical views is carried by the samples around. A default key view
     looks at C_m (offset 0); a mandatory key view keeps the user's heading and tilt exactly at
-    its anchor. The result stays in the gimbal range.
+    its anchor. The result stays in the gimbal range. ``step`` is the mean sample spacing.
     """
     n_cand, n_samp, _ = samples.shape
     head, tilt = look_at(samples.reshape(-1, 3), frame.centroid)
     head, tilt = head.reshape(n_cand, n_samp), tilt.reshape(n_cand, n_samp)
-    step = float(np.linalg.norm(np.diff(samples, axis=1), axis=2).mean())
     flat = np.cos(np.radians(tilt))
     h = np.radians(head)
     sigma = HEADING_SMOOTH_M / max(step, 1e-6)
@@ -329,12 +349,12 @@ def _view_offsets(frame: LandmarkFrame, anchors: np.ndarray, anchor_views: np.nd
     north = gaussian_filter1d(flat * np.cos(h), sigma, axis=1, mode="nearest")
     head = np.unwrap(np.degrees(np.arctan2(east, north)), period=360.0, axis=1)
     u = np.linspace(0.0, 1.0, n_samp)
-    a_head = np.stack([np.interp(anchor_u, u, row) for row in head])
-    a_tilt = np.stack([np.interp(anchor_u, u, row) for row in tilt])
+    a_head = _interp_rows(anchor_u, u, head)
+    a_tilt = _interp_rows(anchor_u, u, tilt)
     d_head = ((anchor_views[..., 0] - a_head + 180.0) % 360.0) - 180.0
     d_tilt = anchor_views[..., 1] - a_tilt
-    off_h = np.stack([np.interp(u, anchor_u, row) for row in d_head])
-    off_t = np.stack([np.interp(u, anchor_u, row) for row in d_tilt])
+    off_h = _interp_rows(u, anchor_u, d_head)
+    off_t = _interp_rows(u, anchor_u, d_tilt)
     heading = ((head + off_h + 180.0) % 360.0) - 180.0
     return np.where(heading == -180.0, 180.0, heading), np.clip(tilt + off_t, -90.0, 0.0)
 
@@ -402,7 +422,8 @@ def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
         steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
     flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
     cells = frame.cells(samples)
-    heading, tilt = _view_offsets(frame, cand.anchors, cand.views, ctrl_u[:: INTERMEDIATE + 1], samples)
+    heading, tilt = _view_offsets(frame, cand.anchors, cand.views, ctrl_u[:: INTERMEDIATE + 1], samples,
+                                  float(steps.mean()))
     quality = field.sample(samples.reshape(-1, 3)).reshape(samples.shape[:2])
     weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
                                         axis=1) / 2.0, 1e-9)
