@@ -176,3 +176,25 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, change, args, message):
     assert message in lines[0]
     assert not (folder / "preview.mp4").exists() and not (tmp_path / "x.avi").exists()
     assert proc.stdout == ""
+
+
+def test_frustum_culling_and_batched_roofs_leave_the_picture_unchanged(monkeypatch):
+    """The painter skips prisms outside the view frustum: the pixels must be those of painting all."""
+    scene = load_scene(REPO / "scenes" / "sea_world.geojson")
+    camera = DronePicture(scene, width=480)
+    rng = np.random.default_rng(7)
+    x0, y0, x1, y1 = scene.extent
+    poses = [Pose((rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(20, 120)), rng.uniform(-180, 180),
+                  rng.uniform(-60, 0)) for _ in range(12)]
+    culled = [camera.render(p) for p in poses]
+
+    def everything_ahead(eye, rot):
+        rel = camera.centres - eye
+        dist = np.linalg.norm(rel, axis=1)
+        keep = np.flatnonzero(rel @ rot[:, 2] + camera.radii > 0.5)
+        return keep[np.argsort(-dist[keep], kind="stable")]
+
+    monkeypatch.setattr(camera, "_visible", everything_ahead)
+    for pose, picture in zip(poses, culled):
+        assert np.array_equal(camera.render(pose), picture)
+    assert sum(red_share(p) > 0.001 for p in culled) >= 2  # some views do show landmarks

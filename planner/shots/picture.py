@@ -34,7 +34,8 @@ class DronePicture:
 
     Every wall and roof ring of the scene is held in flat arrays, so a picture projects them all
     in a few array operations; only the painting (one OpenCV call per polygon, in painter's
-    order: prisms far to near, each prism's walls far to near, then its roof) loops.
+    order: prisms far to near, each prism's walls far to near, then its roof) loops. Prisms whose
+    bounding sphere lies outside the view frustum are skipped before that: in a city most are.
     """
 
     def __init__(self, scene: Scene, *, width: int = 320, camera: CameraSpec | None = None):
@@ -51,6 +52,11 @@ class DronePicture:
         self.color = np.array([p[3] for p in prisms], float).reshape(-1, 3)
         rings = [[np.asarray(r.coords)[:, :2] for r in (p[0].exterior, *p[0].interiors)] for p in prisms]
         self.roofs = [r[0][:-1] for r in rings]  # exterior rings, for the roofs
+        sizes = [len(r) for r in self.roofs]
+        self.roof_xy = np.concatenate(self.roofs) if prisms else np.empty((0, 2))
+        self.roof_start = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.roof_z = np.repeat(self.top, sizes)
+        self.rgb = [tuple(int(c) for c in rgb) for rgb in self.color]
         walls = [(np.concatenate([x[:-1] for x in r]), np.concatenate([x[1:] for x in r])) for r in rings]
         self.wall_a = np.concatenate([w[0] for w in walls]) if walls else np.empty((0, 2))
         self.wall_b = np.concatenate([w[1] for w in walls]) if walls else np.empty((0, 2))
@@ -80,28 +86,50 @@ class DronePicture:
         front = (cam[..., 2] >= _NEAR_M).all(axis=1)
         pixels = self._pixels(np.where(front[:, None, None], cam, 1.0))
         light = 0.6 + 0.4 * np.maximum(self.wall_normal[walls] @ _SUN[:2], 0.0)
-        shade = (self.color[self.wall_prism[walls]] * light[:, None]).astype(int)
-        for n, k in enumerate(order):
+        shade = [tuple(c) for c in (self.color[self.wall_prism[walls]] * light[:, None]).astype(int).tolist()]
+        roofs = self._roofs(order[eye[2] > self.top[order]], eye, rot)
+        for n, k in enumerate(order.tolist()):
             for w in range(starts[n], starts[n + 1]):
                 poly = pixels[w] if front[w] else self._project(cam[w])
                 if poly is not None:
-                    cv2.fillPoly(img, [poly], tuple(shade[w].tolist()), cv2.LINE_AA, shift=4)
-            if eye[2] > self.top[k]:
-                roof = np.column_stack([self.roofs[k], np.full(len(self.roofs[k]), self.top[k])])
-                poly = self._project((roof - eye) @ rot)
-                if poly is not None:
-                    cv2.fillPoly(img, [poly], tuple(int(c) for c in self.color[k]), cv2.LINE_AA, shift=4)
+                    cv2.fillPoly(img, [poly], shade[w], cv2.LINE_AA, shift=4)
+            poly = roofs.get(k)
+            if poly is not None:
+                cv2.fillPoly(img, [poly], self.rgb[k], cv2.LINE_AA, shift=4)
         if thirds:
             _draw_thirds(img)
         return img
 
     def _visible(self, eye: np.ndarray, rot: np.ndarray) -> np.ndarray:
-        """Prisms in range and in front of the camera, far to near."""
+        """Prisms in range and in the view frustum (by bounding sphere), far to near."""
         rel = self.centres - eye
         dist = np.linalg.norm(rel, axis=1)
-        ahead = rel @ rot[:, 2]
-        keep = np.flatnonzero((dist - self.radii < self.range_m) & (ahead + self.radii > _NEAR_M))
+        cam = rel @ rot
+        inside = (dist - self.radii < self.range_m) & (cam[:, 2] + self.radii > _NEAR_M)
+        for axis, half in ((0, self.width / 2), (1, self.height / 2)):  # the four side planes
+            t = half / self.focal
+            reach = self.radii * math.sqrt(1 + t * t)  # sphere radius measured along the axis
+            inside &= np.abs(cam[:, axis]) - t * cam[:, 2] < reach
+        keep = np.flatnonzero(inside)
         return keep[np.argsort(-dist[keep], kind="stable")]
+
+    def _roofs(self, prisms: np.ndarray, eye: np.ndarray, rot: np.ndarray) -> dict[int, np.ndarray]:
+        """Pixel polygons of the roofs of ``prisms`` (those seen from above), projected in one go."""
+        if not len(prisms):
+            return {}
+        lo, hi = self.roof_start[prisms], self.roof_start[prisms + 1]
+        idx = np.concatenate([np.arange(a, b) for a, b in zip(lo.tolist(), hi.tolist())])
+        pts = np.column_stack([self.roof_xy[idx], self.roof_z[idx]]) - eye
+        cam = pts @ rot
+        cuts = np.cumsum(hi - lo)[:-1]
+        front = np.minimum.reduceat(cam[:, 2], np.concatenate([[0], cuts])) >= _NEAR_M
+        pixels = np.split(self._pixels(np.where(cam[:, 2:3] >= _NEAR_M, cam, 1.0)), cuts)
+        out = {}
+        for k, ok, poly, part in zip(prisms.tolist(), front.tolist(), pixels, np.split(cam, cuts)):
+            poly = poly if ok else self._project(part)
+            if poly is not None:
+                out[k] = poly
+        return out
 
     def _walls(self, order: np.ndarray, eye: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The facing walls of the prisms in ``order``, grouped by prism in that order and far to

@@ -207,7 +207,7 @@ class _Encoder:
             self._container = av.open(str(self.path), "w", format="mp4")
             self._stream = self._container.add_stream("libx264", rate=_rate(self.fps))
             self._stream.width, self._stream.height, self._stream.pix_fmt = w, h, "yuv420p"
-            self._stream.options = {"preset": "veryfast", "crf": "23"}
+            self._stream.options = {"preset": "superfast", "crf": "23"}  # encoding keeps pace with 2 painters
             self._frame = av.VideoFrame
         else:
             self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
