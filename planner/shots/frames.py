@@ -24,6 +24,7 @@ naive orbit) on the thing the product exists for.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -31,6 +32,7 @@ import numpy as np
 import shapely
 import trimesh
 from shapely.geometry import box
+from shapely.strtree import STRtree
 
 from planner.field.camera import Camera
 from planner.field.saliency import landmark_centre, landmark_saliency, landmark_structures, polygons
@@ -98,6 +100,13 @@ class ShotMeter:
         in_shot, occlusion = self._visibility(lm, pos, heading, tilt)
         return Frames(crop, coverage, centred, in_shot, occlusion)
 
+    def in_shot(self, landmark: str, positions: np.ndarray, heading_deg: np.ndarray,
+                tilt_deg: np.ndarray) -> np.ndarray:
+        """Only ``in_shot`` of :meth:`frames` (N,), without the silhouettes: for transitions."""
+        pos = np.asarray(positions, float).reshape(-1, 3)
+        heading, tilt = np.broadcast_to(heading_deg, len(pos)), np.broadcast_to(tilt_deg, len(pos))
+        return self._visibility(self._landmark(landmark), pos, heading, tilt)[0]
+
     def centre(self, landmark: str) -> np.ndarray:
         """The landmark centre the metrics use (the planner's one definition)."""
         return self._landmark(landmark).centre
@@ -105,7 +114,7 @@ class ShotMeter:
     def _landmark(self, name: str) -> _Landmark:
         if name not in self._landmarks:
             structures = landmark_structures(self.scene, name)
-            hulls, edges = zip(*(_convex_prism(s) for s in structures))
+            hulls, edges = zip(*(_convex_prism(s) for s in _outermost(structures)))
             surface = landmark_saliency(self.scene, name, samples=self.samples)
             self._landmarks[name] = _Landmark(hulls, edges, landmark_centre(structures), surface.points,
                                               surface.normals, surface.area_m2,
@@ -115,10 +124,9 @@ class ShotMeter:
     def _silhouette(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray,
                     tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(crop, coverage) per pose from the union of the structures' clipped silhouettes."""
-        union = np.full(len(pos), shapely.GeometryCollection(), dtype=object)
-        for verts, edges in zip(lm.hulls, lm.edges):
-            cam = np.stack(self.camera.to_camera(verts, pos, heading, tilt), axis=-1)  # (N,V,3)
-            union = shapely.union(union, _clipped_hull(cam, edges))
+        hulls = [_clipped_hull(np.stack(self.camera.to_camera(verts, pos, heading, tilt), axis=-1), edges)
+                 for verts, edges in zip(lm.hulls, lm.edges)]  # each (N,), from cameras' (N,V,3)
+        union = hulls[0] if len(hulls) == 1 else shapely.union_all(np.stack(hulls), axis=0)
         area = shapely.area(union)
         inside = shapely.area(shapely.intersection(union, self.frame))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -181,6 +189,20 @@ class ShotMeter:
         return trimesh.Trimesh(verts, faces, process=False), owner
 
 
+def _outermost(structures: Sequence[Structure]) -> list[Structure]:
+    """The structures whose convex prism is not inside another's: an inner one's silhouette lies
+    inside the outer one's from every viewpoint (St Paul's has 107 parts, a dozen outermost)."""
+    hulls = shapely.convex_hull(np.array([s.footprint for s in structures], dtype=object))
+    base = np.array([s.base_m for s in structures])
+    top = np.array([s.height_m for s in structures])
+    inner, outer = STRtree(hulls).query(hulls, predicate="covered_by")
+    inside = (inner != outer) & (base[inner] >= base[outer]) & (top[inner] <= top[outer])
+    same = inside & shapely.covers(hulls[inner], hulls[outer]) & (base[inner] == base[outer]) & \
+        (top[inner] == top[outer])
+    drop = set(inner[inside & (~same | (outer < inner))].tolist())  # of two equal ones, keep the first
+    return [s for i, s in enumerate(structures) if i not in drop]
+
+
 def _convex_prism(s: Structure) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (2k,3) and edges (3k,2) of the prism over the convex hull of a footprint."""
     ring = np.asarray(shapely.convex_hull(s.footprint).exterior.coords)[:-1, :2]
@@ -202,9 +224,12 @@ def _clipped_hull(cam: np.ndarray, edges: np.ndarray) -> np.ndarray:
         cut = a + t[..., None] * (b - a)
     pts = np.concatenate([cam, cut], axis=1)  # (N, V+E, 3)
     keep = np.concatenate([cam[..., 2] >= NEAR_M, crosses], axis=1)
+    keep &= (keep.sum(axis=1) >= 3)[:, None]  # fewer points have no area
     frame, k = np.nonzero(keep)
     p = pts[frame, k]
-    out = np.full(len(cam), shapely.MultiPoint(), dtype=object)
-    shapely.multipoints(p[:, :2] / p[:, 2:3], indices=frame, out=out)
+    # One line string per frame through its points: its hull is theirs, built without a point
+    # geometry per vertex (three times faster than multipoints).
+    out = np.full(len(cam), shapely.LineString(), dtype=object)
+    shapely.linestrings(p[:, :2] / p[:, 2:3], indices=frame, out=out)
     return shapely.convex_hull(out)
 

@@ -111,7 +111,7 @@ def measure_flight(scene: Scene, positions_m: np.ndarray, heading_deg: np.ndarra
             continue
         seen = np.zeros(len(idx), bool)
         for name in {n for n in (before, after) if n is not None}:
-            seen |= meter.frames(name, pos[idx], heading[idx], tilt[idx]).in_shot
+            seen |= meter.in_shot(name, pos[idx], heading[idx], tilt[idx])
         seen_in_transition += int(seen.sum())
         transition_frames += len(idx)
     crops = np.concatenate(move_crops) if move_crops else np.empty(0)
