@@ -12,7 +12,7 @@ from planner.field.camera import Camera
 from planner.field.saliency import landmark_saliency
 from planner.shots import ShotMeter, measure_flight
 from planner.shots.frames import SURFACE_SAMPLES
-from planner.shots.report import camera_rates, frame_samples, runs, shots_table
+from planner.shots.report import Bar, camera_rates, frame_samples, runs, shortfalls, shots_table
 from tests.planning_fixtures import block, constructed_scene
 
 CAM = (0.0, -100.0, 20.0)  # 90 m from the box's south wall, level with its middle
@@ -143,3 +143,15 @@ def test_camera_rates_are_time_weighted() -> None:
     assert rates["heading_rate_p95_deg_s"] == pytest.approx(10.0)
     assert rates["heading_rate_max_deg_s"] == pytest.approx(200.0)
     assert rates["tilt_rate_max_deg_s"] == 0.0
+
+
+def test_shortfalls_name_every_miss_of_the_bar() -> None:
+    m, flight = meter(), orbit_flight()
+    shots = measure_flight(m.scene, **flight, meter=m)
+    assert shortfalls(shots) == []  # a whole box in the frame, filmed all the way
+    flipped = measure_flight(m.scene, **dict(flight, heading_deg=flight["heading_deg"] + 180.0), meter=m)
+    misses = shortfalls(flipped)
+    assert "Box: median crop 1.00 (wanted <= 0.25)" in misses
+    assert any(s.startswith("Box: in shot 0.00") for s in misses)
+    assert any(s.startswith("flight: landmark in shot during transitions 0.00") for s in misses)
+    assert shortfalls(shots, Bar(coverage=(0.3, 0.6)))[0].startswith("Box: median coverage")

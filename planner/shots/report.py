@@ -139,6 +139,53 @@ def _stat(fn, values: np.ndarray) -> float | None:
     return float(fn(values)) if len(values) else None
 
 
+@dataclass(frozen=True)
+class Bar:
+    """What a videographer accepts (issue 10, item 2); ``coverage`` moves with the shot size."""
+
+    crop_move: float = 0.25  # median crop of each move
+    crop_all: float = 0.20  # median crop over all moves
+    coverage: tuple[float, float] = (0.05, 0.50)  # median coverage of each move
+    centred: float = 0.95  # share of a move's frames
+    in_shot: float = 0.95
+    occlusion: float = 0.10  # mean over a move
+    transition_in_shot: float = 0.60  # share of transition time
+    rate_p95_deg_s: float = 20.0
+    rate_max_deg_s: float = 30.0
+
+
+def shortfalls(shots: dict[str, dict], bar: Bar = Bar()) -> list[str]:
+    """Every way the ``shots`` of a plan miss ``bar``, one readable line each (empty: it meets it)."""
+    out = []
+
+    def check(name: str, key: str, value: float | None, ok: bool, limit: str) -> None:
+        if value is not None and not ok:
+            out.append(f"{name}: {key} {value:.2f} (wanted {limit})")
+
+    lo, hi = bar.coverage
+    for name, s in shots.items():
+        if name == "flight" or s.get("crop_median") is None:
+            continue
+        check(name, "median crop", s["crop_median"], s["crop_median"] <= bar.crop_move, f"<= {bar.crop_move:g}")
+        cov = s["coverage_median"]
+        check(name, "median coverage", cov, lo <= cov <= hi, f"{lo:g}-{hi:g}")
+        check(name, "centred", s["centred_fraction"], s["centred_fraction"] >= bar.centred, f">= {bar.centred:g}")
+        check(name, "in shot", s["in_shot_fraction"], s["in_shot_fraction"] >= bar.in_shot, f">= {bar.in_shot:g}")
+        occ = s.get("occlusion_mean")
+        check(name, "mean occlusion", occ, occ is None or occ <= bar.occlusion, f"<= {bar.occlusion:g}")
+    f = shots.get("flight", {})
+    check("flight", "median crop", f.get("crop_median"), (f.get("crop_median") or 0.0) <= bar.crop_all,
+          f"<= {bar.crop_all:g}")
+    share = f.get("transition_in_shot_fraction")
+    check("flight", "landmark in shot during transitions", share, (share or 0.0) >= bar.transition_in_shot,
+          f">= {bar.transition_in_shot:g}")
+    for angle in ("heading", "tilt"):
+        for stat, limit in (("p95", bar.rate_p95_deg_s), ("max", bar.rate_max_deg_s)):
+            value = f.get(f"{angle}_rate_{stat}_deg_s")
+            check("flight", f"{angle} rate {stat}", value, (value or 0.0) <= limit + 1e-6, f"<= {limit:g} deg/s")
+    return out
+
+
 COLUMNS = (("crop_median", "crop", "{:.2f}"), ("coverage_median", "cover", "{:.2f}"),
            ("centred_fraction", "centred", "{:.0%}"), ("in_shot_fraction", "in shot", "{:.0%}"),
            ("occlusion_mean", "occl", "{:.0%}"), ("duration_s", "time", "{:.0f} s"))

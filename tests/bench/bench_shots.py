@@ -29,6 +29,8 @@ import cv2
 import numpy as np
 import shapely
 
+from planner.shots.report import shortfalls
+
 from tests.shared import REAL
 
 SCENES = Path(__file__).resolve().parents[2] / "scenes"
@@ -182,7 +184,7 @@ def row(scene_name: str, method: str, shots: dict, length_m: float, duration_s: 
             f"{worst('occlusion_mean', max):.0%} | {_pct(f['transition_in_shot_fraction'])} | "
             f"{f['heading_rate_p95_deg_s']:.0f}/{f['heading_rate_max_deg_s']:.0f} | "
             f"{f['tilt_rate_p95_deg_s']:.0f}/{f['tilt_rate_max_deg_s']:.0f} | {length_m:.0f} | "
-            f"{duration_s / 60:.1f} | {'yes' if safe else 'NO'} |")
+            f"{duration_s / 60:.1f} | {'yes' if safe else 'NO'} | {len(shortfalls(shots)) or 'met'} |")
 
 
 def _pct(v) -> str:
@@ -190,8 +192,8 @@ def _pct(v) -> str:
 
 
 HEADER = ("| scene | flight | crop (all) | crop (worst) | coverage | centred (min) | in shot (min) | "
-          "occlusion (max) | trans. in shot | heading p95/max | tilt p95/max | length m | min | safe |\n"
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "occlusion (max) | trans. in shot | heading p95/max | tilt p95/max | length m | min | safe | bar |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def bench(names: list[str], storyboards: Path | None) -> None:
@@ -203,6 +205,7 @@ def bench(names: list[str], storyboards: Path | None) -> None:
     from planner.shots.storyboard import film
 
     print(HEADER)
+    misses: dict[str, list[str]] = {}
     for name in names:
         scene = load(name)
         t0 = time.perf_counter()
@@ -215,6 +218,7 @@ def bench(names: list[str], storyboards: Path | None) -> None:
         safety = Safety.of(scene)
         print(row(name, "ours", ours.shots, flight.distance_m, flight.duration_s,
                   safety.polyline_clear(flight.trajectory.positions_m)), flush=True)
+        misses[name] = shortfalls(ours.shots)
         path, ok = orbit_baseline(scene, result.landmarks, safety, ShotMeter(scene))
         base = compute_flight(Trajectory(path.positions_m, path.heading_deg, path.tilt_deg, path.segment),
                               scene.settings)
@@ -226,7 +230,7 @@ def bench(names: list[str], storyboards: Path | None) -> None:
             storyboards.mkdir(parents=True, exist_ok=True)
             for tag, filmed in (("ours", ours), ("orbits", orbits)):
                 cv2.imwrite(str(storyboards / f"{name}-{tag}.png"), filmed.storyboard[..., ::-1])
-    _footer()
+    _footer(misses)
 
 
 def review_plans(folder: Path, scenes: Path | None, storyboards: Path | None) -> None:
@@ -236,6 +240,7 @@ def review_plans(folder: Path, scenes: Path | None, storyboards: Path | None) ->
     from planner.shots.storyboard import film
 
     print(HEADER)
+    misses: dict[str, list[str]] = {}
     for plan in sorted(folder.glob("*/plan.json")):
         name = plan.parent.name
         own = scenes / f"{name}.geojson" if scenes else None
@@ -248,20 +253,24 @@ def review_plans(folder: Path, scenes: Path | None, storyboards: Path | None) ->
         length = float(np.linalg.norm(np.diff(path.positions_m, axis=0), axis=1).sum())
         print(row(name, plan.parent.parent.name, filmed.shots, length, float(t[-1] - t[0]),
                   Safety.of(scene).polyline_clear(path.positions_m)), flush=True)
+        misses[name] = shortfalls(filmed.shots)
         if storyboards:
             storyboards.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(storyboards / f"{name}.png"), filmed.storyboard[..., ::-1])
-    _footer()
+    _footer(misses)
 
 
-def _footer() -> None:
+def _footer(misses: dict[str, list[str]]) -> None:
     print("\ncrop: median share of the landmark's silhouette outside the frame, over all move frames "
           "and for the worst landmark; coverage: the landmarks' median shares of the frame (lowest-highest); "
           "centred, in shot: share of a move's frames, for the worst landmark; occlusion: the worst "
           "landmark's mean; trans. in shot: share of transition time with the landmark left or "
           "approached in shot; rates in deg/s; min: flight minutes. Issue 10's bar: crop <= 0.20 (all) "
           "and <= 0.25 (each), coverage 0.05-0.50, centred and in shot >= 95 %, occlusion <= 10 %, "
-          "transitions >= 60 %, rates p95 <= 20 and max <= 30.")
+          "transitions >= 60 %, rates p95 <= 20 and max <= 30; bar: how many of those the flight misses.")
+    for name, found in misses.items():
+        if found:
+            print(f"\n{name} misses the bar: " + "; ".join(found))
 
 
 def main(argv: list[str] | None = None) -> None:
