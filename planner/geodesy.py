@@ -24,6 +24,11 @@ def _transformers(lat: float, lon: float) -> tuple[Transformer, Transformer]:
     return to_local, to_geo
 
 
+def local_crs(origin: GeoOrigin) -> CRS:
+    """The local frame's projected CRS (for reprojecting rasters into it)."""
+    return _transformers(origin.lat, origin.lon)[0].target_crs
+
+
 def to_local(origin: GeoOrigin, lon: np.ndarray, lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Longitude/latitude (degrees) to local x east, y north (metres)."""
     forward, _ = _transformers(origin.lat, origin.lon)

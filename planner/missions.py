@@ -6,6 +6,7 @@ The CLI and the studio both call :func:`mission_files`, so a download and a file
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from planner.errors import RequestError
@@ -17,6 +18,7 @@ from planner.safety import Safety
 from planner.scene import Scene
 
 ALL_FORMATS = tuple(FORMATS)
+ALTITUDE_FRAMES = ("relative", "amsl")  # for the MAVLink formats (.plan, .waypoints)
 
 
 @dataclass(frozen=True)
@@ -34,11 +36,15 @@ def fly(scene: Scene, trajectory: Trajectory) -> Flight:
 
 
 def mission_files(flight: Flight, safety: Safety, scene: Scene, formats: tuple[str, ...] = ALL_FORMATS,
-                  *, name: str = "mission") -> MissionFiles:
+                  *, name: str = "mission", altitude_frame: str = "relative") -> MissionFiles:
     """Every requested format's file(s); waypoints are sampled once per target.
 
-    Raises (and exports nothing) when any file fails the gate.
+    ``altitude_frame`` sets the MAVLink formats' heights: "relative" to home (the take-off
+    point's ground) or "amsl". Raises (and exports nothing) when any file fails the gate.
     """
+    if altitude_frame not in ALTITUDE_FRAMES:
+        raise RequestError(f'unknown altitude frame "{altitude_frame}" (known: '
+                           f'{", ".join(ALTITUDE_FRAMES)})')
     missions: dict[str, list[Mission]] = {}
     files: dict[str, bytes] = {}
     warnings: list[str] = list(flight.warnings)
@@ -49,6 +55,9 @@ def mission_files(flight: Flight, safety: Safety, scene: Scene, formats: tuple[s
         target = FORMAT_TARGET[fmt]
         if target not in missions:
             missions[target] = sample_waypoints(flight, safety, scene.origin, target=target, name=name)
+            if target == "mavlink":
+                missions[target] = [dataclasses.replace(m, altitude_frame=altitude_frame)
+                                    for m in missions[target]]
             warnings += [w for m in missions[target][:1] for w in m.warnings if w not in warnings]
         for m in missions[target]:
             files[m.name + FORMATS[fmt].SUFFIX] = export_mission(m, fmt, safety)

@@ -84,8 +84,9 @@ def scene_key(scene: Scene) -> str:
     st = scene.structures
     footprints = shapely.to_wkb(np.array([s.footprint for s in st], dtype=object)) if st else []
     numbers = np.array([(s.height_m, s.base_m) for s in st], float)
+    terrain = [scene.terrain.digest] if scene.terrain is not None else []
     return cache.digest([*footprints, numbers.tobytes(), repr([(s.role.value, s.group) for s in st]),
-                         repr(scene.settings)])
+                         repr(scene.settings), *terrain])
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,8 @@ class Planner:
             if not safety.flyable(pose.xyz[None])[0]:
                 zone = safety.zone_index(pose.xyz[None])[0]
                 why = f"inside the no-fly zone of {safety.structures[zone].label}" if zone >= 0 else \
-                    f"outside the flight altitudes [{safety.floor_m:g}, {safety.ceiling_m:g}] m"
+                    f"outside the flight altitudes [{safety.floor_m:g}, {safety.ceiling_m:g}] m" \
+                    if safety.terrain is None else safety.altitude_problem(pose.xyz)
                 raise RequestError(f"the {label} view is {why}")
 
         t = time.perf_counter()
@@ -373,10 +375,13 @@ def with_default_views(scene: Scene) -> Scene:
         out = (corner - centre) / (np.linalg.norm(corner - centre) or 1.0)
         for step in range(3, 40):
             x, y = corner + out * step * safety.radius_m
-            points = np.column_stack([np.full_like(column, x), np.full_like(column, y), column])
-            if (safety.zone_index(points) < 0).all():
+            ground = float(scene.ground(np.array([[x, y]]))[0])  # 0 on flat ground
+            points = np.column_stack([np.full_like(column, x), np.full_like(column, y), ground + column])
+            if np.isfinite(ground) and (safety.zone_index(points) < 0).all() \
+                    and not safety.out_of_altitude(points[-1:])[0]:
                 dx, dy = centre - (x, y)
-                return Pose((float(x), float(y), alt), float(np.degrees(np.arctan2(dx, dy))), -15.0)
+                return Pose((float(x), float(y), ground + alt), float(np.degrees(np.arctan2(dx, dy))),
+                            -15.0)
         raise RequestError(f"no free place for the {which} view near the landmarks; give one")
 
     return scene.with_request(dataclasses.replace(

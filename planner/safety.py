@@ -3,7 +3,9 @@
 A structure's no-fly zone is its footprint dilated by the safety radius r_s (Minkowski sum with a
 disk) and extruded from ``base_m - r_s`` up to ``height_m + r_s``. The flyable space is also
 bounded by the altitude floor h_min and the ceiling. Points exactly on a zone's surface count as
-inside: the drone must stay strictly outside.
+inside: the drone must stay strictly outside. Over a terrain model, floor and ceiling are measured
+above the ground below the drone and the terrain surface is a no-fly zone with clearance r_s
+(:class:`planner.terrain.TerrainLimits`); structures stand on it (their z are local already).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from shapely.geometry import Polygon
 from shapely.strtree import STRtree
 
 from planner.scene import Role, Scene, Structure
+from planner.terrain import Terrain, TerrainLimits
 
 # Buffer polygons are inscribed in their arcs; growing the radius by 1/cos(pi / (4 q)) makes each
 # arc circumscribe the true disk, so the zone contains the exact Minkowski sum.
@@ -30,12 +33,14 @@ class Violation:
     """Where a path first leaves the flyable space, for a message the user can act on."""
 
     index: int  # sample or segment index
-    kind: str  # "no-fly zone", "below floor", "above ceiling"
+    kind: str  # "no-fly zone", "below floor", "above ceiling", "terrain"
     what: str  # zone's structure label, or the limit
 
     def describe(self) -> str:
         if self.kind == "no-fly zone":
             return f"enters the no-fly zone of {self.what} (at point {self.index})"
+        if self.kind == "terrain":
+            return f"goes {self.what} (at point {self.index})"
         return f"goes {self.kind} {self.what} (at point {self.index})"
 
 
@@ -45,10 +50,13 @@ class Safety:
     _NOT_OWNED = ("structures",)  # the scene's (for planner.cache.nbytes_of)
 
     def __init__(self, structures: tuple[Structure, ...], *, radius_m: float, floor_m: float,
-                 ceiling_m: float):
+                 ceiling_m: float, terrain: Terrain | None = None):
         self.radius_m = float(radius_m)
         self.floor_m = float(floor_m)
         self.ceiling_m = float(ceiling_m)
+        self.terrain = terrain
+        self.limits: TerrainLimits | None = (
+            None if terrain is None else terrain.limits(self.radius_m, self.floor_m, self.ceiling_m))
         kept = [s for s in structures if s.role is not Role.IGNORED]
         self.structures: tuple[Structure, ...] = tuple(kept)
         grow = self.radius_m * _CIRCUMSCRIBE
@@ -57,8 +65,8 @@ class Safety:
         ]
         self.tops = np.array([s.height_m + self.radius_m for s in kept], dtype=float)
         # A zone whose bottom is at or below the ground is a grounded prism: -inf, the fast case.
-        self.bottoms = np.array([s.base_m - self.radius_m if s.base_m > self.radius_m else -np.inf
-                                 for s in kept], dtype=float)
+        self.bottoms = np.array([s.base_m - self.radius_m if s.own_base_m > self.radius_m
+                                 else -np.inf for s in kept], dtype=float)
         self._zone_array = np.array(self.zones, dtype=object)
         self._meshes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.tree = STRtree(self.zones)
@@ -69,7 +77,7 @@ class Safety:
     def of(cls, scene: Scene) -> Safety:
         s = scene.settings
         return cls(scene.structures, radius_m=s.safety_radius_m, floor_m=s.floor_m,
-                   ceiling_m=s.ceiling_m)
+                   ceiling_m=s.ceiling_m, terrain=scene.terrain)
 
     # ---- points ---------------------------------------------------------------------------
 
@@ -113,9 +121,40 @@ class Safety:
         return HeightRaster(self.zones, self.tops, self.bottoms)
 
     def out_of_altitude(self, points: np.ndarray, tol_m: float = 1e-6) -> np.ndarray:
-        """True where a point is below the floor h_min or above the ceiling (N,)."""
+        """True where a point is below the floor h_min or above the ceiling (N,).
+
+        Over terrain: below h_min above the ground, within r_s of the terrain surface, above the
+        ceiling over the ground, or over no data.
+        """
+        if self.limits is not None:
+            return self.limits.outside(points, tol_m)
         z = np.asarray(points, dtype=float).reshape(-1, 3)[:, 2]
         return (z < self.floor_m - tol_m) | (z > self.ceiling_m + tol_m)
+
+    def segment_out_of_altitude(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """True where a straight segment a->b leaves the altitude slab somewhere (M,).
+
+        On flat ground z is linear along the segment, so its ends decide; over terrain the
+        segment is sampled against conservative bounds (:meth:`TerrainLimits.segments_outside`).
+        """
+        if self.limits is not None:
+            return self.limits.segments_outside(a, b)
+        return self.out_of_altitude(a) | self.out_of_altitude(b)
+
+    def altitude_problem(self, point: np.ndarray) -> str:
+        """Why a point out of altitude is, for messages: which limit, measured from where."""
+        p = np.asarray(point, dtype=float).reshape(3)
+        if self.terrain is None:
+            return (f"below the {self.floor_m:g} m floor" if p[2] < self.floor_m
+                    else f"above the {self.ceiling_m:g} m ceiling")
+        ground = float(self.terrain.ground(p[None, :2])[0])
+        if np.isnan(ground):
+            return f"over an area where the elevation model {self.terrain.label} has no data"
+        low, high = (float(v[0]) for v in self.limits.at(p[None, :2]))
+        if p[2] > high:
+            return f"above the {self.ceiling_m:g} m ceiling over the ground ({p[2] - ground:.1f} m)"
+        return (f"too close to the terrain ({p[2] - ground:.1f} m above the ground; the floor is "
+                f"{self.floor_m:g} m and the terrain clearance {self.radius_m:g} m)")
 
     def flyable(self, points: np.ndarray) -> np.ndarray:
         """True where a point is outside every zone and between floor and ceiling (N,)."""
@@ -171,9 +210,12 @@ class Safety:
         found: list[Violation] = []
         if alt.any():
             i = int(np.argmax(alt))
-            below = pts[i, 2] < self.floor_m
-            found.append(Violation(i, "below floor" if below else "above ceiling",
-                                   f"{self.floor_m:g} m" if below else f"{self.ceiling_m:g} m"))
+            found.append(self._altitude_violation(i, pts[i]))
+        if self.terrain is not None and len(pts) > 1:
+            legs = self.segment_out_of_altitude(pts[:-1], pts[1:])
+            if legs.any():
+                i = int(np.argmax(legs))
+                found.append(Violation(i, "terrain", "too close to the terrain or above the ceiling on the leg after it"))
         if (zone_pt >= 0).any():
             i = int(np.argmax(zone_pt >= 0))
             found.append(Violation(i, "no-fly zone", self.structures[zone_pt[i]].label))
@@ -181,6 +223,13 @@ class Safety:
             i = int(np.argmax(seg >= 0))
             found.append(Violation(i, "no-fly zone", self.structures[seg[i]].label))
         return min(found, key=lambda v: v.index) if found else None
+
+    def _altitude_violation(self, i: int, p: np.ndarray) -> Violation:
+        if self.terrain is not None:
+            return Violation(i, "terrain", self.altitude_problem(p))
+        below = p[2] < self.floor_m
+        return Violation(i, "below floor" if below else "above ceiling",
+                         f"{self.floor_m:g} m" if below else f"{self.ceiling_m:g} m")
 
     def polyline_clear(self, points: np.ndarray) -> bool:
         """True when every vertex and every straight leg between them is flyable."""

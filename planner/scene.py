@@ -1,7 +1,10 @@
 """The scene model: structures with footprints and heights, landmark groups, and the flight request.
 
-Everything is in the local ENU frame (metres, x east, y north, z up, ground at z = 0) around a
-geographic origin; readers in :mod:`planner.io` convert from the files users have.
+Everything is in the local ENU frame (metres, x east, y north, z up) around a geographic origin;
+readers in :mod:`planner.io` convert from the files users have. Without a terrain model the ground
+is flat at z = 0. With one (:mod:`planner.terrain`), z = 0 is the ground at the take-off point (the
+start view's ground), structures stand on the terrain and view altitudes in files stay metres
+above the ground below them (DESIGN §2).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from planner.errors import RequestError
+from planner.terrain import Terrain, TerrainError
 
 
 class Role(str, enum.Enum):
@@ -47,6 +51,26 @@ class Structure:
     role: Role = Role.OBSTACLE
     group: str = ""  # landmark name when role is LANDMARK (several structures may share it)
     height_from_data: bool = True
+    # Ground under the footprint (local z): ``base_m`` is above the lowest, ``height_m`` above the
+    # highest, so the prism is conservative on a slope. Both 0 on flat ground.
+    ground_low_m: float = 0.0
+    ground_high_m: float = 0.0
+
+    @property
+    def own_height_m(self) -> float:
+        """Height above the ground, as in the scene file."""
+        return self.height_m - self.ground_high_m
+
+    @property
+    def own_base_m(self) -> float:
+        """Base above the ground (0: standing on it), as in the scene file."""
+        return self.base_m - self.ground_low_m
+
+    def on_ground(self, low_m: float, high_m: float) -> Structure:
+        """The same structure standing on ground from ``low_m`` to ``high_m`` (local z)."""
+        return dataclasses.replace(self, height_m=self.own_height_m + high_m,
+                                   base_m=self.own_base_m + low_m, ground_low_m=low_m,
+                                   ground_high_m=high_m)
 
     @property
     def label(self) -> str:
@@ -135,6 +159,7 @@ class Scene:
     name: str = ""
     attribution: str = ""
     warnings: tuple[str, ...] = ()
+    terrain: Terrain | None = None  # None: flat ground at z = 0
 
     @cached_property
     def landmarks(self) -> tuple[Landmark, ...]:
@@ -177,6 +202,50 @@ class Scene:
     def with_settings(self, settings: Settings) -> Scene:
         return dataclasses.replace(self, settings=settings)
 
+    def ground(self, xy: np.ndarray) -> np.ndarray:
+        """Ground under local points as local z (N,); 0 on flat ground, NaN over no data."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        return np.zeros(len(xy)) if self.terrain is None else self.terrain.ground(xy)
+
+    @property
+    def ground_amsl_m(self) -> float:
+        """AMSL of z = 0: the take-off ground with a terrain model, else the origin's altitude."""
+        return self.origin.alt_m if self.terrain is None else self.terrain.datum_amsl_m
+
+    def with_terrain(self, terrain: Terrain | None) -> Scene:
+        """The scene standing on ``terrain`` (None: flat), z = 0 at the start view's ground.
+
+        Structures keep their own heights above the ground; views keep their heights above the
+        ground below them. A TerrainError says what lies over no data.
+        """
+        req = self.request
+        poses = [("the start view", req.start), ("the end view", req.end)]
+        poses += [(f'the key view of "{k.landmark}"', k.pose) for k in req.keyviews]
+        agl = {id(p): p.position[2] - float(self.ground(p.xyz[None, :2])[0])
+               for _, p in poses if p is not None}
+        if terrain is None:
+            structures = tuple(s.on_ground(0.0, 0.0) for s in self.structures)
+        else:
+            anchor = req.start.xyz[:2] if req.start is not None else np.zeros(2)
+            datum = float(terrain.with_datum(0.0).require(anchor[None], "the take-off point")[0])
+            terrain = terrain.with_datum(datum)
+            for what, p in poses:
+                if p is not None:
+                    terrain.require(p.xyz[None, :2], what)
+            structures = tuple(_standing(s, terrain) for s in self.structures)
+
+        def lift(p: Pose | None) -> Pose | None:
+            if p is None:
+                return None
+            x, y, _ = p.position
+            ground = 0.0 if terrain is None else float(terrain.ground(np.array([[x, y]]))[0])
+            return dataclasses.replace(p, position=(x, y, agl[id(p)] + ground))
+
+        request = dataclasses.replace(
+            req, start=lift(req.start), end=lift(req.end),
+            keyviews=tuple(dataclasses.replace(k, pose=lift(k.pose)) for k in req.keyviews))
+        return dataclasses.replace(self, structures=structures, request=request, terrain=terrain)
+
     def with_landmark(self, index: int, group: str | None) -> Scene:
         """Make structure ``index`` part of landmark ``group``, or an obstacle when ``group`` is None."""
         s = self.structures[index]
@@ -194,6 +263,16 @@ class Scene:
             order = order + (group,)
         keyviews = tuple(k for k in req.keyviews if k.landmark in names)
         return scene.with_request(dataclasses.replace(req, order=order, keyviews=keyviews))
+
+
+def _standing(s: Structure, terrain: Terrain) -> Structure:
+    """``s`` on the terrain; a context area (never a no-fly zone) may reach past the model."""
+    try:
+        return s.on_ground(*terrain.range_under(s.footprint, s.label))
+    except TerrainError:
+        if s.role is Role.IGNORED:
+            return s.on_ground(0.0, 0.0)
+        raise
 
 
 def wrap_heading(deg: float | np.ndarray) -> float | np.ndarray:

@@ -4,7 +4,8 @@
 
 Six synthetic scenes model the test sites of Xie et al. 2018 (Figs. 1, 2, 11, 12, 13, 14): a
 street grid of blocks 6-45 m high, with wide avenues the drone can pass along, around landmarks
-that stand out. Their buildings are invented; the geographic origins are only plausible places
+that stand out. A seventh, the hill town, stands on a synthetic elevation model (a GeoTIFF in
+UTM written beside it) with a hill between two of its landmarks. Their buildings are invented; the geographic origins are only plausible places
 to put them. Two more scenes are real OpenStreetMap data (London, New York) converted from
 ``../shared/scenes/real/`` with landmarks and views added; see README.md for provenance.
 """
@@ -26,7 +27,8 @@ from shapely.geometry import Point, Polygon, box
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from planner.io import load_scene, save_scene
+from planner.geodesy import to_local
+from planner.io import load_scene, load_terrain, save_scene
 from planner.safety import Safety
 from planner.scene import FlightRequest, GeoOrigin, Pose, Role, Scene, Structure
 
@@ -294,6 +296,66 @@ def real(site: RealSite) -> Scene:
     return dataclasses.replace(scene, name=site.name, attribution=OSM_CREDIT, warnings=())
 
 
+# ---- the hill town: a scene on an elevation model ------------------------------------------
+
+HILL_TOWN = Site(
+    file="hill_town", name="Hill town (terrain)",
+    origin=GeoOrigin(43.7350, 7.4200), half_m=(650, 500), grid_angle_deg=10.0, block_m=110.0,
+    landmarks={
+        "Harbour Hall": (Part(rect(-430, -170, 70, 40, 10), 22.0),),
+        "Castle": (Part(rect(-20, 330, 60, 40, -5), 26.0), Part(Point(10, 345).buffer(8, quad_segs=12), 40.0)),
+        "Bell Tower": (Part(rect(430, -150, 14, 14, 10), 55.0),),
+    },
+    start=(-560, -420, 40.0), end=(560, -420, 40.0),
+    order=("Harbour Hall", "Castle", "Bell Tower"),
+)
+HILL_DEM = "hill_town_dem.tif"
+HILL_DEM_CRS = "EPSG:32632"  # UTM 32N, not the scene's frame: the reader reprojects it
+HILL_DEM_CELL_M = 10.0
+
+
+def hill_ground(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Ground AMSL (m) of the hill town in local metres: a shore rising inland, a 95 m hill between
+    Harbour Hall and Bell Tower, and the castle's spur to the north."""
+    shore = 2.0 + np.maximum(0.06 * (y + 400.0) + 0.02 * (x + 650.0), 0.0)
+    hill = 95.0 * np.exp(-(((x - 10.0) / 150.0) ** 2 + ((y + 150.0) / 120.0) ** 2))
+    spur = 45.0 * np.exp(-(((x + 20.0) / 160.0) ** 2 + ((y - 330.0) / 110.0) ** 2))
+    return shore + hill + spur
+
+
+def write_hill_dem(scene: Scene, path: Path) -> None:
+    """The hill town's DEM as a float32 GeoTIFF in UTM, 10 m cells, covering the scene + 600 m."""
+    import rasterio
+    from pyproj import Transformer
+    from affine import Affine
+
+    to_utm = Transformer.from_crs("EPSG:4326", HILL_DEM_CRS, always_xy=True)
+    from_utm = Transformer.from_crs(HILL_DEM_CRS, "EPSG:4326", always_xy=True)
+    e0, n0 = to_utm.transform(scene.origin.lon, scene.origin.lat)
+    half = np.array(HILL_TOWN.half_m) + 600.0
+    left = math.floor((e0 - half[0]) / HILL_DEM_CELL_M) * HILL_DEM_CELL_M
+    top = math.ceil((n0 + half[1]) / HILL_DEM_CELL_M) * HILL_DEM_CELL_M
+    nx, ny = (int(2 * h / HILL_DEM_CELL_M) for h in half)
+    east, north = np.meshgrid(left + HILL_DEM_CELL_M * (np.arange(nx) + 0.5),
+                              top - HILL_DEM_CELL_M * (np.arange(ny) + 0.5))
+    lon, lat = from_utm.transform(east.ravel(), north.ravel())
+    x, y = to_local(scene.origin, lon, lat)
+    heights = np.round(hill_ground(x, y), 2).reshape(ny, nx).astype(np.float32)
+    profile = {"driver": "GTiff", "width": nx, "height": ny, "count": 1, "dtype": "float32",
+               "crs": HILL_DEM_CRS, "transform": Affine(HILL_DEM_CELL_M, 0.0, left, 0.0, -HILL_DEM_CELL_M, top),
+               "nodata": -9999.0, "compress": "deflate", "predictor": 3, "tiled": False}
+    with rasterio.open(path, "w", **profile) as dst:
+        dst.write(heights, 1)
+        dst.update_tags(AREA_OR_POINT="Area")
+
+
+def hill_town(folder: Path = HERE) -> Scene:
+    """The hill town standing on its DEM, written to ``folder``."""
+    scene = synthetic(HILL_TOWN, SEED + 100)
+    write_hill_dem(scene, folder / HILL_DEM)
+    return load_terrain(folder / HILL_DEM, scene, HILL_DEM)
+
+
 # ---- checks and output ----------------------------------------------------------------------
 
 
@@ -304,7 +366,8 @@ def check_reachable(scene: Scene) -> None:
         outline = scene.landmark_footprint(lm.name).buffer(safety.radius_m + 15.0).exterior
         ground = np.array([outline.interpolate(t, normalized=True).coords[0] for t in np.linspace(0, 1, 72)])
         heights = np.linspace(safety.floor_m, safety.ceiling_m, 21)
-        pts = np.array([(x, y, z) for x, y in ground for z in heights])
+        base = scene.ground(ground)  # 0 on flat ground
+        pts = np.array([(x, y, g + z) for (x, y), g in zip(ground, base) for z in heights])
         if safety.flyable(pts).mean() < 0.2:
             raise SystemExit(f"{scene.name}: landmark {lm.name} is hemmed in")
 
@@ -323,6 +386,7 @@ def write(scene: Scene, file: str) -> None:
 def main() -> None:
     for k, site in enumerate(SITES):
         write(synthetic(site, SEED + k), site.file)
+    write(hill_town(), HILL_TOWN.file)
     if REAL.is_dir():
         for site in REAL_SITES:
             write(real(site), site.file)

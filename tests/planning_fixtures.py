@@ -26,6 +26,7 @@ SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
 SYNTHETIC = ("single_tower", "sea_world", "fig1_three_landmarks", "fig2_four_landmarks",
              "city_bay", "sunny_beach")
 REAL = ("london", "new_york")  # OSM extracts: tens of seconds each
+TERRAIN = ("hill_town",)  # on an elevation model: tested in test_terrain.py
 
 
 def scene_params(names: tuple[str, ...] = SYNTHETIC + REAL) -> list:

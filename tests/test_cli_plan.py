@@ -91,7 +91,9 @@ def test_plan_writes_a_complete_plan_json(runs, key):
     assert f"to {out}" in proc.stdout
     doc = runs.plan_json(key)
     scene = sample_scene(Runs.SPECS[key][0])
-    assert doc["origin"] == {"lat": scene.origin.lat, "lon": scene.origin.lon, "alt_m": scene.origin.alt_m}
+    assert doc["origin"] == {"lat": scene.origin.lat, "lon": scene.origin.lon, "alt_m": scene.origin.alt_m,
+                             "ground_amsl_m": scene.origin.alt_m}
+    assert doc["terrain"]["model"] == "flat"
     names = sorted(lm.name for lm in scene.landmarks)
     assert sorted(doc["landmarks"]) == names
     assert sorted(doc["candidates"]) == names and sorted(doc["chosen"]) == names

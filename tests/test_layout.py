@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # rank or below.
 PLANNER_LAYERS: tuple[tuple[str, ...], ...] = (
     ("planner.errors",),
+    ("planner.terrain",),
     ("planner.scene",),
     ("planner.geodesy", "planner.cache"),
     ("planner.safety",),

@@ -32,6 +32,7 @@ from tests.planning_fixtures import (
     REAL,
     SCENES_DIR,
     SYNTHETIC,
+    TERRAIN,
     assert_path_safe,
     assert_view_angles_valid,
     azimuth_sweep_deg,
@@ -312,4 +313,4 @@ def test_landmark_enclosed_by_taller_buildings_fails_naming_it(inner_m, why):
 
 
 def test_sample_scene_lists_cover_the_scenes_folder():
-    assert sorted(SYNTHETIC + REAL) == sorted(p.name.split(".")[0] for p in SCENES_DIR.glob("*.geojson"))
+    assert sorted(SYNTHETIC + REAL + TERRAIN) == sorted(p.name.split(".")[0] for p in SCENES_DIR.glob("*.geojson"))

@@ -12,13 +12,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app.cli.scene import terrain_summary
 from app.overview import render_overview
 from planner.errors import RequestError
 from planner.export import write_atomic
 from planner.geodesy import to_local
-from planner.io import load_scene, validate_request
+from planner.io import load_scene, load_terrain, validate_request
 from planner.io.names import mark_landmarks
-from planner.missions import ALL_FORMATS, fly, mission_files
+from planner.missions import ALL_FORMATS, ALTITUDE_FRAMES, fly, mission_files
 from planner.pipeline import Planner, PlanResult, with_default_views, without_landmarks
 from planner.scene import KeyView, Pose, Scene
 from planner.shots import shots_table
@@ -40,15 +41,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--end", metavar="LAT,LON,ALT_M[,HEADING_DEG,TILT_DEG]", help="end view")
     p.add_argument("--keyview", metavar="LANDMARK:LAT,LON,ALT_M,HEADING_DEG,TILT_DEG", action="append",
                    default=[], help="a mandatory view of a landmark (repeatable)")
+    p.add_argument("--terrain", metavar="DEM.tif",
+                   help="a GeoTIFF elevation model (any CRS, heights in metres AMSL) to plan over "
+                   "instead of the scene file's terrain or flat ground")
     p.add_argument("--out", metavar="DIR", help="output folder (default: ./<scene>-plan)")
     p.add_argument("--format", metavar="F,...", default=",".join(ALL_FORMATS),
                    help=f"mission formats to write (default: all of {','.join(ALL_FORMATS)})")
+    p.add_argument("--altitude-frame", choices=ALTITUDE_FRAMES, default="relative",
+                   help="heights in .plan and .waypoints: relative to home (the take-off point's "
+                   "ground, default) or AMSL")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
+    if args.terrain:
+        scene = load_terrain(args.terrain, scene)
     scene = apply_options(scene, args)
     formats = tuple(f for f in args.format.split(",") if f)
     unknown = [f for f in formats if f not in ALL_FORMATS]
@@ -62,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         progress.finish()
     safety = planner.safety(scene)
     flight = fly(scene, result.trajectory)
-    missions = mission_files(flight, safety, scene, formats)
+    missions = mission_files(flight, safety, scene, formats, altitude_frame=args.altitude_frame)
     filmed = film(scene, flight.trajectory)
     doc = plan_document(scene, result, flight.trajectory.t_s, flight.duration_s, missions)
     doc.update(scene_file=str(Path(args.scene).resolve()), shots=filmed.shots)
@@ -110,6 +119,8 @@ def apply_options(scene: Scene, args: argparse.Namespace) -> Scene:
             views.append(KeyView(name, parse_pose(scene, pose, f"--keyview {name}", full=True)))
         req = dataclasses.replace(req, keyviews=tuple(views))
     scene = with_default_views(scene.with_request(req))
+    if scene.terrain is not None:  # z = 0 moves to the take-off ground of the start view
+        scene = scene.with_terrain(scene.terrain)
     validate_request(scene, "command line")
     return scene
 
@@ -138,16 +149,21 @@ def parse_pose(scene: Scene, text: str, option: str, *, full: bool = False) -> P
         raise RequestError(f"{option}: latitude {lat:g} / longitude {lon:g} out of range")
     heading, tilt = values[3:5] if len(values) == 5 else (0.0, -15.0)
     x, y = to_local(scene.origin, np.array([lon]), np.array([lat]))
-    return Pose((float(x[0]), float(y[0]), alt), heading, tilt)
+    xy = np.array([[float(x[0]), float(y[0])]])
+    ground = 0.0 if scene.terrain is None else float(scene.terrain.require(xy, option)[0])
+    return Pose((xy[0, 0], xy[0, 1], alt + ground), heading, tilt)
 
 
 def plan_document(scene: Scene, result: PlanResult, t_s: np.ndarray, duration_s: float,
                   missions) -> dict:
     """What plan.json holds (documented in the README)."""
     traj = result.trajectory
+    agl = traj.positions_m[:, 2] - scene.ground(traj.positions_m[:, :2])
     return {
         "scene": scene.name,
-        "origin": {"lat": scene.origin.lat, "lon": scene.origin.lon, "alt_m": scene.origin.alt_m},
+        "origin": {"lat": scene.origin.lat, "lon": scene.origin.lon, "alt_m": scene.origin.alt_m,
+                   "ground_amsl_m": scene.ground_amsl_m},
+        "terrain": terrain_summary(scene),
         "landmarks": list(result.landmarks),
         "candidates": {
             name: [{"cost": m.cost, "e_quality": m.e_quality, "e_axis": m.e_axis, "e_rot": m.e_rot,
@@ -158,7 +174,8 @@ def plan_document(scene: Scene, result: PlanResult, t_s: np.ndarray, duration_s:
         "reversed": result.reversed,
         "trajectory": {"positions_m": _round(traj.positions_m), "heading_deg": _round(traj.heading_deg),
                        "tilt_deg": _round(traj.tilt_deg), "segment": [str(s) for s in traj.segment],
-                       "t_s": _round(t_s)},
+                       "t_s": _round(t_s), "agl_m": _round(agl),
+                       "amsl_m": _round(traj.positions_m[:, 2] + scene.ground_amsl_m)},
         "length_m": result.length_m,
         "duration_s": duration_s,
         "min_clearance_m": result.min_clearance_m,

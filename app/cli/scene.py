@@ -37,8 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def summary(scene: Scene) -> dict[str, Any]:
     """What ``scene info --json`` prints; ``structures`` counts obstacles and landmarks, not context."""
     solid = [s for s in scene.structures if s.role is not Role.IGNORED]
-    heights = np.array([s.height_m for s in solid])
-    measured = np.array([s.height_m for s in solid if s.height_from_data])
+    heights = np.array([s.own_height_m for s in solid])
+    measured = np.array([s.own_height_m for s in solid if s.height_from_data])
     x0, y0, x1, y1 = scene.extent
     req = scene.request
     return {
@@ -52,6 +52,7 @@ def summary(scene: Scene) -> dict[str, Any]:
         "height_m": _stats(heights),
         "height_from_data_m": _stats(measured),
         "origin": {"lat": scene.origin.lat, "lon": scene.origin.lon, "alt_m": scene.origin.alt_m},
+        "terrain": terrain_summary(scene),
         "start": _pose(req.start),
         "end": _pose(req.end),
         "keyviews": len(req.keyviews),
@@ -59,6 +60,20 @@ def summary(scene: Scene) -> dict[str, Any]:
         "attribution": scene.attribution,
         "warnings": list(scene.warnings),
     }
+
+
+def terrain_summary(scene: Scene) -> dict[str, Any]:
+    """The ground model: flat, or the elevation model's source, heights and take-off ground."""
+    t = scene.terrain
+    if t is None:
+        return {"model": "flat", "note": "no elevation model: the ground is flat at the origin's "
+                "altitude"}
+    amsl = t.amsl[np.isfinite(t.amsl)]
+    return {"model": "elevation", "source": t.source, "cell_m": round(t.cell, 2),
+            "ground_amsl_m": {"min": round(float(amsl.min()), 2),
+                              "max": round(float(amsl.max()), 2)},
+            "takeoff_ground_amsl_m": round(t.datum_amsl_m, 2),
+            "no_data_fraction": round(float(np.isnan(t.amsl).mean()), 4)}
 
 
 def _stats(values: np.ndarray) -> dict[str, float] | None:
@@ -123,6 +138,7 @@ def _text(facts: dict[str, Any]) -> str:
         f"extent:     {facts['extent_m'][0]:.0f} m x {facts['extent_m'][1]:.0f} m",
         f"heights:    {h['min']:g} to {h['max']:g} m, median {h['median']:g} m",
         f"origin:     {facts['origin']['lat']:.6f}, {facts['origin']['lon']:.6f}",
+        f"terrain:    {_terrain_text(facts['terrain'])}",
     ]
     names = facts["landmarks"]
     listed = ", ".join(f"{n} ({facts['landmark_structures'][n]} structures)"
@@ -142,6 +158,14 @@ def _text(facts: dict[str, Any]) -> str:
         lines.append(f"credit:     {facts['attribution']}")
     lines += [f"warning:    {w}" for w in facts["warnings"]]
     return "\n".join(lines)
+
+
+def _terrain_text(t: dict[str, Any]) -> str:
+    if t["model"] == "flat":
+        return "flat (" + t["note"] + ")"
+    g = t["ground_amsl_m"]
+    return (f"{t['source']}: ground {g['min']:g} to {g['max']:g} m AMSL, take-off ground "
+            f"{t['takeoff_ground_amsl_m']:g} m AMSL, {t['cell_m']:g} m cells")
 
 
 def _convert(args: argparse.Namespace) -> int:

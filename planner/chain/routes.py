@@ -4,7 +4,10 @@ A 2.5D drone path either keeps between its endpoints' altitudes and goes around 
 reaches that high, or climbs to a cruise level, goes around what is taller still, and descends.
 For each altitude level we build one visibility graph over the convex corners of the merged,
 slightly grown zones plus every route endpoint, and run Dijkstra from all endpoints at once:
-thousands of routes then cost one graph per level, not one search each.
+thousands of routes then cost one graph per level, not one search each. Over a terrain model the
+ground that rises within r_s of a level, and the valleys where the level is above the ceiling,
+are obstacles of that level too (:class:`_TerrainSight`), so a route goes around a hill or climbs
+over it; every candidate leg is then checked against the terrain exactly.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Polygon
 
 from planner.safety import Safety
+from planner.terrain import TerrainLimits
 
 LEVEL_STEP_M = 20.0  # altitude levels are multiples of this
 MIN_STEP_CELLS = 1.8  # shortest step of the sight-line march, in raster cells
@@ -45,7 +49,8 @@ class _LevelGraph:
 
     _NOT_OWNED = ("raster", "free_m")  # the safety's and the LevelClearance's (cache.nbytes_of)
 
-    def __init__(self, safety: Safety, level_m: float, region: Polygon, free_m: np.ndarray):
+    def __init__(self, safety: Safety, level_m: float, region: Polygon, free_m: np.ndarray,
+                 terrain: bool = True):
         tall = [i for i, (z, top) in enumerate(zip(safety.zones, safety.tops))
                 if top >= level_m and z.intersects(region)]
         # Mitred corners: a box building keeps 4 corners, each outside the round zone.
@@ -54,6 +59,10 @@ class _LevelGraph:
             shapely.buffer(safety.structures[i].footprint, grow, join_style="mitre", mitre_limit=2.0)
             for i in tall]) if tall else Polygon()
         grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
+        self.terrain = (_TerrainSight(safety.limits, level_m, region)
+                        if terrain and safety.limits is not None else None)
+        if self.terrain is not None:
+            grown = shapely.union_all([grown, self.terrain.outline])
         self.raster = safety.raster
         self.free_m = free_m
         self.stub_m = 3.5 * self.raster.cell  # beyond the dilated cells next to an endpoint
@@ -91,6 +100,9 @@ class _LevelGraph:
             active = active[~blocked & ~done]
             c = c[~blocked & ~done]
             t[active] = np.minimum(t[active] + np.maximum(c, min_step), end[active])
+        if self.terrain is not None:
+            live = np.flatnonzero(visible)
+            visible[live] = self.terrain.visible(a[live], b[live])
         return visible
 
     def _clearance(self, xy: np.ndarray) -> np.ndarray:
@@ -165,6 +177,58 @@ class LevelClearance:
         return self._free[level_m]
 
 
+class _TerrainSight:
+    """The terrain's obstacles at one level: nodes whose bounds put the level below the terrain
+    clearance or above the ceiling, as outlines (for corners) and as a distance map (for sight
+    lines, traced like the zones' raster)."""
+
+    def __init__(self, limits: TerrainLimits, level_m: float, region: Polygon):
+        t = limits.terrain
+        self.t = t
+        blocked = ((limits.low_bound >= level_m) | (limits.high_bound < level_m)).astype(np.uint8)
+        free = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5)
+        # a point is safe where its nearest node is free; that node is within 0.71 cells of it
+        self.free_m = np.where(blocked == 1, 0.0, 0.97 * free * t.cell - 1.5 * t.cell)
+        contours, _ = cv2.findContours(blocked, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        rings = [np.array([t.x0, t.y0]) + t.cell * c[:, 0, :] for c in contours]
+        polys = [shapely.make_valid(Polygon(r)) if len(r) >= 3 else shapely.MultiPoint(r) for r in rings]
+        shape = shapely.union_all(polys) if polys else Polygon()
+        # nodes stand for the square of a cell around them, plus the graph's margin
+        shape = shapely.buffer(shape, 1.5 * t.cell + GRAPH_MARGIN_M, join_style="mitre", mitre_limit=2.0)
+        self.outline = shapely.simplify(shape.intersection(region.buffer(2 * GRAPH_MARGIN_M)), t.cell)
+
+    def clearance(self, xy: np.ndarray) -> np.ndarray:
+        """Metres from each point to the terrain's blocked nodes at this level (<= 0: blocked)."""
+        t = self.t
+        ny, nx = self.free_m.shape
+        i = np.rint((xy[:, 0] - t.x0) / t.cell).astype(np.int64)
+        j = np.rint((xy[:, 1] - t.y0) / t.cell).astype(np.int64)
+        on = (i >= 0) & (j >= 0) & (i < nx) & (j < ny)
+        out = np.zeros(len(xy))  # off the model: blocked
+        out[on] = self.free_m[j[on], i[on]]
+        return out
+
+    def visible(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """True where the sight line a-b stays over free nodes, traced in steps <= half a cell
+        where the terrain is near."""
+        n = len(a)
+        length = np.linalg.norm(b - a, axis=1)
+        direction = (b - a) / np.maximum(length, 1e-9)[:, None]
+        t = np.zeros(n)
+        visible = np.ones(n, dtype=bool)
+        active = np.arange(n)
+        step = 0.5 * self.t.cell
+        while len(active):
+            c = self.clearance(a[active] + t[active, None] * direction[active])
+            blocked = c <= 0.0
+            visible[active[blocked]] = False
+            done = t[active] >= length[active]
+            active = active[~blocked & ~done]
+            c = c[~blocked & ~done]
+            t[active] = np.minimum(t[active] + np.maximum(c, step), length[active])
+        return visible
+
+
 class ZoneGraphs:
     """The level graphs of one scene region, built on first use and kept for later plans."""
 
@@ -174,13 +238,15 @@ class ZoneGraphs:
         self.safety = safety
         self.region = region
         self.clearance = clearance or LevelClearance(safety)
-        self._levels: dict[float, _LevelGraph] = {}
+        self._levels: dict[tuple[float, bool], _LevelGraph] = {}
 
-    def level(self, level_m: float) -> _LevelGraph:
-        if level_m not in self._levels:
-            self._levels[level_m] = _LevelGraph(self.safety, level_m, self.region,
-                                                self.clearance.free_m(level_m))
-        return self._levels[level_m]
+    def level(self, level_m: float, terrain: bool = True) -> _LevelGraph:
+        """The graph of one level; ``terrain=False`` leaves the terrain out (zones only)."""
+        key = (level_m, terrain and self.safety.limits is not None)
+        if key not in self._levels:
+            self._levels[key] = _LevelGraph(self.safety, level_m, self.region,
+                                            self.clearance.free_m(level_m), key[1])
+        return self._levels[key]
 
 
 class RoutePlanner:
@@ -190,13 +256,14 @@ class RoutePlanner:
         self.graphs = graphs
         self.safety = graphs.safety
         self.endpoints = np.asarray(endpoints, float).reshape(-1, 3)
-        self._paths: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._paths: dict[tuple[float, bool], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
-    def _path(self, level: float, a: int, b: int) -> np.ndarray | None:
+    def _path(self, level: float, a: int, b: int, terrain: bool = True) -> np.ndarray | None:
         """2D polyline from endpoint a to b at a level, or None when unreachable there."""
-        if level not in self._paths:
-            self._paths[level] = self.graphs.level(level).shortest_paths(self.endpoints[:, :2])
-        dist, pred, pts = self._paths[level]
+        if (level, terrain) not in self._paths:
+            graph = self.graphs.level(level, terrain)
+            self._paths[(level, terrain)] = graph.shortest_paths(self.endpoints[:, :2])
+        dist, pred, pts = self._paths[(level, terrain)]
         if not np.isfinite(dist[a, b]):
             return None
         nodes = [b]
@@ -207,7 +274,12 @@ class RoutePlanner:
     @cached_property
     def _climb_levels(self) -> np.ndarray:
         top = self.safety.ceiling_m
-        return np.arange(LEVEL_STEP_M, top + 1e-9, LEVEL_STEP_M)
+        lowest = LEVEL_STEP_M
+        if self.safety.terrain is not None:  # levels up to the ceiling over the highest ground
+            ground = _ground_in(self.safety.terrain, self.graphs.region)
+            top += float(ground.max())
+            lowest = np.ceil(float(ground.min()) / LEVEL_STEP_M) * LEVEL_STEP_M + LEVEL_STEP_M
+        return np.arange(lowest, top + 1e-9, LEVEL_STEP_M)
 
     def routes(self, pairs: list[tuple[int, int]]) -> list[Route | None]:
         """The shortest safe route for each endpoint pair (a, b) found among the levels.
@@ -244,7 +316,48 @@ class RoutePlanner:
             pending = [k for k in pending if k not in done]  # higher levels only add climbing
             if not pending:
                 break
+        if self.safety.terrain is not None:
+            self._over_terrain(best, pairs)
         return best
+
+    def _over_terrain(self, best: list[Route | None], pairs: list[tuple[int, int]]) -> None:
+        """Routes that climb over the terrain: around the zones taller than a level in plan, with
+        the lowest straight climbs and descents (the upper hull of the terrain and lower zones
+        under the path) in height. Tried at the lower endpoint's level and two cruise levels."""
+        pending = [k for k, r in enumerate(best) if r is None or r.length_m > 1.05 * np.linalg.norm(
+            np.subtract(*self.endpoints[list(pairs[k])]))]
+        candidates = []
+        for k in pending:
+            a, b = pairs[k]
+            za, zb = self.endpoints[a, 2], self.endpoints[b, 2]
+            low = float(np.floor(min(za, zb) / LEVEL_STEP_M) * LEVEL_STEP_M)
+            above = [float(v) for v in self._climb_levels if v > max(za, zb)][:2]
+            for level in [low, *above]:
+                path = self._path(level, a, b, terrain=False)
+                if path is not None:
+                    candidates.append((k, self._hull(path, za, zb), np.nan, True))
+        self._keep_best(best, candidates)
+
+    def _hull(self, path2d: np.ndarray, za: float, zb: float) -> np.ndarray:
+        """The 2D path given the lowest piecewise-straight height profile over what is under it."""
+        limits, raster = self.safety.limits, self.safety.raster
+        step = 0.5 * min(limits.terrain.cell, raster.cell * 4)
+        seg = np.linalg.norm(np.diff(path2d, axis=0), axis=1)
+        s_corner = np.r_[0.0, np.cumsum(seg)]
+        total = s_corner[-1]
+        s = np.linspace(0.0, total, max(int(np.ceil(total / step)), 1) + 1)
+        xy = np.column_stack([np.interp(s, s_corner, path2d[:, 0]), np.interp(s, s_corner, path2d[:, 1])])
+        need = limits.bounds_at(xy)[0]
+        ci, cj, on = raster.cells_of(xy)
+        tops = np.full(len(xy), -np.inf)
+        tops[on] = raster.touched[cj[on], ci[on]]
+        stub = (s > GRAPH_MARGIN_M) & (s < total - GRAPH_MARGIN_M)  # endpoints may hug a zone
+        need = np.maximum(need, np.where(stub, tops, -np.inf)) + 1.0
+        hull_s, hull_z = _upper_hull(np.r_[0.0, s[1:-1], total], np.r_[za, need[1:-1], zb])
+        keep = np.union1d(hull_s, s_corner)
+        z = np.interp(keep, hull_s, hull_z)
+        return np.column_stack([np.interp(keep, s_corner, path2d[:, 0]),
+                                np.interp(keep, s_corner, path2d[:, 1]), z])
 
     def _keep_best(self, best: list[Route | None], candidates: list) -> set[int]:
         """Verify candidate polylines in one batch; keep each safe one if shorter.
@@ -259,9 +372,18 @@ class RoutePlanner:
         vertex_owner = np.repeat(np.arange(len(polys)), [len(p) for p in polys])
         bad = np.zeros(len(polys), dtype=bool)
         bad[vertex_owner[self.safety.out_of_altitude(np.concatenate(polys))]] = True
+        if self.safety.terrain is not None:  # every leg, exactly, against the terrain
+            leg_owner = np.repeat(np.arange(len(polys)), [len(p) - 1 for p in polys])
+            a = np.concatenate([p[:-1] for p in polys])
+            b = np.concatenate([p[1:] for p in polys])
+            bad[leg_owner[self.safety.segment_out_of_altitude(a, b)]] = True
         by_level: dict[float, list[int]] = {}
+        exact = [i for i, c in enumerate(candidates) if np.isnan(c[2])]  # no level: all legs exact
+        for i in exact:
+            bad[i] |= bool((self.safety.segment_zone_index(polys[i][:-1], polys[i][1:]) >= 0).any())
         for i, (_, _, level, _) in enumerate(candidates):
-            by_level.setdefault(level, []).append(i)
+            if not np.isnan(level):
+                by_level.setdefault(level, []).append(i)
         for level, ids in by_level.items():
             legs = [(i, p[:-1], p[1:]) for i in ids for p in [polys[i]]]
             owner = np.concatenate([np.full(len(a), i) for i, a, _ in legs])
@@ -304,6 +426,30 @@ class RoutePlanner:
                 best[k] = Route(pts, length, level, climbs)
             done.add(k)
         return done
+
+
+def _upper_hull(s: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices of the upper convex hull of points (s, z) sorted by s (monotone chain)."""
+    hull: list[int] = []
+    for i in range(len(s)):
+        while len(hull) >= 2:
+            o, p = hull[-2], hull[-1]
+            if (s[p] - s[o]) * (z[i] - z[o]) - (z[p] - z[o]) * (s[i] - s[o]) >= 0:
+                hull.pop()  # p lies on or below the chord o-i
+            else:
+                break
+        hull.append(i)
+    return s[hull], z[hull]
+
+
+def _ground_in(terrain, region: Polygon) -> np.ndarray:
+    """Ground (local z) at the terrain nodes in the region's bounding box, no data left out."""
+    x0, y0, x1, y1 = region.bounds
+    i0, j0 = max(int((x0 - terrain.x0) / terrain.cell), 0), max(int((y0 - terrain.y0) / terrain.cell), 0)
+    i1, j1 = int((x1 - terrain.x0) / terrain.cell) + 2, int((y1 - terrain.y0) / terrain.cell) + 2
+    ground = terrain.amsl[j0:j1, i0:i1] - terrain.datum_amsl_m
+    ground = ground[np.isfinite(ground)]
+    return ground if len(ground) else np.zeros(1)
 
 
 def _ramp(path2d: np.ndarray, za: float, zb: float) -> np.ndarray:

@@ -59,7 +59,7 @@ def _document(m: Mission, template: bool) -> bytes:
         _w(folder, "gimbalPitchMode", "usePointSetting")
         _heading(_w(folder, "globalWaypointHeadingParam"), float(m.heading_deg[0]))
         _w(folder, "globalWaypointTurnMode", "coordinateTurn")
-        _w(folder, "globalHeight", _num(m.z[0]))
+        _w(folder, "globalHeight", _num(m.alt_rel_m[0]))
     else:
         _w(folder, "templateId", 0)
         _w(folder, "executeHeightMode", "relativeToStartPoint")
@@ -77,11 +77,11 @@ def _mission_config(doc: ET.Element, m: Mission, template: bool) -> None:
     _w(config, "finishAction", "goHome" if m.returns_home else "noAction")
     _w(config, "exitOnRCLost", "executeLostAction")
     _w(config, "executeRCLostAction", "hover")
-    _w(config, "takeOffSecurityHeight", _num(np.clip(m.z[0], 1.2, 1500.0)))
+    _w(config, "takeOffSecurityHeight", _num(np.clip(m.alt_rel_m[0], 1.2, 1500.0)))
     if template:
-        _w(config, "takeOffRefPoint", f"{m.home_lat:.8f},{m.home_lon:.8f},{m.origin.alt_m:.3f}")
+        _w(config, "takeOffRefPoint", f"{m.home_lat:.8f},{m.home_lon:.8f},{m.home_amsl_m:.3f}")
     _w(config, "globalTransitionalSpeed", _speed(float(m.speed_m_s.max())))
-    _w(config, "globalRTHHeight", _num(np.clip(m.z[-1], 2.0, 1500.0)))  # no climb above home
+    _w(config, "globalRTHHeight", _num(np.clip(m.alt_rel_m[-1], 2.0, 1500.0)))  # no climb above home
     drone = _w(config, "droneInfo")
     _w(drone, "droneEnumValue", DRONE_ENUM)
     _w(drone, "droneSubEnumValue", DRONE_SUB_ENUM)
@@ -96,7 +96,7 @@ def _placemark(folder: ET.Element, m: Mission, k: int, template: bool,
     point = ET.SubElement(pm, f"{{{KML_NS}}}Point")
     ET.SubElement(point, f"{{{KML_NS}}}coordinates").text = f"{m.lon[k]:.8f},{m.lat[k]:.8f}"
     _w(pm, "index", k)
-    height = _num(m.z[k])
+    height = _num(m.alt_rel_m[k])
     if template:
         _w(pm, "ellipsoidHeight", height)  # equal to height when relative to the start point
         _w(pm, "height", height)

@@ -4,8 +4,10 @@ Every exporter has a reader for its own output. What that reader gets back from 
 produced (take-off point, waypoints, whether the drone returns home) is converted back to the
 local frame and checked with :class:`Safety`: each waypoint against floor, ceiling and the
 no-fly zones, each straight leg between consecutive waypoints, the climb at home to the first
-waypoint's height and the descent at home after the return. A failure names the leg and the
-structure; the file is then never written.
+waypoint's height and the descent at home after the return. Over a terrain model the heights
+are read in the file's own frame (above home, or AMSL), each waypoint and each leg is checked
+against the terrain too, and the take-off point's ground comes from the model. A failure names
+the leg and the structure; the file is then never written.
 """
 
 from __future__ import annotations
@@ -30,13 +32,15 @@ class FlownPath:
 
     It takes off at ``home`` (lon, lat), climbs there to ``takeoff_alt_m`` (default: the first
     waypoint's height), flies the straight legs through ``points`` ((N, 3): lon, lat, metres above
-    the take-off ground) and, when ``returns_home``, flies level back above home and descends.
+    the take-off ground, or above mean sea level when ``frame`` is "amsl") and, when
+    ``returns_home``, flies level back above home and descends.
     """
 
     home: tuple[float, float]
     points: np.ndarray
     returns_home: bool
     takeoff_alt_m: float | None = None
+    frame: str = "relative"
 
 
 def number(text: str | float | None, what: str) -> float:
@@ -58,8 +62,16 @@ def check_flown_path(path: FlownPath, safety: Safety, origin: GeoOrigin, label: 
     if not np.isfinite(np.r_[np.ravel(path.points), path.home, climb]).all():
         raise UnsafeMissionError(f"{label}: the file holds NaN or infinite coordinates")
     x, y = to_local(origin, path.points[:, 0], path.points[:, 1])
-    pts = np.column_stack([x, y, path.points[:, 2]])
     hx, hy = (float(v) for v in to_local(origin, *path.home))
+    ground = _home_ground(safety, hx, hy, label)
+    if path.frame == "amsl":  # AMSL to local z: above the datum (the origin's ground if flat)
+        shift = -(origin.alt_m if safety.terrain is None else safety.terrain.datum_amsl_m)
+    elif path.frame == "relative":
+        shift = ground
+    else:
+        raise UnsafeMissionError(f"{label}: unknown altitude frame {path.frame!r}")
+    pts = np.column_stack([x, y, path.points[:, 2] + shift])
+    climb = climb + shift
     n = len(pts)
 
     def where(i: int) -> str:
@@ -68,9 +80,8 @@ def check_flown_path(path: FlownPath, safety: Safety, origin: GeoOrigin, label: 
     alt = safety.out_of_altitude(pts)
     if alt.any():
         i = int(np.argmax(alt))
-        limit = (f"below the {safety.floor_m:g} m floor" if pts[i, 2] < safety.floor_m
-                 else f"above the {safety.ceiling_m:g} m ceiling")
-        raise UnsafeMissionError(f"{label}: {where(i)} is at {pts[i, 2]:.1f} m, {limit}")
+        limit = safety.altitude_problem(pts[i])
+        raise UnsafeMissionError(f"{label}: {where(i)} is at {pts[i, 2] - ground:.1f} m, {limit}")
     inside = safety.zone_index(pts)
     if (inside >= 0).any():
         i = int(np.argmax(inside >= 0))
@@ -82,15 +93,37 @@ def check_flown_path(path: FlownPath, safety: Safety, origin: GeoOrigin, label: 
         raise UnsafeMissionError(f"{label}: the straight leg from waypoint {i + 1} to {i + 2} "
                                  f"(of {n}) crosses the no-fly zone of "
                                  f"{safety.structures[legs[i]].label}")
+    low = safety.segment_out_of_altitude(pts[:-1], pts[1:])
+    if low.any():
+        i = int(np.argmax(low))
+        raise UnsafeMissionError(f"{label}: the straight leg from waypoint {i + 1} to {i + 2} "
+                                 f"(of {n}) comes too close to the terrain or above the ceiling "
+                                 "over it")
     if safety.out_of_altitude(np.array([hx, hy, climb]))[0]:
-        raise UnsafeMissionError(f"{label}: the take-off climbs to {climb:.1f} m, outside the "
-                                 f"flight altitudes [{safety.floor_m:g}, {safety.ceiling_m:g}] m")
-    ends = [("the take-off climb to the first waypoint", [hx, hy, 0.0], [hx, hy, climb], pts[0])]
+        why = (f"outside the flight altitudes [{safety.floor_m:g}, {safety.ceiling_m:g}] m"
+               if safety.terrain is None else safety.altitude_problem(np.array([hx, hy, climb])))
+        raise UnsafeMissionError(f"{label}: the take-off climbs to {climb - ground:.1f} m, {why}")
+    ends = [("the take-off climb to the first waypoint", [hx, hy, ground], [hx, hy, climb], pts[0])]
     if path.returns_home:
-        ends.append(("the return home", pts[-1], [hx, hy, pts[-1, 2]], [hx, hy, 0.0]))
-    for what, a, b, c in ends:
+        ends.append(("the return home", pts[-1], [hx, hy, pts[-1, 2]], [hx, hy, ground]))
+    for k, (what, a, b, c) in enumerate(ends):
         seg = np.array([a, b, c], dtype=float)
         hit = safety.segment_zone_index(seg[:-1], seg[1:])
         if (hit >= 0).any():
             raise UnsafeMissionError(f"{label}: {what} crosses the no-fly zone of "
                                      f"{safety.structures[hit[hit >= 0][0]].label}")
+        level = seg[1:] if k == 0 else seg[:2]  # the climb or descent at home itself is exempt
+        if safety.segment_out_of_altitude(level[:1], level[1:])[0]:
+            raise UnsafeMissionError(f"{label}: {what} comes too close to the terrain or above "
+                                     "the ceiling over it")
+
+
+def _home_ground(safety: Safety, hx: float, hy: float, label: str) -> float:
+    """The take-off point's ground (local z): 0 on flat ground, from the model over terrain."""
+    if safety.terrain is None:
+        return 0.0
+    z = float(safety.terrain.ground(np.array([[hx, hy]]))[0])
+    if not np.isfinite(z):
+        raise UnsafeMissionError(f"{label}: the take-off point lies where the elevation model "
+                                 f"{safety.terrain.label} has no data")
+    return z

@@ -2,8 +2,9 @@
 
 The path is a LineString through the waypoints; the fly-through is a ``gx:Tour`` with one
 ``gx:FlyTo`` per waypoint whose ``Camera`` has the drone's heading and the gimbal pitch as KML
-tilt (0 = straight down, 90 = horizon, so tilt = 90 + pitch), timed like the mission. Heights are
-relative to the ground, like the other formats.
+tilt (0 = straight down, 90 = horizon, so tilt = 90 + pitch), timed like the mission. Over a
+terrain model heights are absolute (AMSL), so Google Earth shows them over its own ground; on flat
+ground (no elevation model, so no known AMSL) they are relative to the ground.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ ET.register_namespace("gx", GX_NS)
 
 
 def write(m: Mission) -> bytes:
+    absolute = m.datum_amsl_m is not None
+    mode = "absolute" if absolute else "relativeToGround"
+    alt = m.alt_amsl_m if absolute else m.z
     kml = _k(None, "kml")
     doc = _k(kml, "Document")
     _k(doc, "name", m.name)
@@ -35,16 +39,17 @@ def write(m: Mission) -> bytes:
     takeoff = _k(doc, "Placemark", id="takeoff")
     _k(takeoff, "name", "Take-off")
     point = _k(takeoff, "Point")
-    _k(point, "altitudeMode", "relativeToGround")
-    _k(point, "coordinates", f"{m.home_lon:.8f},{m.home_lat:.8f},0")
+    _k(point, "altitudeMode", mode)
+    _k(point, "coordinates", f"{m.home_lon:.8f},{m.home_lat:.8f},"
+       f"{m.home_amsl_m if absolute else 0:.3f}")
 
     path = _k(doc, "Placemark", id="path")
     _k(path, "name", "Flight path")
     _k(path, "styleUrl", "#pathStyle")
     line = _k(path, "LineString")
-    _k(line, "altitudeMode", "relativeToGround")
+    _k(line, "altitudeMode", mode)
     _k(line, "coordinates", " ".join(f"{lo:.8f},{la:.8f},{z:.3f}"
-                                     for lo, la, z in zip(m.lon, m.lat, m.z)))
+                                     for lo, la, z in zip(m.lon, m.lat, alt)))
 
     tour = ET.SubElement(doc, f"{{{GX_NS}}}Tour")
     _k(tour, "name", "Fly-through")
@@ -56,9 +61,9 @@ def write(m: Mission) -> bytes:
         ET.SubElement(fly, f"{{{GX_NS}}}flyToMode").text = "smooth"
         camera = _k(fly, "Camera")
         for tag, value in (("longitude", f"{m.lon[k]:.8f}"), ("latitude", f"{m.lat[k]:.8f}"),
-                           ("altitude", f"{m.z[k]:.3f}"), ("heading", f"{m.heading_deg[k]:.3f}"),
+                           ("altitude", f"{alt[k]:.3f}"), ("heading", f"{m.heading_deg[k]:.3f}"),
                            ("tilt", f"{90.0 + m.tilt_deg[k]:.3f}"), ("roll", "0"),
-                           ("altitudeMode", "relativeToGround")):
+                           ("altitudeMode", mode)):
             _k(camera, tag, value)
     return ET.tostring(kml, encoding="UTF-8", xml_declaration=True)
 
@@ -77,8 +82,11 @@ def read(data: bytes) -> FlownPath:
         root = ET.fromstring(data)
     except ET.ParseError as exc:
         raise UnsafeMissionError(f"not a readable KML file: {exc}") from exc
-    path = root.findtext("kml:Document/kml:Placemark[@id='path']/kml:LineString/kml:coordinates",
-                         None, NS)
+    line = "kml:Document/kml:Placemark[@id='path']/kml:LineString/"
+    path = root.findtext(line + "kml:coordinates", None, NS)
+    mode = root.findtext(line + "kml:altitudeMode", "clampToGround", NS)
+    if mode not in ("absolute", "relativeToGround"):
+        raise UnsafeMissionError(f"the KML path has altitudeMode {mode}: a drone cannot fly that")
     home = root.findtext("kml:Document/kml:Placemark[@id='takeoff']/kml:Point/kml:coordinates",
                          None, NS)
     if path is None or home is None:
@@ -86,4 +94,5 @@ def read(data: bytes) -> FlownPath:
     points = [[number(v, f"KML path point {n + 1}") for v in tup.split(",")]
               for n, tup in enumerate(path.split())]
     lon, lat = (number(v, "KML take-off point") for v in home.split(",")[:2])
-    return FlownPath((lon, lat), np.array(points, dtype=float).reshape(-1, 3), returns_home=False)
+    return FlownPath((lon, lat), np.array(points, dtype=float).reshape(-1, 3), returns_home=False,
+                     frame="amsl" if mode == "absolute" else "relative")

@@ -35,7 +35,7 @@ def write(m: Mission) -> bytes:
         actions = [a for a, on in ((START_RECORDING, k == m.record_start),
                                    (STOP_RECORDING, k == m.record_stop)) if on]
         actions += [NO_ACTION] * (15 - len(actions))
-        fields = [f"{m.lat[k]:.8f}", f"{m.lon[k]:.8f}", f"{m.z[k]:.3f}",
+        fields = [f"{m.lat[k]:.8f}", f"{m.lon[k]:.8f}", f"{m.alt_rel_m[k]:.3f}",
                   f"{m.heading_deg[k] % 360.0:.3f}", f"{CURVE_SIZE_M:g}",
                   "1" if turn[k] < 0 else "0",  # rotation towards the next row: 0 CW, 1 CCW
                   str(GIMBAL_INTERPOLATE), f"{m.tilt_deg[k]:.3f}",

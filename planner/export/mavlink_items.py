@@ -48,14 +48,19 @@ class Item:
 
 
 def home_item(m: Mission) -> Item:
-    """The planned home: take-off point at the scene's ground altitude (AMSL)."""
-    return Item(NAV_WAYPOINT, FRAME_GLOBAL, (0, 0, 0, 0, m.home_lat, m.home_lon, m.origin.alt_m))
+    """The planned home: the take-off point at its ground altitude (AMSL)."""
+    return Item(NAV_WAYPOINT, FRAME_GLOBAL, (0, 0, 0, 0, m.home_lat, m.home_lon, m.home_amsl_m))
 
 
 def mission_items(m: Mission) -> list[Item]:
-    """Every item after home: take-off, the legs and their waypoints, then the return."""
-    items = [Item(NAV_TAKEOFF, FRAME_RELATIVE,
-                  (0, 0, 0, float(m.heading_deg[0]), m.home_lat, m.home_lon, float(m.z[0])))]
+    """Every item after home: take-off, the legs and their waypoints, then the return.
+
+    Heights are above home (frame 3) or, with ``m.altitude_frame == "amsl"``, AMSL (frame 0).
+    """
+    amsl = m.altitude_frame == "amsl"
+    frame, alt = (FRAME_GLOBAL, m.alt_amsl_m) if amsl else (FRAME_RELATIVE, m.alt_rel_m)
+    items = [Item(NAV_TAKEOFF, frame,
+                  (0, 0, 0, float(m.heading_deg[0]), m.home_lat, m.home_lon, float(alt[0])))]
     speed = None
     for k in range(len(m)):
         prev = k - 1 if k else None
@@ -70,9 +75,9 @@ def mission_items(m: Mission) -> list[Item]:
         items.append(_do(DO_GIMBAL_MANAGER_PITCHYAW, float(round(m.tilt_deg[k])), 0, 0, 0,
                          GIMBAL_EARTH_LEVEL))
         items.append(_do(CONDITION_YAW, float(m.heading_deg[k]) % 360.0, _turn_rate(m, k), 0, 0))
-        items.append(Item(NAV_WAYPOINT, FRAME_RELATIVE,
+        items.append(Item(NAV_WAYPOINT, frame,
                           (0, 0, 0, float(m.heading_deg[k]), float(m.lat[k]), float(m.lon[k]),
-                           float(m.z[k]))))
+                           float(alt[k]))))
     if m.record_stop == len(m) - 1:
         items.append(_do(VIDEO_STOP_CAPTURE))
     if m.returns_home:
@@ -96,7 +101,7 @@ def _turn_rate(m: Mission, k: int) -> float:
 
 def flown_path(home_lat: float, home_lon: float, items: list[Item]) -> FlownPath:
     """Read back what a vehicle flies from mission items (home not included in ``items``)."""
-    points, returns, takeoff = [], False, None
+    points, returns, takeoff, frames = [], False, None, set()
     for i, it in enumerate(items):
         for p, value in enumerate(it.params):
             number(value, f"param {p + 1} of item {i + 1}")  # ArduCopter rejects NaN params
@@ -107,9 +112,13 @@ def flown_path(home_lat: float, home_lon: float, items: list[Item]) -> FlownPath
         if it.command == NAV_RTL:
             returns = True
         elif it.command in (NAV_TAKEOFF, NAV_WAYPOINT):
-            if it.frame != FRAME_RELATIVE:
-                raise UnsafeMissionError(f"item {i + 1} has altitude frame {it.frame}, not "
-                                         "relative to home")
+            if it.frame not in (FRAME_RELATIVE, FRAME_GLOBAL):
+                raise UnsafeMissionError(f"item {i + 1} has altitude frame {it.frame}, neither "
+                                         "relative to home nor AMSL")
+            frames.add(it.frame)
+            if len(frames) > 1:
+                raise UnsafeMissionError(f"item {i + 1} mixes altitude frames (relative to home "
+                                         "and AMSL)")
             if it.command == NAV_TAKEOFF:  # a copter takes off where it stands
                 if takeoff is not None or points:
                     raise UnsafeMissionError(f"item {i + 1} is a take-off in mid-mission")
@@ -119,5 +128,6 @@ def flown_path(home_lat: float, home_lon: float, items: list[Item]) -> FlownPath
         else:
             raise UnsafeMissionError(f"item {i + 1} is navigation command {it.command}, which "
                                      "this check does not know how to follow")
+    frame = "amsl" if frames == {FRAME_GLOBAL} else "relative"
     return FlownPath((home_lon, home_lat), np.array(points, dtype=float).reshape(-1, 3), returns,
-                     takeoff)
+                     takeoff, frame)

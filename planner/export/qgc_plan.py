@@ -13,12 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.export.gate import FlownPath, UnsafeMissionError
-from planner.export.mavlink_items import FRAME_RELATIVE, Item, flown_path, mission_items
+from planner.export.mavlink_items import FRAME_GLOBAL, FRAME_RELATIVE, Item, flown_path, mission_items
 from planner.flight.waypoints import Mission
 
 SUFFIX = ".plan"
 FIRMWARE_ARDUPILOT, VEHICLE_QUADROTOR = 3, 2
-ALTITUDE_MODE_RELATIVE = 1  # QGC AltMode for frame 3
+ALTITUDE_MODE_RELATIVE, ALTITUDE_MODE_AMSL = 1, 2  # QGC AltMode for frames 3 and 0
 
 
 def write(m: Mission) -> bytes:
@@ -29,8 +29,9 @@ def write(m: Mission) -> bytes:
         "mission": {
             "version": 2, "firmwareType": FIRMWARE_ARDUPILOT, "vehicleType": VEHICLE_QUADROTOR,
             "cruiseSpeed": cruise, "hoverSpeed": cruise,
-            "globalPlanAltitudeMode": ALTITUDE_MODE_RELATIVE,
-            "plannedHomePosition": [m.home_lat, m.home_lon, m.origin.alt_m],
+            "globalPlanAltitudeMode": (ALTITUDE_MODE_AMSL if m.altitude_frame == "amsl"
+                                       else ALTITUDE_MODE_RELATIVE),
+            "plannedHomePosition": [m.home_lat, m.home_lon, m.home_amsl_m],
             "items": items,
         },
         "geoFence": {"version": 2, "circles": [], "polygons": [
@@ -44,9 +45,9 @@ def write(m: Mission) -> bytes:
 def _simple_item(it: Item, jump_id: int) -> dict:
     item = {"type": "SimpleItem", "autoContinue": True, "command": it.command,
             "doJumpId": jump_id, "frame": it.frame, "params": list(it.params)}
-    if it.frame == FRAME_RELATIVE:  # QGC wants all three of these or none
-        item |= {"Altitude": it.params[6], "AltitudeMode": ALTITUDE_MODE_RELATIVE,
-                 "AMSLAltAboveTerrain": None}
+    if it.frame in (FRAME_RELATIVE, FRAME_GLOBAL) and it.is_nav:  # all three of these or none
+        mode = ALTITUDE_MODE_RELATIVE if it.frame == FRAME_RELATIVE else ALTITUDE_MODE_AMSL
+        item |= {"Altitude": it.params[6], "AltitudeMode": mode, "AMSLAltAboveTerrain": None}
     return item
 
 

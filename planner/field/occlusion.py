@@ -10,7 +10,8 @@ exceeds the horizon slope of its direction just before r.
 Building the maps costs (probes x azimuths x radii) look-ups once per landmark; a query costs
 one look-up per (viewer, probe) pair, which keeps occlusion cheap for thousands of voxels.
 Structures are treated as solid from the ground up (``base_m`` is ignored), which can only
-over-estimate occlusion under bridges and overhangs.
+over-estimate occlusion under bridges and overhangs. Over a terrain model the height map starts
+from the ground, so a ridge hides what lies behind it.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ import numpy as np
 
 from planner.field.saliency import polygons
 from planner.scene import Structure
+from planner.terrain import Terrain
+
+_NO_GROUND = -1e4  # height-map value where the terrain model has no data: hides nothing
 
 N_AZIMUTH = 180  # 2 degree sectors
 CELL_M = 2.0  # height map resolution; also the radial step of the horizon march
@@ -52,13 +56,14 @@ class HorizonOcclusion:
     """Horizon maps of ``probes`` (P,3) against ``occluders`` within ``reach_m`` of the probes."""
 
     def __init__(self, occluders: Sequence[Structure], probes: np.ndarray, reach_m: float,
-                 *, cell_m: float = CELL_M, n_azimuth: int = N_AZIMUTH):
+                 *, cell_m: float = CELL_M, n_azimuth: int = N_AZIMUTH, terrain: Terrain | None = None):
         self.probes = np.asarray(probes, dtype=float).reshape(-1, 3)
         self.cell_m = float(cell_m)
         n_radii = max(1, math.ceil(reach_m / self.cell_m))
         margin = (n_radii + 2) * self.cell_m  # every march stays inside the map
         self.origin = self.probes[:, :2].min(axis=0) - margin
-        heights = _height_map(occluders, self.origin, self.probes[:, :2].max(axis=0) + margin, self.cell_m)
+        heights = _height_map(occluders, self.origin, self.probes[:, :2].max(axis=0) + margin, self.cell_m,
+                              terrain)
         self.horizon = self._horizons(heights, n_radii, n_azimuth)
 
     def _horizons(self, heights: np.ndarray, n_radii: int, n_azimuth: int) -> np.ndarray:
@@ -95,10 +100,15 @@ class HorizonOcclusion:
         return (k < 0) | (dz > horizon * r)
 
 
-def _height_map(structures: Sequence[Structure], lo: np.ndarray, hi: np.ndarray, cell_m: float) -> np.ndarray:
-    """Max roof height per ground cell (rows = y, cols = x) of the structures, 0 where none."""
+def _height_map(structures: Sequence[Structure], lo: np.ndarray, hi: np.ndarray, cell_m: float,
+                terrain: Terrain | None = None) -> np.ndarray:
+    """Max roof height per cell (rows = y, cols = x) of the structures, else the ground (0 if flat)."""
     nx, ny = (int(v) for v in np.ceil((hi - lo) / cell_m))
     heights = np.zeros((ny, nx), dtype=np.float32)
+    if terrain is not None:
+        gx, gy = np.meshgrid(lo[0] + cell_m * (np.arange(nx) + 0.5), lo[1] + cell_m * (np.arange(ny) + 0.5))
+        ground = terrain.ground(np.column_stack([gx.ravel(), gy.ravel()])).reshape(ny, nx)
+        heights[:] = np.where(np.isfinite(ground), ground, _NO_GROUND)
     scale = 16  # cv2 sub-pixel coordinates with shift=4
     for s in sorted(structures, key=lambda s: s.height_m):  # taller roofs painted last win
         for poly in polygons(s.footprint):

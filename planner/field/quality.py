@@ -131,7 +131,8 @@ class _Setup:
         reach = float(np.max(np.hypot(*(corners - centroid[:2]).T)))  # farthest footprint point
         d_max = max(max_viewing_distance(diameter, height, camera), reach + 2.0 * st.safety_radius_m)
         if voxel_m is None:
-            voxel = auto_voxel_m(centroid[2], d_max, st.floor_m, st.ceiling_m)
+            low, high = ground_range(scene, centroid, d_max, landmark)
+            voxel = auto_voxel_m(centroid[2], d_max, st.floor_m + low, st.ceiling_m + high)
         elif not voxel_m > 0 or (2.0 * d_max / voxel_m) ** 3 > MAX_GRID_CELLS:
             least = 2.0 * d_max / MAX_GRID_CELLS ** (1.0 / 3.0)
             raise RequestError(f'voxel size {voxel_m:g} m does not fit landmark "{landmark}" (max viewing '
@@ -146,6 +147,8 @@ class _Setup:
         st = self.scene.settings
         parts = [CODE_VERSION, self.landmark, repr((st.safety_radius_m, st.floor_m, st.ceiling_m)),
                  repr((st.camera.fov_diag_deg, st.camera.aspect, RENDER_SIZE)), repr(self.voxel)]
+        if self.scene.terrain is not None:
+            parts.append(self.scene.terrain.digest)
         for tag, group in (("landmark", self.members), ("nearby", self.nearby)):
             parts += [tag, np.array([(s.height_m, s.base_m) for s in group]).tobytes()]
             parts += list(shapely.to_wkb(np.array([s.footprint for s in group], dtype=object)))
@@ -155,10 +158,39 @@ class _Setup:
         """Origin (3,) and shape of the voxel grid: a centre above C_m, lowest centres at h_min + voxel/2."""
         st, v = self.scene.settings, self.voxel
         n = int(self.max_distance // v)
-        top = min(st.ceiling_m, self.centroid[2] + self.max_distance)
-        nz = max(0, math.floor((top - st.floor_m) / v - 0.5) + 1)
-        origin = np.array([self.centroid[0] - n * v, self.centroid[1] - n * v, st.floor_m + v / 2.0])
+        low, high = self.ground_range()
+        top = min(st.ceiling_m + high, self.centroid[2] + self.max_distance)
+        nz = max(0, math.floor((top - st.floor_m - low) / v - 0.5) + 1)
+        origin = np.array([self.centroid[0] - n * v, self.centroid[1] - n * v,
+                           st.floor_m + low + v / 2.0])
         return origin, (2 * n + 1, 2 * n + 1, nz)
+
+
+    def ground_range(self) -> tuple[float, float]:
+        return ground_range(self.scene, self.centroid, self.max_distance, self.landmark)
+
+
+def ground_range(scene: Scene, centre: np.ndarray, radius: float, landmark: str) -> tuple[float, float]:
+    """Lowest and highest ground (local z) within ``radius`` of ``centre``; 0, 0 on flat ground."""
+    t = scene.terrain
+    if t is None:
+        return 0.0, 0.0
+    ground = t.ground(_disk_nodes(t, shapely.Point(*centre[:2]).buffer(radius)))
+    ground = ground[np.isfinite(ground)]
+    if not len(ground):
+        raise PlanningError(f'the elevation model has no data around landmark "{landmark}"')
+    return float(ground.min()), float(ground.max())
+
+
+def _disk_nodes(t, disk) -> np.ndarray:
+    """Terrain nodes inside a disk, plus its centre (so the set is never empty)."""
+    x0, y0, x1, y1 = disk.bounds
+    xs = t.x0 + t.cell * np.arange(np.floor((x0 - t.x0) / t.cell), np.ceil((x1 - t.x0) / t.cell) + 1)
+    ys = t.y0 + t.cell * np.arange(np.floor((y0 - t.y0) / t.cell), np.ceil((y1 - t.y0) / t.cell) + 1)
+    gx, gy = np.meshgrid(xs, ys)
+    inside = shapely.contains_xy(disk, gx.ravel(), gy.ravel())
+    c = shapely.get_coordinates(disk.centroid)
+    return np.vstack([np.column_stack([gx.ravel()[inside], gy.ravel()[inside]]), c])
 
 
 def _nearby(scene: Scene, centre: np.ndarray, radius: float) -> tuple[Structure, ...]:
@@ -177,7 +209,7 @@ def make_renderer(setup: _Setup) -> SaliencyRenderer:
     surface = landmark_saliency(setup.scene, setup.landmark)
     anchor = setup.centroid[:2]
     reach = setup.max_distance + CELL_M + float(np.max(np.hypot(*(surface.points[:, :2] - anchor).T)))
-    return SaliencyRenderer(surface, setup.camera, setup.nearby, anchor, reach)
+    return SaliencyRenderer(surface, setup.camera, setup.nearby, anchor, reach, setup.scene.terrain)
 
 
 _RENDERERS: OrderedDict[str, SaliencyRenderer] = OrderedDict()
@@ -227,7 +259,8 @@ def view_quality(scene: Scene, landmark: str, positions: np.ndarray, heading_deg
 def _compute(setup: _Setup, safety: Safety | None) -> ViewQualityField:
     st = setup.scene.settings
     if safety is None:
-        safety = Safety(setup.nearby, radius_m=st.safety_radius_m, floor_m=st.floor_m, ceiling_m=st.ceiling_m)
+        safety = Safety(setup.nearby, radius_m=st.safety_radius_m, floor_m=st.floor_m, ceiling_m=st.ceiling_m,
+                        terrain=setup.scene.terrain)
     origin, shape = setup.grid()
     idx = np.indices(shape).reshape(3, -1).T
     pts = origin + setup.voxel * idx

@@ -29,6 +29,7 @@ from planner.field.camera import Camera
 from planner.field.occlusion import CELL_M, HorizonOcclusion, probe_clusters
 from planner.field.saliency import SalientSurface
 from planner.scene import Structure
+from planner.terrain import Terrain
 
 PROBES = 64  # about this many occlusion probes per landmark (more where faces turn)
 CHUNK_PAIRS = 64_000  # (pose, sample) pairs rendered at once: temporaries stay in the CPU cache
@@ -64,7 +65,7 @@ class SaliencyRenderer:
     """
 
     def __init__(self, surface: SalientSurface, camera: Camera, occluders: Sequence[Structure],
-                 anchor_xy: np.ndarray, reach_m: float):
+                 anchor_xy: np.ndarray, reach_m: float, terrain: Terrain | None = None):
         self.camera = camera
         self.surface = surface
         s = surface
@@ -72,7 +73,7 @@ class SaliencyRenderer:
         probes, normals, self.probe_of = probe_clusters(s.points, s.normals, probe_spacing, anchor_xy)
         # probes sit one height-map cell off the surface, so the landmark itself occludes only
         # what it really hides (the far wing of an L, a podium behind its tower)
-        self.occlusion = HorizonOcclusion(occluders, probes + CELL_M * normals, reach_m)
+        self.occlusion = HorizonOcclusion(occluders, probes + CELL_M * normals, reach_m, terrain=terrain)
         homogeneous = np.vstack([s.points.T, np.ones(len(s.points))])  # (4,S)
         planes = np.vstack([s.normals.T, -np.einsum("ij,ij->i", s.normals, s.points)])  # n . c - n . p
         self.rhs = np.vstack([homogeneous, planes]).astype(np.float32)  # (8,S)

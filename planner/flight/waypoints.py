@@ -39,7 +39,8 @@ _LAT_LON_DECIMALS, _ALT_DECIMALS = 8, 3  # what every exporter writes (about 1 m
 class Mission:
     """One flyable waypoint mission, in the local frame and in WGS84, ready for an exporter.
 
-    Altitudes are relative to the take-off ground (the scene's flat ground). ``speed_m_s[k]`` is
+    ``z`` is local (above the datum, DESIGN §2); exporters write ``alt_rel_m`` (above the take-off
+    ground, ``home_ground_m`` in local z) or ``alt_amsl_m``. ``speed_m_s[k]`` is
     the speed on the leg leaving waypoint k, ``t_s`` the planned arrival time at each waypoint.
     ``shot`` marks waypoints on the filmed trajectory (the others fly out from and back to home).
     ``geofence`` holds the no-fly zones near the flight that it never flies over, as clockwise
@@ -65,14 +66,31 @@ class Mission:
     returns_home: bool
     geofence: tuple[np.ndarray, ...] = ()
     warnings: tuple[str, ...] = ()
+    home_ground_m: float = 0.0  # take-off ground, local z (0 on flat ground)
+    datum_amsl_m: float | None = None  # AMSL of local z = 0; None: the origin's altitude
+    altitude_frame: str = "relative"  # MAVLink exports: "relative" to home, or "amsl"
 
     def __len__(self) -> int:
         return len(self.x)
 
     @property
     def alt_rel_m(self) -> np.ndarray:
-        """Height above the take-off ground: the local z, as the ground is flat at z = 0."""
-        return self.z
+        """Height above the take-off ground (on flat ground: the local z)."""
+        return self.z - self.home_ground_m
+
+    @property
+    def datum_m(self) -> float:
+        return self.origin.alt_m if self.datum_amsl_m is None else self.datum_amsl_m
+
+    @property
+    def alt_amsl_m(self) -> np.ndarray:
+        """Height above mean sea level."""
+        return self.z + self.datum_m
+
+    @property
+    def home_amsl_m(self) -> float:
+        """The take-off ground above mean sea level."""
+        return self.home_ground_m + self.datum_m
 
     @property
     def xyz(self) -> np.ndarray:
@@ -116,7 +134,9 @@ def sample_waypoints(flight: Flight, safety: Safety, origin: GeoOrigin, *, targe
         raise PlanningError("the trajectory is too short for a waypoint mission")
     takeoff = pos[0, :2] if home_xy is None else home_xy
     home_xyz, home_lon, home_lat = _on_grid(origin, [[*takeoff, 0.0]])
-    home, home_geo = home_xyz[0, :2], (float(home_lon[0]), float(home_lat[0]))
+    if safety.terrain is not None:
+        home_xyz[0, 2] = safety.terrain.require(home_xyz[:, :2], "the take-off point")[0]
+    home, home_geo = home_xyz[0], (float(home_lon[0]), float(home_lat[0]))
     path = _Path(pos, np.asarray(traj.heading_deg, float), np.asarray(traj.tilt_deg, float),
                  np.asarray(traj.t_s, float), traj.arc_length())
 
@@ -178,7 +198,8 @@ def _split(path: _Path, safety: Safety, tol_m: float, tol_deg: float) -> tuple[n
     while stack:
         i, j = stack.pop()
         zone = int(safety.segment_zone_index(pos[i], pos[j])[0])
-        unsafe = zone >= 0
+        unsafe = zone >= 0 or (safety.terrain is not None
+                               and bool(safety.segment_out_of_altitude(pos[i], pos[j])[0]))
         score = _deviation(path, i, j, tol_m, tol_deg)
         if not unsafe and (len(score) == 0 or score.max() <= 1.0):
             continue
@@ -187,8 +208,9 @@ def _split(path: _Path, safety: Safety, tol_m: float, tol_deg: float) -> tuple[n
                 & (np.linalg.norm(pos[j] - inner, axis=1) >= MIN_SPACING_M))
         if not room.any():
             if unsafe:
+                what = safety.structures[zone].label if zone >= 0 else "the terrain"
                 raise PlanningError(f"the path hugs the no-fly zone of "
-                                    f"{safety.structures[zone].label} so closely (near "
+                                    f"{what} so closely (near "
                                     f"t = {path.t[i]:.1f} s) that no waypoints {MIN_SPACING_M:g} m "
                                     "apart keep the straight legs out of it")
             loose += 1
@@ -239,7 +261,7 @@ def _mission(name: str, target: str, origin: GeoOrigin, home: np.ndarray,
     back = back[::-1]
     xyz = np.vstack([out, path.pos[idx], back])
     xyz, lon, lat = _on_grid(origin, xyz)
-    fence, left_out = _geofence(safety, origin, home, xyz)
+    fence, left_out = _geofence(safety, origin, home[:2], xyz)
     if left_out and target == "mavlink":  # only a .plan carries the fence
         notes.append(f"{name}: the geofence holds the {len(fence)} no-fly zones nearest the "
                      f"flight; {left_out} more are left out to fit autopilot fence storage")
@@ -257,8 +279,9 @@ def _mission(name: str, target: str, origin: GeoOrigin, home: np.ndarray,
     leg_time[shot_legs] = np.diff(path.t[idx])
     speed = np.clip(legs / leg_time, *SPEED_RANGE_M_S)
     t = np.concatenate([[0.0], np.cumsum(leg_time)])
-    return Mission(name=name, target=target, origin=origin,
-                   home_xy=(float(home[0]), float(home[1])),
+    datum = None if safety.terrain is None else safety.terrain.datum_amsl_m
+    return Mission(name=name, target=target, origin=origin, home_ground_m=float(home[2]),
+                   datum_amsl_m=datum, home_xy=(float(home[0]), float(home[1])),
                    home_lat=home_geo[1], home_lon=home_geo[0],
                    x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], lat=lat, lon=lon,
                    heading_deg=wrap_heading(hold(path.heading)), tilt_deg=hold(path.tilt),
@@ -274,17 +297,25 @@ def _transfer(safety: Safety, home: np.ndarray, view: np.ndarray) -> tuple[np.nd
     above its top, stay clear of it). Returns (None, reason) when that is above the ceiling or
     the climb or descent itself is blocked.
     """
-    ground = shapely.Point(home) if _above(view, home) else LineString([home, view[:2]])
+    ground = shapely.Point(home[:2]) if _above(view, home) else LineString([home[:2], view[:2]])
     under = safety.tree.query(ground, predicate="intersects")
     top = float(safety.tops[under].max()) + TRANSFER_MARGIN_M if len(under) else -np.inf
     level = max(float(view[2]), safety.floor_m, top)
-    if level > safety.ceiling_m:
+    if safety.terrain is None and level > safety.ceiling_m:
         names = ", ".join(sorted({safety.structures[i].label for i in under}))
         return None, f"it would have to fly over {names} above the {safety.ceiling_m:g} m ceiling"
-    legs = np.array([[*home, 0.0], [*home, level], [*view[:2], level], view])
+    if safety.terrain is not None:
+        low, high = _slab_along(safety, home[:2], view[:2])
+        level = max(level, low + TRANSFER_MARGIN_M)
+        if level > high:
+            return None, (f"it would have to fly higher than the {safety.ceiling_m:g} m ceiling "
+                          "above the ground under it")
+    legs = np.array([home, [*home[:2], level], [*view[:2], level], view])
     hit = safety.segment_zone_index(legs[:-1], legs[1:])
     if (hit >= 0).any():
         return None, f"it crosses the no-fly zone of {safety.structures[hit[hit >= 0][0]].label}"
+    if safety.terrain is not None and safety.segment_out_of_altitude(legs[1:-1], legs[2:]).any():
+        return None, "it comes too close to the terrain or above the ceiling over it"
     kept = [view]
     for p in legs[2:0:-1]:
         if np.linalg.norm(p - kept[-1]) >= MIN_SPACING_M:
@@ -293,7 +324,13 @@ def _transfer(safety: Safety, home: np.ndarray, view: np.ndarray) -> tuple[np.nd
 
 
 def _above(p: np.ndarray, home: np.ndarray) -> bool:
-    return bool(np.linalg.norm(p[:2] - home) < MIN_SPACING_M)
+    return bool(np.linalg.norm(p[:2] - home[:2]) < MIN_SPACING_M)
+
+
+def _slab_along(safety: Safety, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Highest terrain floor and lowest terrain ceiling (local z) along the ground line a-b."""
+    low, high = safety.limits.along(np.r_[a, 0.0], np.r_[b, 0.0])
+    return float(low.max()), float(high.min())
 
 
 def _geofence(safety: Safety, origin: GeoOrigin, home: np.ndarray,

@@ -11,13 +11,16 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from planner.errors import SceneError
-from planner.io import cityjson, geojson, osm
+from planner.io import cityjson, dem, geojson, osm
 from planner.io.validate import validate_request, validate_scene
 from planner.scene import Scene
+from planner.terrain import Terrain, TerrainError
 
-__all__ = ["JSON_SUFFIXES", "OSM_SUFFIXES", "load_scene", "save_scene", "validate_request",
-           "validate_scene"]
+__all__ = ["JSON_SUFFIXES", "OSM_SUFFIXES", "load_scene", "load_terrain", "save_scene",
+           "validate_request", "validate_scene"]
 
 JSON_SUFFIXES = (".geojson", ".city.json", ".json")  # GeoJSON or CityJSON, told apart by content
 OSM_SUFFIXES = (".osm.pbf", ".pbf", ".osm")
@@ -50,12 +53,42 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
     return scene
 
 
+def load_terrain(path: str | os.PathLike[str], scene: Scene, label: str | None = None) -> Scene:
+    """``scene`` standing on the GeoTIFF elevation model in ``path`` (replacing any other).
+
+    A SceneError names the file when it is unreadable or has no data where the scene needs it.
+    """
+    label = label or str(path)
+    terrain = dem.read_geotiff(Path(path).resolve(), scene.origin, _area(scene), label)
+    return _stand(scene, terrain, label)
+
+
+def _area(scene: Scene) -> tuple[float, float, float, float]:
+    """Extent of the structures and the views, local metres."""
+    req = scene.request
+    views = [p.xyz[:2] for p in (req.start, req.end, *(k.pose for k in req.keyviews)) if p]
+    xy = np.vstack([np.reshape(scene.extent, (2, 2)), *views])
+    return (*xy.min(axis=0), *xy.max(axis=0))
+
+
+def _stand(scene: Scene, terrain: Terrain, label: str) -> Scene:
+    try:
+        return scene.with_terrain(terrain)
+    except TerrainError as exc:
+        raise SceneError(str(exc), path=label) from None
+
+
 def save_scene(scene: Scene, path: str | os.PathLike[str]) -> None:
     """Write ``scene`` as GeoJSON, atomically (a failed save leaves any old file intact)."""
     file = Path(path)
     if not file.name.lower().endswith((".geojson", ".json")):
         raise SceneError("scenes are saved as GeoJSON; use a .geojson file name", path=str(path))
-    text = geojson.dumps(geojson.write(scene))
+    doc = geojson.write(scene)
+    if scene.terrain is not None and scene.terrain.source:
+        source = Path(scene.terrain.source)
+        doc["flyby"]["terrain"] = (os.path.relpath(source, file.resolve().parent)
+                                   if source.is_absolute() else str(source))
+    text = geojson.dumps(doc)
     partial = file.with_name(f".{file.name}.partial")
     try:
         partial.write_text(text, encoding="utf-8")
@@ -76,8 +109,17 @@ def _read_json_scene(file: Path, label: str, name: str) -> Scene:
         raise SceneError(f"not a GeoJSON or CityJSON document (the top level is a JSON "
                          f"{type(doc).__name__}, not an object)", path=label)
     if doc.get("type") == "CityJSON":
-        return cityjson.read(doc, label, name)
-    return geojson.read(doc, label, name)
+        scene, relief = cityjson.read(doc, label, name)
+        return scene if relief is None else _stand(scene, relief, label)
+    scene = geojson.read(doc, label, name)
+    flyby = doc.get("flyby")
+    dem_file = flyby.get("terrain") if isinstance(flyby, dict) else None
+    if dem_file is None:
+        return scene
+    if not isinstance(dem_file, str) or not dem_file:
+        raise SceneError(f"terrain must name an elevation model file (got {dem_file!r})",
+                         path=label, feature="settings")
+    return load_terrain(file.parent / dem_file, scene, dem_file)
 
 
 def _read_json(file: Path, label: str) -> Any:

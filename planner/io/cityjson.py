@@ -5,6 +5,7 @@ compound one such as EPSG:7415 = RD New + NAP contributes its horizontal part, E
 The footprint is the union of the building's GroundSurface polygons, or, without semantics, of
 every surface projected to the ground; the height is the top minus the building's lowest point,
 so terrain height is subtracted. Water and bridges are context; roads and land use are left out.
+A ``TINRelief`` (its triangles, heights taken as AMSL) becomes the scene's terrain model.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ from planner.geodesy import to_local
 from planner.io.footprints import DEGENERATE, clean, transform_xy
 from planner.io.heights import DEFAULT_HEIGHT_M, assumed_note, parse_length
 from planner.io.notes import Notes
+from planner.io.dem import from_tin
 from planner.scene import GeoOrigin, Role, Scene, Structure
+from planner.terrain import Terrain
 
 BUILDING_TYPES = ("Building", "BuildingPart")
 CONTEXT_TYPES = ("WaterBody", "Bridge", "BridgePart")
@@ -48,8 +51,9 @@ class _Solid:
     top_z: float
 
 
-def read(doc: Mapping[str, Any], path: str, name: str) -> Scene:
-    """The buildings of a parsed CityJSON document, centred on the centre of their extent."""
+def read(doc: Mapping[str, Any], path: str, name: str) -> tuple[Scene, Terrain | None]:
+    """The buildings of a parsed CityJSON document, centred on the centre of their extent, and
+    the terrain of its TINRelief objects (None without any)."""
     version = str(doc.get("version", ""))
     if not re.match(r"^[12]\.\d", version):
         raise SceneError(f"CityJSON version {version or '(none)'} is not supported (1.x or 2.0)",
@@ -81,7 +85,32 @@ def read(doc: Mapping[str, Any], path: str, name: str) -> Scene:
         structures += [Structure(footprint=p, height_m=height, name=str(solid.attributes.get("name") or ""),
                                  source_id=solid.oid, role=solid.role, height_from_data=from_data)
                        for p in parts]
-    return Scene(structures=tuple(structures), origin=origin, name=name, warnings=notes.lines())
+    scene = Scene(structures=tuple(structures), origin=origin, name=name, warnings=notes.lines())
+    return scene, _relief(objects, vertices, origin, to_wgs84, path)
+
+
+def _relief(objects: Mapping[str, Any], vertices: np.ndarray, origin: GeoOrigin,
+            to_wgs84: Transformer, path: str) -> Terrain | None:
+    """The triangles of every TINRelief (polygons fanned into triangles) as one Terrain."""
+    triangles = []
+    for oid, obj in objects.items():
+        if not isinstance(obj, dict) or obj.get("type") != "TINRelief":
+            continue
+        for geometry in obj.get("geometry") or []:
+            if not isinstance(geometry, dict) or geometry.get("type") not in (
+                    "CompositeSurface", "MultiSurface", "TIN"):
+                continue
+            for surface in _flatten(geometry.get("boundaries") or [], 1):
+                ring = surface[0] if isinstance(surface, list) and surface else []
+                _checked(vertices, ring, oid, path)
+                triangles += [(ring[0], ring[k], ring[k + 1]) for k in range(1, len(ring) - 1)]
+    if not triangles:
+        return None
+    tri = np.asarray(triangles, dtype=np.int64)
+    used, inverse = np.unique(tri, return_inverse=True)
+    x, y = to_local(origin, *to_wgs84.transform(vertices[used, 0], vertices[used, 1]))
+    xyz = np.column_stack([x, y, vertices[used, 2]])
+    return from_tin(xyz, inverse.reshape(-1, 3), f"{path} (TINRelief)")
 
 
 def _solid(oid: str, obj: Any, objects: Mapping[str, Any], vertices: np.ndarray, notes: Notes,

@@ -60,7 +60,7 @@ WGS84_NAMES = ("urn:ogc:def:crs:OGC:1.3:CRS84", "urn:ogc:def:crs:OGC::CRS84", "E
                "urn:ogc:def:crs:EPSG::4326")
 _SETTINGS = ("safety_radius_m", "ceiling_m", "min_altitude_m", "move_speed_m_s",
              "transition_speed_m_s")
-_KNOWN_MEMBERS = {"origin", "camera", "order", *_SETTINGS}
+_KNOWN_MEMBERS = {"origin", "camera", "order", "terrain", *_SETTINGS}
 _DEGREES = 9  # decimals written for lon/lat: 0.1 mm
 SKIPPED = "{n} feature{s} that {were} neither polygons nor flight views {were} skipped"
 
@@ -388,9 +388,9 @@ def _structure_feature(s: Structure, geometry: BaseGeometry) -> dict[str, Any]:
     props: dict[str, Any] = {}
     if s.name:
         props["name"] = s.name
-    props["height" if s.height_from_data else ASSUMED_HEIGHT] = s.height_m
-    if s.base_m:
-        props["min_height"] = s.base_m
+    props["height" if s.height_from_data else ASSUMED_HEIGHT] = s.own_height_m
+    if s.own_base_m:
+        props["min_height"] = s.own_base_m
     if s.role is not Role.OBSTACLE:
         props[ROLE] = s.role.value
     if s.role is Role.LANDMARK:
@@ -415,7 +415,8 @@ def _view_features(scene: Scene) -> list[dict[str, Any]]:
         props: dict[str, Any] = {ROLE: role}
         if landmark is not None:
             props["landmark"] = landmark
-        props |= {"altitude_m": pose.position[2], "heading_deg": pose.heading_deg,
+        above_ground = pose.position[2] - float(scene.ground(pose.xyz[None, :2])[0])
+        props |= {"altitude_m": above_ground, "heading_deg": pose.heading_deg,
                   "tilt_deg": pose.tilt_deg}
         point = [round(float(lon[0]), _DEGREES), round(float(lat[0]), _DEGREES)]
         out.append({"type": "Feature", "properties": props,

@@ -61,9 +61,12 @@ def _view_problem(pose: Pose, safety: Safety, zone: int) -> str | None:
         return "position, heading and tilt must be finite numbers"
     if not -90.0 <= pose.tilt_deg <= 0.0:
         return f"tilt {pose.tilt_deg:g} deg is outside the gimbal range [-90, 0]"
-    if z < safety.floor_m:
+    if safety.terrain is not None:
+        if safety.out_of_altitude(pose.xyz[None])[0]:
+            return f"is {safety.altitude_problem(pose.xyz)}"
+    elif z < safety.floor_m:
         return f"altitude {z:g} m is below the lowest flight altitude ({safety.floor_m:g} m)"
-    if z > safety.ceiling_m:
+    elif z > safety.ceiling_m:
         return f"altitude {z:g} m is above the ceiling ({safety.ceiling_m:g} m)"
     if zone >= 0:
         s = safety.structures[zone]
@@ -92,12 +95,13 @@ def _check_structures(scene: Scene, path: str) -> None:
     if not any(s.role is not Role.IGNORED for s in scene.structures):
         raise SceneError("the scene has no buildings", path=path)
     for s in scene.structures:
-        if not (math.isfinite(s.height_m) and s.height_m >= 0):
-            raise SceneError(f"height must be a length >= 0 m (got {s.height_m:g})",
+        height, base = s.own_height_m, s.own_base_m
+        if not (math.isfinite(height) and height >= 0):
+            raise SceneError(f"height must be a length >= 0 m (got {height:g})",
                              path=path, feature=s.label)
-        if not (math.isfinite(s.base_m) and 0 <= s.base_m <= s.height_m):
-            raise SceneError(f"base {s.base_m:g} m must lie between 0 and the height "
-                             f"({s.height_m:g} m)", path=path, feature=s.label)
+        if not (math.isfinite(base) and 0 <= base <= height):
+            raise SceneError(f"base {base:g} m must lie between 0 and the height "
+                             f"({height:g} m)", path=path, feature=s.label)
     for lm in scene.landmarks:
         if scene.landmark_footprint(lm.name).area < MIN_AREA_M2:
             raise SceneError("landmark footprint has zero area", path=path, feature=lm.name)

@@ -122,7 +122,8 @@ class LandmarkFrame:
     def of(cls, scene: Scene, landmark: str) -> LandmarkFrame:
         lm = scene.landmark(landmark)
         footprint = scene.landmark_footprint(landmark)
-        height = scene.landmark_height(landmark)
+        ground = min(scene.structures[i].ground_low_m for i in lm.members)  # 0 on flat ground
+        height = scene.landmark_height(landmark) - ground
         r_s, floor = scene.settings.safety_radius_m, scene.settings.floor_m
         rect = np.asarray(footprint.minimum_rotated_rectangle.exterior.coords)[:4]
         edges = np.diff(np.vstack([rect, rect[:1]]), axis=0)
@@ -139,9 +140,9 @@ class LandmarkFrame:
             centroid=landmark_centre(landmark_structures(scene, landmark)),
             axis=axis,
             axis_heading_deg=axis_heading,
-            floor_m=floor,
+            floor_m=ground + floor,  # layers count from h_min above the landmark's lowest ground
             layer_m=layer,
-            top_base_m=floor + LAYERS * layer,
+            top_base_m=ground + floor + LAYERS * layer,
             top_layer_m=top_layer,
             zones=zones,
             tops=tops,
@@ -489,6 +490,8 @@ def validate_key_view(scene: Scene, safety: Safety, kv: KeyView) -> None:
     if zone >= 0:
         raise RequestError(f'key view of "{kv.landmark}" at ({p[0]:.0f}, {p[1]:.0f}, {p[2]:.0f}) m '
                            f"is inside the no-fly zone of {safety.structures[zone].label}")
+    if safety.out_of_altitude(p[None])[0] and safety.terrain is not None:
+        raise RequestError(f'key view of "{kv.landmark}" is {safety.altitude_problem(p)}')
     if safety.out_of_altitude(p[None])[0]:
         raise RequestError(f'key view of "{kv.landmark}" at {p[2]:.1f} m is outside the flight '
                            f"altitudes [{safety.floor_m:g}, {safety.ceiling_m:g}] m")
@@ -522,7 +525,8 @@ def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Saf
         raise PlanningError(f'landmark "{landmark}" admits no collision-free camera move: {reason}')
     warnings = ()
     if not frame.has_top_region:
-        no_fly_top = scene.landmark_height(landmark) + scene.settings.safety_radius_m
+        ground = frame.floor_m - scene.settings.floor_m  # 0 on flat ground
+        no_fly_top = scene.landmark_height(landmark) - ground + scene.settings.safety_radius_m
         warnings = (f'no top view region above "{landmark}": its no-fly zone reaches {no_fly_top:.0f} m, '
                     f"less than one layer ({frame.layer_m:.0f} m) below the {scene.settings.ceiling_m:g} m "
                     "ceiling",)

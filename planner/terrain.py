@@ -1,0 +1,208 @@
+"""The ground under a scene: a digital elevation model resampled into the local frame (DESIGN §2).
+
+Heights are metres above mean sea level (AMSL) on a regular grid of nodes in local metres,
+sampled bilinearly. The local frame's z = 0 is ``datum_amsl_m``, the ground at the take-off
+point, so ``ground(xy)`` is a local z. NaN marks nodes without data: sampling there gives NaN and
+:meth:`Terrain.require` turns it into a :class:`TerrainError`, never a silent 0.
+
+:class:`TerrainLimits` holds the two surfaces the safety model needs (the lowest and highest
+flyable z over each node), with conservative bounds for straight legs between samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+from scipy import ndimage
+from shapely.geometry.base import BaseGeometry
+
+from planner.errors import RequestError
+
+NO_FLY_M = 1e9  # stands for +/- infinity in limit grids (keeps bilinear weights finite)
+
+
+class TerrainError(RequestError):
+    """The elevation model cannot say how high the ground is where the flight needs it."""
+
+
+@dataclass(frozen=True, eq=False)
+class Terrain:
+    """Ground heights AMSL at nodes ``(x0 + i cell, y0 + j cell)``: ``amsl[j, i]``, NaN = no data."""
+
+    x0: float
+    y0: float
+    cell: float
+    amsl: np.ndarray
+    source: str = ""
+    datum_amsl_m: float = 0.0
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.amsl.shape
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        ny, nx = self.amsl.shape
+        return (self.x0, self.y0, self.x0 + (nx - 1) * self.cell, self.y0 + (ny - 1) * self.cell)
+
+    @cached_property
+    def digest(self) -> str:
+        """Identifies the model and its datum, for cache keys."""
+        h = hashlib.sha1(np.ascontiguousarray(self.amsl).tobytes())
+        h.update(repr((self.x0, self.y0, self.cell, self.datum_amsl_m)).encode())
+        return h.hexdigest()
+
+    def with_datum(self, datum_amsl_m: float) -> Terrain:
+        return dataclasses.replace(self, datum_amsl_m=float(datum_amsl_m))
+
+    def amsl_at(self, xy: np.ndarray) -> np.ndarray:
+        """Ground AMSL (N,) under local points, bilinear; NaN off the grid or next to no data."""
+        return bilinear(self, self.amsl, xy, np.nan)
+
+    def ground(self, xy: np.ndarray) -> np.ndarray:
+        """Ground as local z (N,): AMSL minus the datum; NaN where there is no data."""
+        return self.amsl_at(xy) - self.datum_amsl_m
+
+    def require(self, xy: np.ndarray, what: str) -> np.ndarray:
+        """Ground local z (N,) under ``xy``, or a TerrainError naming ``what`` lies over no data."""
+        z = self.ground(xy)
+        if np.isnan(z).any():
+            x, y = np.asarray(xy, float).reshape(-1, 2)[int(np.argmax(np.isnan(z)))]
+            raise TerrainError(f"the elevation model {self.label} has no data under {what} "
+                               f"(local x {x:.0f} m, y {y:.0f} m)")
+        return z
+
+    @property
+    def label(self) -> str:
+        return f'"{self.source}"' if self.source else "(in memory)"
+
+    def range_under(self, geometry: BaseGeometry, what: str) -> tuple[float, float]:
+        """Lowest and highest ground (local z) under a footprint: its nodes, outline and vertices."""
+        b = geometry.bounds
+        i0, j0 = (math.floor((v - o) / self.cell) for v, o in ((b[0], self.x0), (b[1], self.y0)))
+        i1, j1 = (math.ceil((v - o) / self.cell) for v, o in ((b[2], self.x0), (b[3], self.y0)))
+        gx, gy = np.meshgrid(self.x0 + self.cell * np.arange(i0, i1 + 1),
+                             self.y0 + self.cell * np.arange(j0, j1 + 1))
+        inside = shapely.contains_xy(geometry, gx.ravel(), gy.ravel())
+        pts = [np.column_stack([gx.ravel()[inside], gy.ravel()[inside]])]
+        boundary = geometry.boundary
+        n = max(int(math.ceil(boundary.length / (0.5 * self.cell))), 1)
+        edge = shapely.line_interpolate_point(boundary, np.linspace(0.0, 1.0, n + 1), normalized=True)
+        pts += [shapely.get_coordinates(edge), shapely.get_coordinates(geometry)]
+        z = self.require(np.vstack(pts), what)
+        return float(z.min()), float(z.max())
+
+    def limits(self, radius_m: float, floor_m: float, ceiling_m: float) -> TerrainLimits:
+        return TerrainLimits(self, radius_m, floor_m, ceiling_m)
+
+
+def bilinear(t: Terrain, grid: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
+    """Bilinear sample of a node grid laid out like ``t`` at local points; ``fill`` off the grid."""
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    ny, nx = grid.shape
+    u = (xy[:, 0] - t.x0) / t.cell
+    v = (xy[:, 1] - t.y0) / t.cell
+    ok = (u >= 0) & (v >= 0) & (u <= nx - 1) & (v <= ny - 1)
+    i = np.clip(np.floor(u).astype(np.int64), 0, max(nx - 2, 0))
+    j = np.clip(np.floor(v).astype(np.int64), 0, max(ny - 2, 0))
+    fu, fv = np.clip(u - i, 0.0, 1.0), np.clip(v - j, 0.0, 1.0)
+    i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
+    out = ((grid[j, i] * (1 - fu) + grid[j, i1] * fu) * (1 - fv)
+           + (grid[j1, i] * (1 - fu) + grid[j1, i1] * fu) * fv)
+    return np.where(ok, out, fill)
+
+
+class TerrainLimits:
+    """The flyable slab over the terrain: z between ``low`` and ``high`` at every node (local z).
+
+    ``low`` is the higher of h_min above the ground and r_s above the highest ground within
+    r_s (plus the reach of bilinear cells): a point above it is at least r_s from the terrain
+    surface in any direction, so the terrain is a no-fly zone with clearance r_s. ``high`` is the
+    ceiling above the ground below. No data counts as no-fly (``low`` = +NO_FLY_M).
+    """
+
+    def __init__(self, terrain: Terrain, radius_m: float, floor_m: float, ceiling_m: float):
+        self.terrain = terrain
+        ground = terrain.amsl - terrain.datum_amsl_m
+        missing = np.isnan(ground)
+        reach = int(math.ceil(radius_m / terrain.cell)) + 3  # r_s plus two cells each way
+        yy, xx = np.mgrid[-reach:reach + 1, -reach:reach + 1]
+        disk = np.hypot(xx, yy) * terrain.cell <= radius_m + 3.0 * terrain.cell
+        highest = ndimage.maximum_filter(np.where(missing, NO_FLY_M, ground), footprint=disk,
+                                         mode="nearest")
+        self.low = np.maximum(highest + radius_m, np.where(missing, NO_FLY_M, ground + floor_m))
+        self.low = np.minimum(self.low, NO_FLY_M)
+        self.high = np.where(missing, -NO_FLY_M, ground + ceiling_m)
+        # any point within one cell (per axis) of a node lies in cells whose nodes are its 3x3
+        self.low_bound = ndimage.maximum_filter(self.low, size=3, mode="nearest")
+        self.high_bound = ndimage.minimum_filter(self.high, size=3, mode="nearest")
+
+    def at(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) flyable z at points, bilinear; off the model nothing is flyable."""
+        t = self.terrain
+        return bilinear(t, self.low, xy, NO_FLY_M), bilinear(t, self.high, xy, -NO_FLY_M)
+
+    def outside(self, points: np.ndarray, tol_m: float = 1e-6) -> np.ndarray:
+        """True where a point is below ``low`` or above ``high`` (N,)."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        low, high = self.at(pts[:, :2])
+        return (pts[:, 2] < low - tol_m) | (pts[:, 2] > high + tol_m)
+
+    def segments_outside(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """True where a straight segment a->b may leave the slab anywhere along it (M,).
+
+        Samples at most half a cell apart; each stretch around a sample is within one cell of
+        the sample's nearest node, so the 3x3 bounds there hold for it, and z varies by at most
+        half a step's climb over it.
+        """
+        a = np.asarray(a, dtype=float).reshape(-1, 3)
+        out = np.zeros(len(a), dtype=bool)
+        if len(a) == 0:
+            return out
+        p, owner, slack, low, high = self._samples(a, b)
+        za, zb = a[owner, 2], np.reshape(b, (-1, 3))[owner, 2]
+        lo = np.maximum(p[:, 2] - slack, np.minimum(za, zb))  # z over the stretch, within the ends
+        hi = np.minimum(p[:, 2] + slack, np.maximum(za, zb))
+        bad = (lo < low - 1e-6) | (hi > high + 1e-6)
+        np.logical_or.at(out, owner, bad)
+        return out
+
+    def along(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) bounds at the samples of one segment that :meth:`segments_outside` tests."""
+        _, _, _, low, high = self._samples(np.reshape(a, (1, 3)), np.reshape(b, (1, 3)))
+        return low, high
+
+    def bounds_at(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) bounds that hold within one cell of each point's nearest node."""
+        t = self.terrain
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        ny, nx = self.low.shape
+        i = np.rint((xy[:, 0] - t.x0) / t.cell).astype(np.int64)
+        j = np.rint((xy[:, 1] - t.y0) / t.cell).astype(np.int64)
+        on = (i >= 0) & (j >= 0) & (i < nx) & (j < ny)
+        low = np.full(len(xy), NO_FLY_M)
+        high = np.full(len(xy), -NO_FLY_M)
+        low[on] = self.low_bound[j[on], i[on]]
+        high[on] = self.high_bound[j[on], i[on]]
+        return low, high
+
+    def _samples(self, a: np.ndarray, b: np.ndarray):
+        """Sample points, their segment, z slack and the (low, high) bounds at their nodes."""
+        a = np.asarray(a, dtype=float).reshape(-1, 3)
+        b = np.asarray(b, dtype=float).reshape(-1, 3)
+        t = self.terrain
+        steps = np.maximum(np.ceil(np.linalg.norm(b[:, :2] - a[:, :2], axis=1) / (0.5 * t.cell)),
+                           1).astype(np.int64)
+        owner = np.repeat(np.arange(len(a)), steps + 1)
+        first = np.repeat(np.cumsum(steps + 1) - (steps + 1), steps + 1)
+        f = (np.arange(len(owner)) - first) / steps[owner]
+        p = a[owner] + (b[owner] - a[owner]) * f[:, None]
+        slack = 0.5 * np.abs(b[owner, 2] - a[owner, 2]) / steps[owner]
+        low, high = self.bounds_at(p[:, :2])
+        return p, owner, slack, low, high

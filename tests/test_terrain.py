@@ -1,0 +1,419 @@
+"""Planning and exporting over an elevation model (issue 12, DESIGN §2).
+
+The terrain model is checked against the analytic ground it was sampled from; the hill town (a
+scene on a GeoTIFF in UTM with a hill between two landmarks) is planned and its missions are read
+back by independent readers (pymavlink, litchi_wp, fastkml, lxml) and replayed leg by leg against
+a dense sampling of the terrain surface and the structures' no-fly zones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapely.geometry import box
+
+from planner.errors import SceneError
+from planner.export import UnsafeMissionError, export_mission
+from planner.geodesy import to_local
+from planner.io import load_scene, load_terrain, save_scene
+from planner.missions import fly, mission_files
+from planner.pipeline import Planner, without_landmarks
+from planner.safety import Safety
+from planner.scene import FlightRequest, GeoOrigin, Pose, Scene, Structure
+from planner.terrain import Terrain, TerrainError
+
+REPO = Path(__file__).resolve().parents[1]
+HILL = REPO / "scenes" / "hill_town.geojson"
+R_S = 20.0
+
+
+def _generator():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("scenes_generate_terrain", REPO / "scenes" / "generate.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        del sys.modules[spec.name]
+    return module
+
+
+GEN = _generator()
+
+
+def plane(x0=-100.0, y0=-100.0, n=41, cell=5.0, a=0.1, b=-0.05, c=50.0) -> Terrain:
+    """A tilted plane z = a x + b y + c AMSL on a node grid."""
+    gx, gy = np.meshgrid(x0 + cell * np.arange(n), y0 + cell * np.arange(n))
+    return Terrain(x0=x0, y0=y0, cell=cell, amsl=a * gx + b * gy + c, source="plane")
+
+
+# ---- the model ---------------------------------------------------------------------------------
+
+def test_bilinear_sampling_is_exact_on_a_plane_and_no_data_is_an_error():
+    t = plane()
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-99, 99, (500, 2))
+    np.testing.assert_allclose(t.amsl_at(xy), 0.1 * xy[:, 0] - 0.05 * xy[:, 1] + 50.0, atol=1e-9)
+    assert np.isnan(t.amsl_at(np.array([[500.0, 0.0]])))[0]
+    holes = t.amsl.copy()
+    holes[20, 20] = np.nan
+    t2 = dataclasses.replace(t, amsl=holes)
+    with pytest.raises(TerrainError, match="no data under the start view"):
+        t2.require(np.array([[1.0, 1.0]]), "the start view")
+    low, high = t.range_under(box(0, 0, 20, 10), "a house")
+    assert low == pytest.approx(50.0 - 0.5) and high == pytest.approx(52.0)
+
+
+def test_geotiff_in_utm_is_reprojected_into_the_local_frame(tmp_path):
+    scene = GEN.synthetic(GEN.HILL_TOWN, GEN.SEED + 100)
+    GEN.write_hill_dem(scene, tmp_path / "dem.tif")
+    standing = load_terrain(tmp_path / "dem.tif", scene)
+    t = standing.terrain
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-600, 600, (2000, 2))
+    truth = GEN.hill_ground(xy[:, 0], xy[:, 1])
+    err = np.abs(t.amsl_at(xy) - truth)
+    assert np.nanmax(err) < 1.0 and np.median(err) < 0.2  # 10 m UTM cells resampled bilinearly
+    assert t.datum_amsl_m == pytest.approx(GEN.hill_ground(*np.array(GEN.HILL_TOWN.start[:2])), abs=0.3)
+
+
+def test_unreadable_or_uncovering_dem_is_a_clear_error(tmp_path):
+    scene = load_scene(REPO / "scenes" / "single_tower.geojson")
+    bad = tmp_path / "bad.tif"
+    bad.write_text("not a tiff")
+    with pytest.raises(SceneError, match="not a readable elevation model"):
+        load_terrain(bad, scene)
+    with pytest.raises(SceneError, match="not found"):
+        load_terrain(tmp_path / "missing.tif", scene)
+    far = GEN.synthetic(GEN.HILL_TOWN, GEN.SEED + 100)
+    GEN.write_hill_dem(far, tmp_path / "elsewhere.tif")  # the hill town's DEM, in France
+    with pytest.raises(SceneError, match="does not cover the scene"):
+        load_terrain(tmp_path / "elsewhere.tif", scene)
+
+
+def test_structures_stand_on_the_terrain_and_files_keep_heights_above_ground(tmp_path):
+    t = plane()
+    house = Structure(box(0, 0, 20, 10), 12.0, name="House")
+    deck = Structure(box(-60, -60, -40, -40), 30.0, base_m=25.0, name="Deck")
+    scene = Scene((house, deck), GeoOrigin(45.0, 7.0), name="slope").with_request(
+        FlightRequest(start=Pose((-80.0, 80.0, 30.0)), end=Pose((80.0, -80.0, 40.0))))
+    standing = scene.with_terrain(t)
+    datum = 0.1 * -80 - 0.05 * 80 + 50.0
+    assert standing.terrain.datum_amsl_m == pytest.approx(datum)
+    h = standing.structures[0]
+    assert h.base_m == pytest.approx(49.5 - datum) and h.height_m == pytest.approx(52.0 - datum + 12.0)
+    assert standing.request.start.position[2] == pytest.approx(30.0)  # z = 0 at the start's ground
+    end_ground = 0.1 * 80 + 0.05 * 80 + 50.0 - datum
+    assert standing.request.end.position[2] == pytest.approx(40.0 + end_ground)
+    safety = Safety.of(standing)
+    assert np.isneginf(safety.bottoms[0]) and safety.bottoms[1] > -np.inf  # the deck floats
+    # flat again: the same scene as before
+    assert standing.with_terrain(None).structures[0] == dataclasses.replace(house)
+    assert standing.with_terrain(None).request.end.position[2] == pytest.approx(40.0)
+
+
+def test_safety_over_terrain_keeps_r_s_from_the_surface_in_every_direction():
+    """Points the model calls flyable are >= r_s from a dense sampling of the terrain surface."""
+    hill = Terrain(x0=-200, y0=-200, cell=5.0, amsl=np.zeros((81, 81)))
+    gx, gy = np.meshgrid(-200 + 5.0 * np.arange(81), -200 + 5.0 * np.arange(81))
+    hill = dataclasses.replace(hill, amsl=80.0 * np.exp(-(gx**2 + gy**2) / 60.0**2))
+    hill = hill.with_datum(0.0)
+    safety = Safety((), radius_m=R_S, floor_m=R_S, ceiling_m=120.0, terrain=hill)
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(-150, 150, (20000, 2)), rng.uniform(0, 200, 20000)])
+    ok = ~safety.out_of_altitude(pts)
+    sx, sy = np.meshgrid(np.linspace(-180, 180, 721), np.linspace(-180, 180, 721))
+    surface = np.column_stack([sx.ravel(), sy.ravel(), hill.ground(np.column_stack([sx.ravel(), sy.ravel()]))])
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(surface).query(pts[ok])
+    assert ok.sum() > 1000 and dist.min() >= R_S - 0.3  # 0.5 m surface sampling
+    agl = pts[:, 2] - hill.ground(pts[:, :2])
+    assert not ok[agl > 120.0].any() and not ok[agl < R_S].any()
+    # a straight leg through the hill between two flyable points is refused
+    a, b = np.array([[-150.0, 0.0, 60.0]]), np.array([[150.0, 0.0, 60.0]])
+    assert not safety.out_of_altitude(np.vstack([a, b])).any()
+    assert safety.segment_out_of_altitude(a, b)[0]
+    assert not safety.segment_out_of_altitude(a + [0, 0, 50], b + [0, 0, 50])[0]
+
+
+# ---- the hill town -----------------------------------------------------------------------------
+
+def test_hill_town_is_what_the_generator_writes(tmp_path):
+    scene = GEN.hill_town(tmp_path)
+    save_scene(scene, tmp_path / "hill_town.geojson")
+    assert (tmp_path / "hill_town.geojson").read_text() == HILL.read_text()
+    assert (tmp_path / GEN.HILL_DEM).read_bytes() == (REPO / "scenes" / GEN.HILL_DEM).read_bytes()
+
+
+def test_hill_town_landmarks_stand_on_different_slopes_with_a_hill_between_two():
+    scene = load_scene(HILL)
+    assert scene.terrain is not None and scene.terrain.source == "hill_town_dem.tif"
+    ground = {lm.name: min(scene.structures[i].ground_low_m for i in lm.members)
+              for lm in scene.landmarks}
+    spread = {lm.name: max(scene.structures[i].ground_high_m - scene.structures[i].ground_low_m
+                           for i in lm.members) for lm in scene.landmarks}
+    assert len({round(g / 10) for g in ground.values()}) == 3  # three different levels
+    assert all(s > 0.5 for s in spread.values())  # each on a slope
+    a, b = (scene.landmark_footprint(n).centroid for n in ("Harbour Hall", "Bell Tower"))
+    line = np.column_stack([np.linspace(a.x, b.x, 200), np.linspace(a.y, b.y, 200)])
+    between = scene.ground(line).max()
+    assert between > max(ground["Harbour Hall"], ground["Bell Tower"]) + 60.0
+
+
+def _dense_surface(scene: Scene, lo, hi, step=2.0) -> np.ndarray:
+    sx, sy = np.meshgrid(np.arange(lo[0], hi[0], step), np.arange(lo[1], hi[1], step))
+    xy = np.column_stack([sx.ravel(), sy.ravel()])
+    return np.column_stack([xy, scene.ground(xy)])
+
+
+def _assert_clear_of_terrain(scene: Scene, points: np.ndarray, what: str) -> np.ndarray:
+    """Every point >= r_s from the terrain surface, AGL in [h_min, ceiling]; returns the AGL."""
+    from scipy.spatial import cKDTree
+
+    lo, hi = points[:, :2].min(axis=0) - 40, points[:, :2].max(axis=0) + 40
+    surface = _dense_surface(scene, lo, hi)
+    dist, _ = cKDTree(surface).query(points)
+    agl = points[:, 2] - scene.ground(points[:, :2])
+    assert dist.min() >= R_S - 1.0, f"{what} comes {dist.min():.1f} m from the terrain"
+    assert agl.min() >= R_S - 1e-6 and agl.max() <= 120.0 + 1e-6, what
+    return agl
+
+
+@pytest.fixture(scope="module")
+def hill_plan():
+    scene = load_scene(HILL)
+    planner = Planner()
+    result = planner.plan(scene)
+    flight = fly(scene, result.trajectory)
+    return scene, planner.safety(scene), result, flight
+
+
+def test_hill_town_flight_keeps_clear_of_terrain_and_structures(hill_plan):
+    scene, safety, result, _ = hill_plan
+    pos = result.trajectory.positions_m
+    assert safety.polyline_clear(pos)
+    agl = _assert_clear_of_terrain(scene, pos, "the trajectory")
+    assert np.ptp(scene.ground(pos[:, :2])) > 60.0  # it really flies over the hills
+    assert agl.max() <= 120.0
+
+
+def test_route_over_or_around_the_hill_between_two_landmarks():
+    """Harbour Hall and Bell Tower only: the hill stands between them; the transition clears it."""
+    scene = without_landmarks(load_scene(HILL), ["Harbour Hall", "Bell Tower"])
+    scene = scene.with_request(dataclasses.replace(scene.request, order=("Harbour Hall", "Bell Tower")))
+    result = Planner().plan(scene)
+    traj = result.trajectory
+    seg = np.array([str(s) for s in traj.segment])
+    last_hall = np.flatnonzero(seg == "move:Harbour Hall").max()
+    first_tower = np.flatnonzero(seg == "move:Bell Tower").min()
+    between = traj.positions_m[last_hall:first_tower + 1]
+    assert len(between) > 10
+    _assert_clear_of_terrain(scene, between, "the transition between the landmarks")
+    # the straight line between its ends at the lower end's height would go into the hill
+    a, b = between[0], between[-1]
+    line = a + np.linspace(0, 1, 400)[:, None] * (b - a)
+    assert (line[:, 2] < scene.ground(line[:, :2]) + R_S).any()
+    hill_top = np.array([10.0, -150.0])
+    over = between[np.linalg.norm(between[:, :2] - hill_top, axis=1) < 120]
+    around = np.linalg.norm(between[:, :2] - hill_top, axis=1).min() > 120
+    assert around or (over[:, 2] - scene.ground(over[:, :2]) >= R_S).all()
+
+
+# ---- exports ----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def hill_files(hill_plan):
+    scene, safety, _, flight = hill_plan
+    rel = mission_files(flight, safety, scene)
+    amsl = mission_files(flight, safety, scene, ("plan", "waypoints"), altitude_frame="amsl")
+    return rel, amsl
+
+
+def _home_amsl(scene: Scene, lon: float, lat: float) -> float:
+    x, y = to_local(scene.origin, np.array([lon]), np.array([lat]))
+    return float(scene.terrain.amsl_at(np.column_stack([x, y]))[0])
+
+
+def _amsl_of(scene: Scene, m, lon, lat) -> np.ndarray:
+    """The planned AMSL of the mission's waypoints matched to read-back positions."""
+    x, y = to_local(scene.origin, np.asarray(lon, float), np.asarray(lat, float))
+    assert np.hypot(x - m.x, y - m.y).max() < 0.01
+    return m.z + scene.terrain.datum_amsl_m
+
+
+def test_mavlink_altitudes_are_amsl_minus_home_amsl(hill_plan, hill_files, tmp_path):
+    from pymavlink import mavwp
+
+    scene = hill_plan[0]
+    rel, amsl = hill_files
+    (m,) = rel.missions["mavlink"]
+    for files, frame in ((rel.files, 3), (amsl.files, 0)):
+        path = tmp_path / f"m{frame}.waypoints"
+        path.write_bytes(files["mission.waypoints"])
+        loader = mavwp.MAVWPLoader()
+        loader.load(str(path))
+        items = [loader.wp(i) for i in range(loader.count())]
+        home = items[0]
+        assert home.frame == 0 and home.z == pytest.approx(_home_amsl(scene, home.y, home.x), abs=0.1)
+        wps = [w for w in items[1:] if w.command == 16]
+        assert {w.frame for w in wps} == {frame}
+        want = _amsl_of(scene, m, [w.y for w in wps], [w.x for w in wps])
+        got = np.array([w.z for w in wps])
+        np.testing.assert_allclose(got, want - (home.z if frame == 3 else 0.0), atol=0.1)
+        plan = json.loads(files["mission.plan"])
+        home_plan = plan["mission"]["plannedHomePosition"]
+        assert home_plan[2] == pytest.approx(home.z, abs=0.01)
+        nav = [i for i in plan["mission"]["items"] if i["command"] == 16]
+        assert {i["frame"] for i in nav} == {frame}
+        assert plan["mission"]["globalPlanAltitudeMode"] == (1 if frame == 3 else 2)
+        np.testing.assert_allclose([i["params"][6] for i in nav], got, atol=1e-3)
+
+
+def test_litchi_dji_and_kml_altitudes(hill_plan, hill_files, tmp_path):
+    from fastkml import KML
+    from lxml import etree
+
+    litchi_wp = pytest.importorskip("litchi_wp.waypoint")
+    scene = hill_plan[0]
+    rel, _ = hill_files
+    # Litchi: above the take-off point (below the first row)
+    (m,) = rel.missions["litchi"]
+    path = tmp_path / "m.csv"
+    path.write_bytes(rel.files["mission.csv"])
+    rows = litchi_wp.Waypoint.from_file(str(path))
+    assert len(rows) == len(m)
+    lon, lat = [w.longitude for w in rows], [w.latitude for w in rows]
+    home = _home_amsl(scene, lon[0], lat[0])
+    np.testing.assert_allclose([w.altitude for w in rows], _amsl_of(scene, m, lon, lat) - home, atol=0.1)
+    # DJI WPML: relative to the start point, whose AMSL is in takeOffRefPoint
+    (d,) = rel.missions["dji"]
+    ns = {"kml": "http://www.opengis.net/kml/2.2", "wpml": "http://www.dji.com/wpmz/1.0.2"}
+    with zipfile.ZipFile(io.BytesIO(rel.files["mission.kmz"])) as kmz:
+        waylines = etree.fromstring(kmz.read("wpmz/waylines.wpml"))
+        template = etree.fromstring(kmz.read("wpmz/template.kml"))
+    assert waylines.findtext(".//wpml:executeHeightMode", namespaces=ns) == "relativeToStartPoint"
+    assert template.findtext(".//wpml:heightMode", namespaces=ns) == "relativeToStartPoint"
+    ref_lat, ref_lon, ref_alt = (float(v) for v in template.findtext(
+        ".//wpml:takeOffRefPoint", namespaces=ns).split(","))
+    assert ref_alt == pytest.approx(_home_amsl(scene, ref_lon, ref_lat), abs=0.1)
+    pms = waylines.findall(".//kml:Placemark", ns)
+    coords = np.array([[float(v) for v in p.findtext("kml:Point/kml:coordinates", namespaces=ns).split(",")]
+                       for p in pms])
+    heights = np.array([float(p.findtext("wpml:executeHeight", namespaces=ns)) for p in pms])
+    np.testing.assert_allclose(heights, _amsl_of(scene, d, coords[:, 0], coords[:, 1]) - ref_alt, atol=0.1)
+    # KML: absolute, AMSL
+    (k,) = rel.missions["preview"]
+    doc = KML.from_string(rel.files["mission.kml"]).features[0]
+    line = next(f for f in doc.features if f.id == "path").geometry
+    lon, lat, alt = np.array(line.coords).T
+    np.testing.assert_allclose(alt, _amsl_of(scene, k, lon, lat), atol=0.1)
+    root = etree.fromstring(rel.files["mission.kml"])
+    assert {e.text for e in root.iter("{http://www.opengis.net/kml/2.2}altitudeMode")} == {"absolute"}
+
+
+def _replay_legs(scene: Scene, safety: Safety, data: bytes, tmp_path: Path) -> np.ndarray:
+    """Fly a .waypoints file as a vehicle would (pymavlink reads it): take-off climb at home,
+    straight legs between waypoints, return home; every metre of it, in the local frame."""
+    from pymavlink import mavwp
+
+    path = tmp_path / "replay.waypoints"
+    path.write_bytes(data)
+    loader = mavwp.MAVWPLoader()
+    loader.load(str(path))
+    items = [loader.wp(i) for i in range(loader.count())]
+    home = items[0]
+    hx, hy = (float(v[0]) for v in to_local(scene.origin, np.array([home.y]), np.array([home.x])))
+    base = home.z - scene.terrain.datum_amsl_m  # take-off ground, local z
+    takeoff = next(w for w in items if w.command == 22)
+    pts = [[hx, hy, base + takeoff.z]]
+    for w in items[1:]:
+        if w.command == 16:
+            x, y = to_local(scene.origin, np.array([w.y]), np.array([w.x]))
+            pts.append([float(x[0]), float(y[0]), base + w.z])
+    if items[-1].command == 20:
+        pts.append([hx, hy, pts[-1][2]])
+    pts = np.array(pts)
+    dense = [a + np.linspace(0, 1, max(int(np.linalg.norm(b - a)), 1) + 1)[:, None] * (b - a)
+             for a, b in zip(pts[:-1], pts[1:])]
+    return np.vstack(dense)
+
+
+def test_replayed_waypoints_stay_r_s_from_terrain_and_structures(hill_plan, hill_files, tmp_path):
+    """SITL-style: the exported .waypoints, flown leg by leg, is >= r_s from everything."""
+    scene, safety, _, _ = hill_plan
+    rel, _ = hill_files
+    flown = _replay_legs(scene, safety, rel.files["mission.waypoints"], tmp_path)
+    assert len(flown) > 500
+    assert (safety.zone_index(flown) < 0).all()  # outside every structure's no-fly zone
+    assert (safety.clearance(flown[::5]) >= R_S - 1e-6).all()
+    _assert_clear_of_terrain(scene, flown, "the flown mission")
+
+
+def test_a_flat_ground_plan_of_the_hill_town_is_refused_once_the_dem_is_given(hill_plan):
+    scene, safety, _, _ = hill_plan
+    flat = scene.with_terrain(None)
+    planner = Planner()
+    result = planner.plan(flat)
+    flat_files = mission_files(fly(flat, result.trajectory), planner.safety(flat), flat, ("waypoints",))
+    (m,) = flat_files.missions["mavlink"]
+    with pytest.raises(UnsafeMissionError, match="terrain|no-fly zone"):
+        export_mission(m, "waypoints", safety)  # the same bytes, gated over the DEM
+
+
+def test_cli_plan_with_terrain_option_and_scene_info(tmp_path):
+    scene = GEN.synthetic(GEN.HILL_TOWN, GEN.SEED + 100)
+    save_scene(scene, tmp_path / "flat.geojson")
+    GEN.write_hill_dem(scene, tmp_path / "dem.tif")
+    run = lambda *a: subprocess.run([sys.executable, "-m", "app.cli", *a], capture_output=True,
+                                    text=True, cwd=REPO, check=False)
+    info = run("scene", "info", "--json", str(tmp_path / "flat.geojson"))
+    assert json.loads(info.stdout)["terrain"]["model"] == "flat"
+    assert "terrain:    flat" in run("scene", "info", str(tmp_path / "flat.geojson")).stdout
+    out = tmp_path / "plan"
+    proc = run("plan", str(tmp_path / "flat.geojson"), "--terrain", str(tmp_path / "dem.tif"),
+               "--landmarks", "Bell Tower", "--out", str(out), "--format", "waypoints", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "plan.json").read_text())
+    assert doc["terrain"]["model"] == "elevation"
+    t = load_terrain(tmp_path / "dem.tif", scene).terrain
+    assert doc["origin"]["ground_amsl_m"] == pytest.approx(t.datum_amsl_m)
+    pos = np.array(doc["trajectory"]["positions_m"])
+    np.testing.assert_allclose(doc["trajectory"]["amsl_m"], pos[:, 2] + t.datum_amsl_m, atol=2e-3)
+    np.testing.assert_allclose(doc["trajectory"]["agl_m"], pos[:, 2] - t.ground(pos[:, :2]), atol=2e-3)
+    bad = run("plan", str(tmp_path / "flat.geojson"), "--terrain", str(tmp_path / "none.tif"),
+              "--out", str(tmp_path / "x"), "--quiet")
+    assert bad.returncode == 2 and bad.stderr.startswith("error:") and "Traceback" not in bad.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_cityjson_tinrelief_becomes_the_terrain(tmp_path):
+    from tests.scene_files import RD_X, RD_Y, cityjson, write_json
+
+    # a house (RD New) on a TIN sloping 1 m per 10 m eastwards
+    x0, y0 = 85000.0, 446000.0
+    v = [[x0, y0, 0.0], [x0 + 10, y0, 0.0], [x0 + 10, y0 + 10, 0.0], [x0, y0 + 10, 0.0],
+         [x0, y0, 9.0], [x0 + 10, y0, 9.0], [x0 + 10, y0 + 10, 9.0], [x0, y0 + 10, 9.0]]
+    assert (x0, y0) != (RD_X, RD_Y)
+    tin = [[x0 - 200, y0 - 200, 5.0], [x0 + 200, y0 - 200, 45.0], [x0 + 200, y0 + 200, 45.0],
+           [x0 - 200, y0 + 200, 5.0]]
+    objects = {
+        "house": {"type": "Building", "geometry": [{"type": "MultiSurface", "lod": "1",
+                  "boundaries": [[[0, 1, 2, 3]], [[4, 5, 6, 7]]]}]},
+        "ground": {"type": "TINRelief", "geometry": [{"type": "CompositeSurface", "lod": "1",
+                   "boundaries": [[[8, 9, 10]], [[8, 10, 11]]]}]},
+    }
+    scene = load_scene(write_json(tmp_path / "t.city.json", cityjson(objects, v + tin)))
+    assert scene.terrain is not None and "TINRelief" in scene.terrain.source
+    c = scene.structures[0].footprint.centroid
+    assert scene.terrain.amsl_at(np.array([[c.x, c.y]]))[0] == pytest.approx(25.5, abs=0.6)
