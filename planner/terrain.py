@@ -17,6 +17,8 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 
+from pathlib import Path
+
 import numpy as np
 import shapely
 from scipy import ndimage
@@ -39,7 +41,7 @@ class Terrain:
     y0: float
     cell: float
     amsl: np.ndarray
-    source: str = ""
+    source: str = ""  # the file it came from (absolute path), for messages and for saving
     datum_amsl_m: float = 0.0
 
     @property
@@ -80,7 +82,7 @@ class Terrain:
 
     @property
     def label(self) -> str:
-        return f'"{self.source}"' if self.source else "(in memory)"
+        return f'"{Path(self.source).name}"' if self.source else "(in memory)"
 
     def range_under(self, geometry: BaseGeometry, what: str) -> tuple[float, float]:
         """Lowest and highest ground (local z) under a footprint: its nodes, outline and vertices."""

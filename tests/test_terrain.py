@@ -158,7 +158,7 @@ def test_hill_town_is_what_the_generator_writes(tmp_path):
 
 def test_hill_town_landmarks_stand_on_different_slopes_with_a_hill_between_two():
     scene = load_scene(HILL)
-    assert scene.terrain is not None and scene.terrain.source == "hill_town_dem.tif"
+    assert scene.terrain is not None and Path(scene.terrain.source).name == "hill_town_dem.tif"
     ground = {lm.name: min(scene.structures[i].ground_low_m for i in lm.members)
               for lm in scene.landmarks}
     spread = {lm.name: max(scene.structures[i].ground_high_m - scene.structures[i].ground_low_m
@@ -293,9 +293,11 @@ def test_litchi_dji_and_kml_altitudes(hill_plan, hill_files, tmp_path):
     path.write_bytes(rel.files["mission.csv"])
     rows = litchi_wp.Waypoint.from_file(str(path))
     assert len(rows) == len(m)
-    lon, lat = [w.longitude for w in rows], [w.latitude for w in rows]
+    lon, lat = [w.lon for w in rows], [w.lat for w in rows]
+    assert {w.altitude.mode.value for w in rows} == {0}  # relative to the take-off point
     home = _home_amsl(scene, lon[0], lat[0])
-    np.testing.assert_allclose([w.altitude for w in rows], _amsl_of(scene, m, lon, lat) - home, atol=0.1)
+    np.testing.assert_allclose([w.altitude.value for w in rows], _amsl_of(scene, m, lon, lat) - home,
+                               atol=0.1)
     # DJI WPML: relative to the start point, whose AMSL is in takeOffRefPoint
     (d,) = rel.missions["dji"]
     ns = {"kml": "http://www.opengis.net/kml/2.2", "wpml": "http://www.dji.com/wpmz/1.0.2"}
@@ -417,3 +419,30 @@ def test_cityjson_tinrelief_becomes_the_terrain(tmp_path):
     assert scene.terrain is not None and "TINRelief" in scene.terrain.source
     c = scene.structures[0].footprint.centroid
     assert scene.terrain.amsl_at(np.array([[c.x, c.y]]))[0] == pytest.approx(25.5, abs=0.6)
+
+
+def test_saved_scene_points_at_its_dem_from_anywhere(tmp_path):
+    scene = load_scene(HILL)
+    (tmp_path / "deep").mkdir()
+    save_scene(scene, tmp_path / "deep" / "copy.geojson")
+    doc = json.loads((tmp_path / "deep" / "copy.geojson").read_text())
+    assert not Path(doc["flyby"]["terrain"]).is_absolute()
+    again = load_scene(tmp_path / "deep" / "copy.geojson")
+    assert again.terrain.digest == scene.terrain.digest
+    np.testing.assert_allclose([s.height_m for s in again.structures], [s.height_m for s in scene.structures],
+                               atol=1e-6)
+    assert again.request.end.position[2] == pytest.approx(scene.request.end.position[2], abs=1e-6)
+
+
+def test_studio_draws_the_terrain_under_the_buildings():
+    from app.studio.scene import TERRAIN_DROP_M, terrain_mesh
+
+    scene = load_scene(HILL)
+    verts, faces = terrain_mesh(scene)
+    assert len(faces) > 10000 and faces.max() < len(verts)
+    np.testing.assert_allclose(verts[:, 2] + TERRAIN_DROP_M, scene.ground(verts[:, :2]), atol=1e-3)
+    x0, y0, x1, y1 = scene.extent
+    assert verts[:, 0].min() < x0 and verts[:, 0].max() > x1 and verts[:, 1].min() < y0
+    for s in scene.structures:  # every building's base is at or below the drawn ground under it
+        c = s.footprint.centroid
+        assert s.base_m <= float(scene.ground(np.array([[c.x, c.y]]))[0]) + 1e-6

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -164,7 +165,7 @@ def _terrain_text(t: dict[str, Any]) -> str:
     if t["model"] == "flat":
         return "flat (" + t["note"] + ")"
     g = t["ground_amsl_m"]
-    return (f"{t['source']}: ground {g['min']:g} to {g['max']:g} m AMSL, take-off ground "
+    return (f"{Path(t['source']).name}: ground {g['min']:g} to {g['max']:g} m AMSL, take-off ground "
             f"{t['takeoff_ground_amsl_m']:g} m AMSL, {t['cell_m']:g} m cells")
 
 

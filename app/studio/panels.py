@@ -28,6 +28,7 @@ class Actions(Protocol):
 
     def open_bundled(self, client: viser.ClientHandle, name: str) -> None: ...
     def open_upload(self, client: viser.ClientHandle, filename: str, content: bytes) -> None: ...
+    def open_terrain(self, client: viser.ClientHandle, filename: str, content: bytes) -> None: ...
     def save_scene(self, client: viser.ClientHandle) -> None: ...
     def add_keyview(self, client: viser.ClientHandle) -> None: ...
     def plan(self) -> None: ...
@@ -61,6 +62,9 @@ class Panels:
                                                  hint="Open one of the bundled sample scenes")
             self.upload = gui.add_upload_button("Open scene", icon=viser.Icon.UPLOAD,
                                                 hint=f"GeoJSON, OpenStreetMap or CityJSON ({UPLOAD_SUFFIXES})")
+            self.terrain = gui.add_upload_button("Open terrain", icon=viser.Icon.UPLOAD,
+                                                 hint="A GeoTIFF elevation model (any CRS, metres "
+                                                 "above sea level) for the scene to stand on")
             self.save = gui.add_button("Save scene", icon=viser.Icon.DEVICE_FLOPPY,
                                        hint="GeoJSON with landmarks, views, order and settings")
             self.scene_info = gui.add_markdown("")
@@ -118,6 +122,7 @@ class Panels:
 
         on(self.scene_choice, lambda e: self._sample_chosen(e.client))
         self.upload.on_upload(lambda e: self._uploaded(e))
+        self.terrain.on_upload(lambda e: self._terrain_uploaded(e))
         on(self.save, lambda e: a.save_scene(e.client))
         on(self.fixed_order, lambda e: self.project.set_order_fixed(self.fixed_order.value))
         on(self.add_key, lambda e: a.add_keyview(e.client))
@@ -140,6 +145,11 @@ class Panels:
         with errors_to(event.client, self.server):
             file = self.upload.value
             self.actions.open_upload(event.client, file.name, file.content)
+
+    def _terrain_uploaded(self, event: viser.GuiEvent) -> None:
+        with errors_to(event.client, self.server):
+            file = self.terrain.value
+            self.actions.open_terrain(event.client, file.name, file.content)
 
     def _delete_key(self) -> None:
         choice = self.key_choice.options.index(self.key_choice.value)

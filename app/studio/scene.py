@@ -1,5 +1,8 @@
 """Draws the scene in viser: ground, buildings batched into a few meshes, landmark labels.
 
+The ground is a flat plate, or over an elevation model a smoothly shaded terrain mesh (at most
+:data:`TERRAIN_NODES` nodes a side) just under the buildings, which stand on it.
+
 Obstacles are merged into chunks of :data:`CHUNK` structures, landmarks into one red mesh, so a
 city of thousands of buildings is a dozen scene nodes. Toggling a landmark redraws only the
 chunks whose membership changed. Which building a click hit is found in Python (:class:`Picker`).
@@ -20,6 +23,8 @@ from planner.shots.picture import CONTEXT_RGB, LANDMARK_RGB, OBSTACLE_RGB  # the
 
 CHUNK = 256
 GROUND_RGB = (222, 226, 214)
+TERRAIN_NODES = 180
+TERRAIN_DROP_M = 0.3  # below the true ground, so building bases do not flicker into it
 
 PickHandler = Callable[[int], object]  # gets the index of the clicked structure
 
@@ -40,6 +45,26 @@ def overview_camera(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     size = scene_size(scene)
     centre = scene_centre(scene)
     return centre + np.array([0.0, -0.75 * size, 0.55 * size]), centre
+
+
+def terrain_mesh(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles of the terrain over the scene's extent plus a margin; cells without data are left out."""
+    t = scene.terrain
+    xmin, ymin, xmax, ymax = scene.extent
+    pad = 0.3 * scene_size(scene)
+    step = max(t.cell, (max(xmax - xmin, ymax - ymin) + 2 * pad) / (TERRAIN_NODES - 1))
+    xs = np.arange(xmin - pad, xmax + pad + step / 2, step)
+    ys = np.arange(ymin - pad, ymax + pad + step / 2, step)
+    gx, gy = np.meshgrid(xs, ys)
+    z = t.ground(np.column_stack([gx.ravel(), gy.ravel()]))
+    verts = np.column_stack([gx.ravel(), gy.ravel(), np.nan_to_num(z) - TERRAIN_DROP_M])
+    nx = len(xs)
+    i, j = np.meshgrid(np.arange(nx - 1), np.arange(len(ys) - 1))
+    a = (j * nx + i).ravel()
+    quads = np.stack([a, a + 1, a + nx + 1, a + nx], axis=1)
+    quads = quads[np.isfinite(z[quads]).all(axis=1)]
+    faces = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    return verts.astype(np.float32), faces.astype(np.uint32)
 
 
 class SceneView:
@@ -94,6 +119,12 @@ class SceneView:
     # ---- drawing ---------------------------------------------------------------------------
 
     def _draw_ground(self, scene: Scene) -> None:
+        if scene.terrain is not None:
+            verts, faces = terrain_mesh(scene)
+            self.nodes["/ground"] = self.server.scene.add_mesh_simple(
+                "/ground", verts, faces, color=GROUND_RGB, flat_shading=False, cast_shadow=False,
+                receive_shadow=False)
+            return
         size = 1.6 * scene_size(scene)
         self.nodes["/ground"] = self.server.scene.add_box(
             "/ground", color=GROUND_RGB, dimensions=(size, size, 0.2),

@@ -19,9 +19,10 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import viser
 
-from app.studio.autosave import Autosave, project_path, read_history
+from app.studio.autosave import Autosave, project_path, read_history, state_dir
 from app.studio.edit_panel import EditPanel
 from app.studio.geometry import pose_from_camera
 from app.studio.hover import Hover
@@ -36,9 +37,9 @@ from app.studio.storyboard import WIDTH as STORYBOARD_WIDTH
 from app.studio.storyboard import StoryboardView, shots_markdown
 from app.studio.views import ViewsView, gizmo_scale
 from planner.errors import FlybyError, SceneError
-from planner.export import FORMATS
+from planner.export import FORMATS, write_atomic
 from planner.flight.timelaw import Flight, compute_flight
-from planner.io import load_scene, save_scene
+from planner.io import load_scene, load_terrain, save_scene
 from planner.missions import mission_files as export_flight
 from planner.pipeline import Planner, PlanResult
 from planner.safety import Safety
@@ -53,6 +54,15 @@ MAX_UPLOAD_BYTES = 64 * 1024 * 1024
 
 
 @dataclass(frozen=True)
+
+def _check_upload(base: str, content: bytes, what: str) -> None:
+    """Refuse an empty upload, or one too large for the studio, naming the file."""
+    if len(content) > MAX_UPLOAD_BYTES:
+        raise SceneError(f"the file is {len(content) / 2**20:.0f} MB; the studio opens {what} up to "
+                         f"{MAX_UPLOAD_BYTES // 2**20} MB (use `flyby plan` for larger ones)", path=base)
+    if not content:
+        raise SceneError("the file is empty", path=base)
+
 class Planned:
     """What the worker hands back: the pipeline's result and its timed flight."""
 
@@ -170,11 +180,7 @@ class Studio:
 
     def open_upload(self, client: viser.ClientHandle, filename: str, content: bytes) -> None:
         base = Path(filename).name or "upload.geojson"
-        if len(content) > MAX_UPLOAD_BYTES:
-            raise SceneError(f"the file is {len(content) / 2**20:.0f} MB; the studio opens scenes up to "
-                             f"{MAX_UPLOAD_BYTES // 2**20} MB (use `flyby plan` for larger ones)", path=base)
-        if not content:
-            raise SceneError("the file is empty", path=base)
+        _check_upload(base, content, "scenes")
         with tempfile.TemporaryDirectory(prefix="flyby-upload-") as tmp:
             path = Path(tmp) / base
             path.write_bytes(content)
@@ -184,6 +190,17 @@ class Studio:
                 raise SceneError(exc.problem, path=base, feature=exc.feature) from None
         self.project.replace_scene(scene)
         notify([client], "Scene opened", base)
+
+    def open_terrain(self, client: viser.ClientHandle, filename: str, content: bytes) -> None:
+        """Stand the scene on an uploaded DEM, kept in the state folder so the project reopens."""
+        base = Path(filename).name or "terrain.tif"
+        _check_upload(base, content, "elevation models")
+        folder = state_dir() / "terrain"
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / base
+        write_atomic(path, content)
+        self.project.replace_scene(load_terrain(path, self.project.scene, base))
+        notify([client], "Terrain opened", f"{base}: the scene now stands on it")
 
     def save_scene(self, client: viser.ClientHandle) -> None:
         scene = self.project.scene
@@ -197,9 +214,11 @@ class Studio:
         pose = pose_from_camera(cam.position, cam.wxyz)
         settings = self.project.scene.settings
         x, y, z = pose.position
-        flyable_z = min(max(z, settings.floor_m), settings.ceiling_m)
+        ground = float(np.nan_to_num(self.project.scene.ground(np.array([[x, y]]))[0]))
+        flyable_z = min(max(z, ground + settings.floor_m), ground + settings.ceiling_m)
         key = self.project.add_keyview(dataclasses.replace(pose, position=(x, y, flyable_z)))
-        moved = f" It was moved to {flyable_z:.0f} m, within the flight altitudes." if flyable_z != z else ""
+        moved = (f" It was moved to {flyable_z - ground:.0f} m, within the flight altitudes."
+                 if flyable_z != z else "")
         notify([client], "Key view added", f"for {key.landmark}; drag its pink gizmo to adjust it.{moved}")
 
     def plan(self) -> None:

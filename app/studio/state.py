@@ -49,7 +49,8 @@ def default_views(scene: Scene) -> FlightRequest:
 
     def looking_in(x: float, y: float) -> Pose:
         dx, dy = centre - (x, y)
-        return Pose((x, y, alt), math.degrees(math.atan2(dx, dy)), -15.0)
+        ground = float(np.nan_to_num(scene.ground(np.array([[x, y]]))[0]))  # 0 on flat ground
+        return Pose((x, y, ground + alt), math.degrees(math.atan2(dx, dy)), -15.0)
 
     return dataclasses.replace(
         req,

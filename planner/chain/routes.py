@@ -85,21 +85,9 @@ class _LevelGraph:
         n = len(a)
         skip_a = np.broadcast_to(np.asarray(skip_a, float), (n,))
         skip_b = np.broadcast_to(np.asarray(skip_b, float), (n,))
-        length = np.linalg.norm(b - a, axis=1)
-        direction = (b - a) / np.maximum(length, 1e-9)[:, None]
-        end = np.maximum(length - skip_b, 0.0)
-        t = np.minimum(skip_a, end)
-        visible = np.ones(n, dtype=bool)
-        active = np.arange(n)
-        min_step = MIN_STEP_CELLS * self.raster.cell
-        while len(active):
-            c = self._clearance(a[active] + t[active, None] * direction[active])
-            blocked = c <= 0.0
-            visible[active[blocked]] = False
-            done = t[active] >= end[active]
-            active = active[~blocked & ~done]
-            c = c[~blocked & ~done]
-            t[active] = np.minimum(t[active] + np.maximum(c, min_step), end[active])
+        end = np.maximum(np.linalg.norm(b - a, axis=1) - skip_b, 0.0)
+        visible = _sphere_trace(a, b, np.minimum(skip_a, end), end, self._clearance,
+                                MIN_STEP_CELLS * self.raster.cell)
         if self.terrain is not None:
             live = np.flatnonzero(visible)
             visible[live] = self.terrain.visible(a[live], b[live])
@@ -211,22 +199,8 @@ class _TerrainSight:
     def visible(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """True where the sight line a-b stays over free nodes, traced in steps <= half a cell
         where the terrain is near."""
-        n = len(a)
-        length = np.linalg.norm(b - a, axis=1)
-        direction = (b - a) / np.maximum(length, 1e-9)[:, None]
-        t = np.zeros(n)
-        visible = np.ones(n, dtype=bool)
-        active = np.arange(n)
-        step = 0.5 * self.t.cell
-        while len(active):
-            c = self.clearance(a[active] + t[active, None] * direction[active])
-            blocked = c <= 0.0
-            visible[active[blocked]] = False
-            done = t[active] >= length[active]
-            active = active[~blocked & ~done]
-            c = c[~blocked & ~done]
-            t[active] = np.minimum(t[active] + np.maximum(c, step), length[active])
-        return visible
+        return _sphere_trace(a, b, np.zeros(len(a)), np.linalg.norm(b - a, axis=1), self.clearance,
+                             0.5 * self.t.cell)
 
 
 class ZoneGraphs:
@@ -426,6 +400,29 @@ class RoutePlanner:
                 best[k] = Route(pts, length, level, climbs)
             done.add(k)
         return done
+
+
+def _sphere_trace(a: np.ndarray, b: np.ndarray, start: np.ndarray, end: np.ndarray,
+                  clearance, min_step: float) -> np.ndarray:
+    """True where the sight line a-b is free from ``start`` to ``end`` metres along it.
+
+    From a point with clearance c the next c metres are free, so open stretches take one step;
+    near obstacles the step falls to ``min_step``, which the callers' clearances allow for.
+    """
+    length = np.linalg.norm(b - a, axis=1)
+    direction = (b - a) / np.maximum(length, 1e-9)[:, None]
+    t = np.array(start, dtype=float)
+    visible = np.ones(len(a), dtype=bool)
+    active = np.arange(len(a))
+    while len(active):
+        c = clearance(a[active] + t[active, None] * direction[active])
+        blocked = c <= 0.0
+        visible[active[blocked]] = False
+        done = t[active] >= end[active]
+        active = active[~blocked & ~done]
+        c = c[~blocked & ~done]
+        t[active] = np.minimum(t[active] + np.maximum(c, min_step), end[active])
+    return visible
 
 
 def _upper_hull(s: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -84,10 +84,9 @@ def save_scene(scene: Scene, path: str | os.PathLike[str]) -> None:
     if not file.name.lower().endswith((".geojson", ".json")):
         raise SceneError("scenes are saved as GeoJSON; use a .geojson file name", path=str(path))
     doc = geojson.write(scene)
-    if scene.terrain is not None and scene.terrain.source:
-        source = Path(scene.terrain.source)
-        doc["flyby"]["terrain"] = (os.path.relpath(source, file.resolve().parent)
-                                   if source.is_absolute() else str(source))
+    source = Path(scene.terrain.source) if scene.terrain is not None else None
+    if source is not None and source.suffix.lower() in (".tif", ".tiff") and source.is_file():
+        doc["flyby"]["terrain"] = os.path.relpath(source, file.resolve().parent)
     text = geojson.dumps(doc)
     partial = file.with_name(f".{file.name}.partial")
     try:

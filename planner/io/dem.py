@@ -70,7 +70,7 @@ def read_geotiff(path: str | os.PathLike[str], origin: GeoOrigin,
     if np.isnan(grid).all():
         raise SceneError("the elevation model holds no data over the scene", path=label)
     return Terrain(x0=float(x0), y0=float(y0), cell=float(cell), amsl=grid[::-1].copy(),
-                   source=label)
+                   source=str(file.resolve()))
 
 
 def from_tin(xyz: np.ndarray, triangles: np.ndarray, source: str) -> Terrain:

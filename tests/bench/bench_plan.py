@@ -41,38 +41,52 @@ def _timed(fn):
     return out, time.perf_counter() - t, time.process_time() - c
 
 
+def _row(label: str, scene) -> float:
+    """Plan ``scene`` cold, restarted and after a key view moved; print its row; return the cold CPU time."""
+    from planner.pipeline import Planner
+
+    with tempfile.TemporaryDirectory() as cache:
+        os.environ["FLYBY_CACHE_DIR"] = cache
+        result, cold, cold_cpu = _timed(lambda: Planner().plan(scene))
+        planner = Planner()  # a restarted studio: fields, moves and transitions from disk
+        _, restart, restart_cpu = _timed(lambda: planner.plan(scene))
+        try:
+            moved, _ = _moved_keyview(scene, result)
+            _, wall, cpu = _timed(lambda: planner.plan(moved))
+            keyview = f"{wall:5.2f}/{cpu:5.2f}"
+        except Exception as exc:  # a moved view may land somewhere unflyable: say so
+            keyview = f"{'n/a':>11}"
+            print(f"  ({label}: key view replan failed: {exc})", file=sys.stderr)
+    ts = result.timings_s
+    print(f"{label:22} {len(result.landmarks):3d} {len(scene.structures):5d} {ts['field']:6.2f} "
+          f"{ts['moves']:6.2f} {ts['transitions']:6.2f} {ts['chain']:6.2f} {cold:5.2f}/{cold_cpu:5.2f} "
+          f"{restart:5.2f}/{restart_cpu:5.2f} {keyview} {result.length_m:7.0f} {result.min_clearance_m:6.1f}"
+          f"  {result.chain.solver}")
+    return cold_cpu
+
+
 def run(paths: list[Path]) -> None:
     from planner.io import load_scene
-    from planner.pipeline import Planner
 
     header = (f"{'scene':22} {'lm':>3} {'bldg':>5} {'field':>6} {'moves':>6} {'trans':>6} {'chain':>6} "
               f"{'cold':>11} {'restart':>11} {'keyview':>11} {'length':>7} {'clear':>6}  solver")
     print(f"load average at start: {os.getloadavg()[0]:.1f} (2 cores)")
     print(header)
     print("-" * len(header))
+    ratios = []
     for path in paths:
-        with tempfile.TemporaryDirectory() as cache:
-            os.environ["FLYBY_CACHE_DIR"] = cache
-            scene = load_scene(path)
-            result, cold, cold_cpu = _timed(lambda: Planner().plan(scene))
-            planner = Planner()  # a restarted studio: fields, moves and transitions from disk
-            _, restart, restart_cpu = _timed(lambda: planner.plan(scene))
-            try:
-                moved, _ = _moved_keyview(scene, result)
-                _, wall, cpu = _timed(lambda: planner.plan(moved))
-                keyview = f"{wall:5.2f}/{cpu:5.2f}"
-            except Exception as exc:  # a moved view may land somewhere unflyable: say so
-                keyview = f"{'n/a':>11}"
-                print(f"  ({path.stem}: key view replan failed: {exc})", file=sys.stderr)
-        ts = result.timings_s
-        print(f"{path.stem:22} {len(result.landmarks):3d} {len(scene.structures):5d} {ts['field']:6.2f} "
-              f"{ts['moves']:6.2f} {ts['transitions']:6.2f} {ts['chain']:6.2f} {cold:5.2f}/{cold_cpu:5.2f} "
-              f"{restart:5.2f}/{restart_cpu:5.2f} {keyview} {result.length_m:7.0f} {result.min_clearance_m:6.1f}"
-              f"  {result.chain.solver}")
+        scene = load_scene(path)
+        cold = _row(path.stem, scene)
+        if scene.terrain is not None:  # the same scene on flat ground, for the cost of terrain
+            flat = _row(f"{path.stem} (flat)", scene.with_terrain(None))
+            ratios.append(f"{path.stem}: terrain / flat cold CPU = {cold / flat:.2f}")
     print(f"\nseconds, wall/CPU; stages of the cold plan (wall); 'cold' = empty cache, 'restart' = a new "
-          "Planner\nwith fields, moves and transitions on disk, 'keyview' = replan after one key view moved."
+          "Planner\nwith fields, moves and transitions on disk, 'keyview' = replan after one key view moved;"
+          " '(flat)' = the scene\nwithout its elevation model."
           f"\nload average at end: {os.getloadavg()[0]:.1f}. "
           "Paper (Table 1): field 5-10 min, local moves 15-50 s, global 10-38 s per scene.")
+    for line in ratios:
+        print(line)
 
 
 if __name__ == "__main__":
