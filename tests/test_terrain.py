@@ -200,12 +200,35 @@ def hill_plan():
 
 
 def test_hill_town_flight_keeps_clear_of_terrain_and_structures(hill_plan):
-    scene, safety, result, _ = hill_plan
+    scene, safety, result, flight = hill_plan
     pos = result.trajectory.positions_m
     assert safety.polyline_clear(pos)
     agl = _assert_clear_of_terrain(scene, pos, "the trajectory")
     assert np.ptp(scene.ground(pos[:, :2])) > 60.0  # it really flies over the hills
     assert agl.max() <= 120.0
+    # the time law holds the climb and descent rates up and down the slopes
+    p, t = flight.trajectory.positions_m, flight.trajectory.t_s
+    rate = np.diff(p[:, 2]) / np.maximum(np.diff(t), 1e-9)
+    lim = flight.limits
+    assert rate.max() <= lim.climb_speed_m_s * 1.02 and -rate.min() <= lim.descent_speed_m_s * 1.02
+    assert np.ptp(p[:, 2]) > 80.0
+
+
+def test_a_ridge_hides_a_landmark_from_the_field():
+    """Probes on a tower's wall: a viewer beyond a ridge sees them only without the terrain."""
+    from planner.field.occlusion import HorizonOcclusion
+
+    gx, gy = np.meshgrid(-300 + 5.0 * np.arange(121), -300 + 5.0 * np.arange(121))
+    ridge = Terrain(x0=-300, y0=-300, cell=5.0, amsl=100.0 + 60.0 * np.exp(-((gx - 100.0) / 20.0) ** 2))
+    ridge = ridge.with_datum(100.0)
+    tower = Structure(box(-10, -10, 10, 10), 30.0, name="Tower").on_ground(0.0, 0.0)
+    probes = np.array([[11.0, 0.0, z] for z in (5.0, 15.0, 25.0)])
+    viewer = np.array([[220.0, 0.0, 40.0]])  # 40 m up, east of the 60 m ridge at x = 100
+    flat = HorizonOcclusion([tower], probes, 300.0)
+    hilly = HorizonOcclusion([tower], probes, 300.0, terrain=ridge)
+    assert flat.visible(viewer).all()
+    assert not hilly.visible(viewer).any()
+    assert hilly.visible(np.array([[220.0, 0.0, 160.0]])).all()  # high enough to look over it
 
 
 def test_route_over_or_around_the_hill_between_two_landmarks():

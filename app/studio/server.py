@@ -53,8 +53,6 @@ DEFAULT_SCENE = SCENES_DIR / "sea_world.geojson"
 MAX_UPLOAD_BYTES = 64 * 1024 * 1024
 
 
-@dataclass(frozen=True)
-
 def _check_upload(base: str, content: bytes, what: str) -> None:
     """Refuse an empty upload, or one too large for the studio, naming the file."""
     if len(content) > MAX_UPLOAD_BYTES:
@@ -63,6 +61,8 @@ def _check_upload(base: str, content: bytes, what: str) -> None:
     if not content:
         raise SceneError("the file is empty", path=base)
 
+
+@dataclass(frozen=True)
 class Planned:
     """What the worker hands back: the pipeline's result and its timed flight."""
 
