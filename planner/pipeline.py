@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -34,6 +36,7 @@ from planner.scene import Pose, Role, Scene
 
 Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
+MOVE_THREADS = min(2, os.cpu_count() or 1)
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
 # code that moves and transitions depend on: an edit to any of it invalidates their disk entries
 _MOVES_CODE = ("planner.moves", "planner.field", "planner.safety", "planner.scene")
@@ -156,10 +159,16 @@ class Planner:
 
         t = time.perf_counter()
         moves = {}
-        for i, name in enumerate(names):
-            report("moves", i / len(names))
-            mine = tuple(k for k in req.keyviews if k.landmark == name)
-            moves[name] = self._moves(scene, skey, name, fields[name], safety, mine)
+        pool = ThreadPoolExecutor(MOVE_THREADS)  # landmarks' moves are independent
+        try:
+            pending = {name: pool.submit(self._moves, scene, skey, name, fields[name], safety,
+                                         tuple(k for k in req.keyviews if k.landmark == name))
+                       for name in names}
+            for i, name in enumerate(names):
+                report("moves", i / len(names))
+                moves[name] = pending[name].result()
+        finally:
+            pool.shutdown(cancel_futures=True)  # a superseded plan stops here
         timings["moves"] = time.perf_counter() - t
         warnings: list[str] = [w for name in names for w in moves[name].warnings]
 

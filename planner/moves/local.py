@@ -22,6 +22,9 @@ its L radial layers fitted into [h_min, ceiling].
 
 from __future__ import annotations
 
+import itertools
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +48,8 @@ DEGREE = 5  # B-spline degree
 MAX_STEP_M = 1.0  # sample spacing of the moves we keep, for the collision check
 COARSE_STEP_M = 4.0  # sample spacing when scoring every candidate
 HEADING_SMOOTH_M = 6.0  # path length over which the camera heading is averaged
+SCORE_THREADS = min(2, os.cpu_count() or 1)  # candidate batches are costed on this many threads
+PARALLEL_SAMPLES = 300_000  # coordinates in a batch worth splitting
 
 
 @dataclass(frozen=True)
@@ -412,7 +417,12 @@ def _generate(frame: LandmarkFrame, keys: np.ndarray, key_views: np.ndarray,
 
 def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
            max_step_m: float) -> dict[str, np.ndarray]:
-    """Sample candidates at most ``max_step_m`` apart; check, classify and cost them (eqs. 2–5)."""
+    """Sample candidates at most ``max_step_m`` apart; check, classify and cost them (eqs. 2–5).
+
+    All candidates get the same sample count; past that every candidate is costed on its own,
+    so big batches are split into row chunks costed on two threads (numpy and shapely release
+    the GIL), with the same values as in one piece.
+    """
     chord = np.linalg.norm(np.diff(cand.controls, axis=1), axis=2).sum(axis=1).max()
     n = int(np.clip(np.ceil(1.6 * chord / max_step_m), 32, 4000))
     samples, ctrl_u = _sample_splines(cand.controls, n)
@@ -421,10 +431,28 @@ def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
         n = int(np.ceil(n * steps.max() / max_step_m)) + 1
         samples, ctrl_u = _sample_splines(cand.controls, n)
         steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
+    step = float(steps.mean())
+    rows = [slice(a, b) for a, b in itertools.pairwise(np.linspace(0, len(samples), SCORE_THREADS + 1, dtype=int))]
+    if samples.size < PARALLEL_SAMPLES or len(samples) < SCORE_THREADS:
+        rows = [slice(None)]
+
+    def chunk(r: slice) -> dict[str, np.ndarray]:
+        return _costs(frame, field, safety, _Candidates(cand.controls[r], cand.anchors[r], cand.views[r]),
+                      samples[r], steps[r], ctrl_u, step)
+
+    if len(rows) == 1:
+        return chunk(rows[0])
+    with ThreadPoolExecutor(len(rows)) as pool:
+        parts = list(pool.map(chunk, rows))
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+
+
+def _costs(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
+           samples: np.ndarray, steps: np.ndarray, ctrl_u: np.ndarray, step: float) -> dict[str, np.ndarray]:
+    """Safety, view cells, camera angles and E_local of sampled candidates (``step``: mean spacing)."""
     flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
     cells = frame.cells(samples)
-    heading, tilt = _view_offsets(frame, cand.anchors, cand.views, ctrl_u[:: INTERMEDIATE + 1], samples,
-                                  float(steps.mean()))
+    heading, tilt = _view_offsets(frame, cand.anchors, cand.views, ctrl_u[:: INTERMEDIATE + 1], samples, step)
     quality = field.sample(samples.reshape(-1, 3)).reshape(samples.shape[:2])
     weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
                                         axis=1) / 2.0, 1e-9)
