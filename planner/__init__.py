@@ -4,7 +4,8 @@ Videography" (SIGGRAPH 2018), as a library.
 Stages, each a subpackage: :mod:`planner.field` (view quality, §4.1), :mod:`planner.moves`
 (local moves, §4.2), :mod:`planner.chain` (transitions and the Set-TSP, §5),
 :mod:`planner.flight` (smoothing, time law, waypoints), :mod:`planner.export` (mission files and
-their safety gate); the foundation is :mod:`planner.scene`, :mod:`planner.safety`,
+their safety gate), and :mod:`planner.shots` (what the flight films: shot metrics, the drone
+camera's picture, the storyboard); the foundation is :mod:`planner.scene`, :mod:`planner.safety`,
 :mod:`planner.geodesy` and :mod:`planner.io`. :func:`plan` runs them all::
 
     from planner import Planner, fly, load_scene, mission_files
@@ -35,6 +36,9 @@ _EXPORTS: dict[str, str] = {
     "solve_set_tsp": "planner.chain", "ChainSolution": "planner.chain",
     "Trajectory": "planner.flight", "compute_flight": "planner.flight", "Flight": "planner.flight",
     "FlightLimits": "planner.flight", "sample_waypoints": "planner.flight", "Mission": "planner.flight",
+    # what the flight films (issue 10)
+    "ShotMeter": "planner.shots", "measure_flight": "planner.shots", "shortfalls": "planner.shots",
+    "film": "planner.shots.storyboard", "DronePicture": "planner.shots.picture",
     # the whole method and its outputs
     "plan": "planner.pipeline", "Planner": "planner.pipeline", "PlanResult": "planner.pipeline",
     "fly": "planner.missions", "mission_files": "planner.missions", "MissionFiles": "planner.missions",
@@ -72,6 +76,9 @@ if TYPE_CHECKING:
     from planner.moves import LocalMove, MoveSet, plan_moves
     from planner.pipeline import Planner, PlanResult, plan
     from planner.safety import Safety
+    from planner.shots import ShotMeter, measure_flight, shortfalls
+    from planner.shots.picture import DronePicture
+    from planner.shots.storyboard import film
     from planner.scene import (
         CameraSpec,
         FlightRequest,

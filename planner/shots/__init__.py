@@ -9,6 +9,6 @@ they film with it.
 """
 
 from planner.shots.frames import Frames, ShotMeter
-from planner.shots.report import measure_flight, shots_table
+from planner.shots.report import Bar, measure_flight, shortfalls, shots_table
 
-__all__ = ["Frames", "ShotMeter", "measure_flight", "shots_table"]
+__all__ = ["Bar", "Frames", "ShotMeter", "measure_flight", "shortfalls", "shots_table"]
