@@ -121,6 +121,9 @@ class CameraSpec:
     name: str = "DJI Phantom 4 Pro"
 
 
+SHOTS = ("wide", "medium", "close")  # shot sizes, widest first (planner.field.quality.SHOT_FILL)
+
+
 @dataclass(frozen=True)
 class Settings:
     """Planner settings that a scene file may override (``"flyby"`` member of a GeoJSON scene)."""
@@ -131,6 +134,7 @@ class Settings:
     camera: CameraSpec = field(default_factory=CameraSpec)
     move_speed_m_s: float = 6.0
     transition_speed_m_s: float = 10.0
+    shot: str = "medium"  # one of SHOTS: how much of the frame a landmark should fill
 
     @property
     def floor_m(self) -> float:

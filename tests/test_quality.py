@@ -69,17 +69,18 @@ def test_ceiling_and_floor_bound_the_viewing_space() -> None:
     assert pts[:, 2].min() >= 30.0 and pts[:, 2].max() <= 70.0
 
 
-def test_max_viewing_distance_lets_the_landmark_fill_two_thirds_of_the_frame(tower) -> None:
+def test_max_viewing_distance_reaches_beyond_the_target_fill(tower) -> None:
     _, field = tower
     cam = Camera()
     tan_v = math.tan(math.radians(42.0)) * 9 / math.hypot(16, 9)
     tan_h = math.tan(math.radians(42.0)) * 16 / math.hypot(16, 9)
     diameter = 30 * math.sqrt(2)
-    expected = 0.75 * max(60 / tan_v, diameter / tan_h)
+    far = quality.SHOT_FILL["medium"] / quality.FAR_RATIO
+    expected = max(60 / tan_v, diameter / tan_h) / (2 * far)
     assert field.max_distance_m == pytest.approx(expected)
-    assert max_viewing_distance(diameter, 60, cam) == pytest.approx(expected)
-    # at that distance the tower's height spans 2/3 of the frame height
-    assert 60 / (2 * expected * tan_v) == pytest.approx(2 / 3)
+    assert max_viewing_distance(diameter, 60, cam, far) == pytest.approx(expected)
+    # at that distance the tower's height spans the target fill / FAR_RATIO of the frame height
+    assert 60 / (2 * expected * tan_v) == pytest.approx(far)
 
 
 def test_small_landmark_keeps_a_shell_of_flyable_space() -> None:
@@ -155,9 +156,9 @@ def test_hidden_parts_of_the_landmark_do_not_count(occlusion, monkeypatch) -> No
     renderer = quality.make_renderer(quality._Setup.of(scene_of(front, back), "Pair", None))
     pos = np.array([[-110.0, 0.0, 25.0], [0.0, -110.0, 25.0]])
     heading, tilt = look_at(pos, np.array([0.0, 0.0, 20.0]))
-    both = renderer.raw_quality(pos, heading, tilt)
+    both = renderer.terms(pos, heading, tilt)[0]  # eq. 1's sum, before it is divided
     renderer.value[renderer.surface.points[:, 0] > 0] = 0.0
-    front_only = renderer.raw_quality(pos, heading, tilt)
+    front_only = renderer.terms(pos, heading, tilt)[0]
     assert front_only[0] == pytest.approx(both[0], rel=1e-6)
     assert front_only[1] == pytest.approx(both[1] / 2, rel=0.05)
 
@@ -183,7 +184,9 @@ def test_sample_interpolates_inside_and_is_zero_outside(tower) -> None:
     np.testing.assert_allclose(field.sample(pts), field.values()[::50], rtol=1e-6)
     outside = np.array([[0.0, 0.0, 70.0], [10.0, 0.0, 30.0], [500.0, 0.0, 50.0], [0.0, 0.0, 5.0]])
     np.testing.assert_array_equal(field.sample(outside), 0.0)  # zone, zone, too far, below h_min
-    a, b = field.points()[:2]
+    pts = field.points()
+    i = int(np.flatnonzero(np.all(np.isclose(np.diff(pts, axis=0), [0, 0, field.voxel_m]), axis=1))[0])
+    a, b = pts[i], pts[i + 1]  # neighbours: the first voxel with one straight above it
     mid = field.sample(((a + b) / 2)[None])[0]
     lo, hi = sorted(field.sample(np.stack([a, b])))
     assert lo - 1e-6 <= mid <= hi + 1e-6

@@ -21,7 +21,7 @@ from planner.io import load_scene, load_terrain, validate_request
 from planner.io.names import mark_landmarks
 from planner.missions import ALL_FORMATS, ALTITUDE_FRAMES, fly, mission_files
 from planner.pipeline import Planner, PlanResult, with_default_views, without_landmarks
-from planner.scene import KeyView, Pose, Scene
+from planner.scene import SHOTS, KeyView, Pose, Scene
 from planner.shots import shots_table
 from planner.shots.storyboard import film
 
@@ -44,6 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--terrain", metavar="DEM.tif",
                    help="a GeoTIFF elevation model (any CRS, heights in metres AMSL) to plan over "
                    "instead of the scene file's terrain or flat ground")
+    p.add_argument("--shot", choices=SHOTS, help="shot size: how much of the frame each landmark fills "
+                   "(default: the scene's setting, else medium; close may crop on purpose)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: ./<scene>-plan)")
     p.add_argument("--format", metavar="F,...", default=",".join(ALL_FORMATS),
                    help=f"mission formats to write (default: all of {','.join(ALL_FORMATS)})")
@@ -98,6 +100,8 @@ def apply_options(scene: Scene, args: argparse.Namespace) -> Scene:
     CityJSON file tags no landmarks): see :func:`planner.io.names.mark_landmarks`.
     """
     chosen = None
+    if args.shot:
+        scene = dataclasses.replace(scene, settings=dataclasses.replace(scene.settings, shot=args.shot))
     if args.landmarks:
         scene, chosen = mark_landmarks(scene, _names(args.landmarks), "--landmarks")
         scene = without_landmarks(scene, list(chosen))

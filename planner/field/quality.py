@@ -1,15 +1,20 @@
 """Landmark-centric view quality field Q_m over the viewing space S(m) (paper §4.1, eq. 1; DESIGN §5).
 
-Maximum viewing distance: where the landmark still fills ``FILL_FRACTION`` (2/3) of the frame.
-An object of size L at distance d spans L / (2 d tan(fov/2)) of the frame along an axis with
-field of view fov, so with h_m the landmark's height and w_m its footprint diameter
+Shot size: the scene's ``shot`` setting (wide, medium, close) sets the target fill, the share of
+the frame (the larger of width and height) that the landmark should span: ``SHOT_FILL``.
 
-    d_max = max(h_m / tan(vfov/2), w_m / tan(hfov/2)) / (2 * 2/3),
+Maximum viewing distance: where the landmark fills only the target fill / ``FAR_RATIO`` of the
+frame. An object of size L at distance d spans L / (2 d tan(fov/2)) of the frame along an axis
+with field of view fov, so with h_m the landmark's height and w_m its footprint diameter
+
+    d_max = max(h_m / tan(vfov/2), w_m / tan(hfov/2)) / (2 * fill),
 
 measured from the landmark centre C_m (:func:`~planner.field.saliency.landmark_centre`, the
 one centre every stage aims at), and never less than R_m + 2 r_s (R_m: farthest
 footprint point from C_m), so that a small landmark keeps an r_s-thick shell of flyable space
-around its no-fly zone.
+around its no-fly zone. (The paper stops at a fill of 2/3: every view it keeps shows the
+landmark at least that large, and its best views, which eq. 1 makes the closest, cut it. Here
+S(m) reaches beyond the target so that the well-framed views are inside it, not on its rim.)
 
 Viewing space S(m): the ball of radius d_max around C_m, minus every no-fly zone, between h_min
 and the ceiling, voxelised on a grid with a voxel centre straight above C_m (symmetric landmarks
@@ -17,8 +22,10 @@ get symmetric fields). Voxel edge: cbrt(volume(ball ∩ altitude slab) / TARGET_
 up to 0.1 m, i.e. about 12k voxels before the no-fly zones are cut out; settable.
 
 Quality: each voxel's default view (at C_m when above it, else level towards it) is rendered by
-:mod:`planner.field.render` and scored by eq. 1; the field is normalised by its best voxel. Fields are
-cached on disk (:mod:`planner.cache`) under a hash of everything they depend on.
+:mod:`planner.field.render` and scored by eq. 1 as the share of the landmark's salient surface
+the frame composes, times a size term around the target fill (the departure from the paper is
+explained there); the field is normalised by its best voxel. Fields are cached on disk
+(:mod:`planner.cache`) under a hash of everything they depend on.
 """
 
 from __future__ import annotations
@@ -42,8 +49,9 @@ from planner.field.saliency import landmark_centre, landmark_saliency, landmark_
 from planner.safety import Safety
 from planner.scene import Role, Scene, Structure
 
-CODE_VERSION = "view-quality-2"  # bump whenever the field's values change for the same inputs
-FILL_FRACTION = 2.0 / 3.0
+CODE_VERSION = "view-quality-3"  # bump whenever the field's values change for the same inputs
+SHOT_FILL = {"wide": 0.4, "medium": 0.65, "close": 0.9}  # target share of the frame, by shot
+FAR_RATIO = 1.6  # S(m) reaches where the landmark fills the target / FAR_RATIO
 TARGET_VOXELS = 12_000
 MAX_GRID_CELLS = 4_000_000  # a requested voxel size giving a bigger grid is refused (memory, time)
 RENDER_SIZE = (32, 18)  # pixels of the z-buffer; the composition weights are tabulated finer
@@ -93,11 +101,18 @@ class ViewQualityField:
         return look_at(points, self.centroid_m)
 
 
-def max_viewing_distance(diameter_m: float, height_m: float, camera: Camera) -> float:
-    """Distance at which a landmark of this size still fills FILL_FRACTION of the frame."""
+def target_fill(shot: str) -> float:
+    """Share of the frame a landmark should span in a shot of this size (RequestError if unknown)."""
+    if shot not in SHOT_FILL:
+        raise RequestError(f'unknown shot size "{shot}": use one of {", ".join(SHOT_FILL)}')
+    return SHOT_FILL[shot]
+
+
+def max_viewing_distance(diameter_m: float, height_m: float, camera: Camera, fill: float) -> float:
+    """Distance at which a landmark of this size fills ``fill`` of the frame (its larger extent)."""
     tan_h = math.tan(math.radians(camera.hfov) / 2.0)
     tan_v = math.tan(math.radians(camera.vfov) / 2.0)
-    return max(height_m / tan_v, diameter_m / tan_h) / (2.0 * FILL_FRACTION)
+    return max(height_m / tan_v, diameter_m / tan_h) / (2.0 * fill)
 
 
 def auto_voxel_m(centre_z: float, radius: float, floor_m: float, ceiling_m: float) -> float:
@@ -129,7 +144,8 @@ class _Setup:
         diameter, height = landmark_size_m(members)
         corners = shapely.get_coordinates([s.footprint for s in members])
         reach = float(np.max(np.hypot(*(corners - centroid[:2]).T)))  # farthest footprint point
-        d_max = max(max_viewing_distance(diameter, height, camera), reach + 2.0 * st.safety_radius_m)
+        far_fill = target_fill(st.shot) / FAR_RATIO
+        d_max = max(max_viewing_distance(diameter, height, camera, far_fill), reach + 2.0 * st.safety_radius_m)
         if voxel_m is None:
             low, high = ground_range(scene, centroid, d_max, landmark)
             voxel = auto_voxel_m(centroid[2], d_max, st.floor_m + low, st.ceiling_m + high)
@@ -145,7 +161,7 @@ class _Setup:
     @cached_property
     def key(self) -> str:
         st = self.scene.settings
-        parts = [CODE_VERSION, self.landmark, repr((st.safety_radius_m, st.floor_m, st.ceiling_m)),
+        parts = [CODE_VERSION, self.landmark, repr((st.safety_radius_m, st.floor_m, st.ceiling_m, st.shot)),
                  repr((st.camera.fov_diag_deg, st.camera.aspect, RENDER_SIZE)), repr(self.voxel)]
         if self.scene.terrain is not None:
             parts.append(self.scene.terrain.digest)
@@ -209,7 +225,11 @@ def make_renderer(setup: _Setup) -> SaliencyRenderer:
     surface = landmark_saliency(setup.scene, setup.landmark)
     anchor = setup.centroid[:2]
     reach = setup.max_distance + CELL_M + float(np.max(np.hypot(*(surface.points[:, :2] - anchor).T)))
-    return SaliencyRenderer(surface, setup.camera, setup.nearby, anchor, reach, setup.scene.terrain)
+    corners = np.vstack([np.c_[xy, np.full(len(xy), z)] for s in setup.members
+                         for xy in (shapely.get_coordinates(shapely.convex_hull(s.footprint)),)
+                         for z in (s.base_m, s.height_m)])
+    return SaliencyRenderer(surface, setup.camera, setup.nearby, anchor, reach, corners,
+                            target_fill(setup.scene.settings.shot), setup.scene.terrain)
 
 
 _RENDERERS: OrderedDict[str, SaliencyRenderer] = OrderedDict()

@@ -9,8 +9,19 @@ a (n . (c - p)) / |c - p|^3: the sum over pixels of I_m(v) . I^w (eq. 1) with ev
 weighted by its solid angle, so that neither the holes of point splatting nor the rectilinear
 lens' stretching of the frame's borders count as content. The weight map is read from tables
 blurred to each sample's projected footprint (mip levels) and reaching past the frame border,
-so that a sample crossing a thirds line or the border changes the score smoothly. The result is
-a fraction of the frame in centre-pixel units ("raw Q"); :mod:`planner.field.quality` normalises it.
+so that a sample crossing a thirds line or the border changes the score smoothly.
+
+Departure from the paper (issue 10): eq. 1 as a plain sum grows with the landmark's apparent
+size, so its best views are the closest ones, where every frame is a wall cut by all four
+borders. Here the sum is divided by the same sum over *every* camera-facing sample in front of
+the camera, in the frame or not, hidden or not, unweighted: the share of the salient surface the
+camera faces that the frame shows unoccluded, weighted by where it lands (centre and thirds
+lines count 1, the rest of the frame BASE_WEIGHT, outside 0). Cutting the landmark at the border
+or hiding it behind a neighbour lowers that share. What the share cannot see is size (a speck
+in the centre scores like a well-filled frame), so it is multiplied by a size term on the
+landmark's apparent extent, ``fill``: the larger of its projected width and height as a share of
+the frame's, a log-normal bump around the shot's target fill (:func:`size_weight`); a sample
+behind the camera makes the extent unbounded and the size term 0.
 
 Everything is vectorised over (pose, sample) pairs, in chunks small enough for the CPU cache.
 """
@@ -41,6 +52,15 @@ BLUR_LEVELS = (0.0125, 0.025, 0.05, 0.1, 0.2)  # blur of each table, in frame he
 BASE_WEIGHT = 0.1  # composition weight anywhere in the frame, so "in frame" beats "out of frame"
 CENTRE_SIGMA = 0.15  # centre blob of I^w, in frame heights
 LINE_SIGMA = 0.05  # rule-of-thirds lines of I^w, in frame heights
+FILL_SIGMA = 0.35  # width of the size term in log fill: at 1.4x or 0.7x the target it is 0.6
+
+
+def size_weight(fill: np.ndarray, target: float) -> np.ndarray:
+    """Size term of the view quality: exp(-(ln(fill / target))^2 / (2 FILL_SIGMA^2)), 0 when
+    the extent is unbounded (part of the landmark behind the camera) or empty."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.exp(-0.5 * (np.log(np.asarray(fill, float) / target) / FILL_SIGMA) ** 2)
+    return np.where(np.isfinite(fill) & (np.asarray(fill) > 0), g, 0.0)
 
 
 def composition_weights(x: np.ndarray, y: np.ndarray, aspect: float) -> np.ndarray:
@@ -58,15 +78,20 @@ def composition_weights(x: np.ndarray, y: np.ndarray, aspect: float) -> np.ndarr
 
 
 class SaliencyRenderer:
-    """Raw Q (eq. 1) of a landmark's ``surface`` seen by ``camera`` among ``occluders``.
+    """Raw Q (eq. 1, framed share times size term) of a landmark's ``surface`` seen by ``camera``
+    among ``occluders``, for a shot that fills ``target_fill`` of the frame; ``corners`` (K,3)
+    bound the landmark (its prisms' corners), for its apparent extent.
 
     ``occluders`` must include the landmark's own structures; occlusion horizons reach
     ``reach_m`` from the landmark, and occlusion probes are aligned on ``anchor_xy``.
     """
 
     def __init__(self, surface: SalientSurface, camera: Camera, occluders: Sequence[Structure],
-                 anchor_xy: np.ndarray, reach_m: float, terrain: Terrain | None = None):
+                 anchor_xy: np.ndarray, reach_m: float, corners: np.ndarray, target_fill: float,
+                 terrain: Terrain | None = None):
         self.camera = camera
+        self.target_fill = target_fill
+        self.outline = np.vstack([np.asarray(corners, float).T, np.ones(len(corners))])  # (4,K)
         self.surface = surface
         s = surface
         probe_spacing = math.sqrt(float(s.area_m2.sum()) / PROBES)
@@ -76,15 +101,25 @@ class SaliencyRenderer:
         self.occlusion = HorizonOcclusion(occluders, probes + CELL_M * normals, reach_m, terrain=terrain)
         homogeneous = np.vstack([s.points.T, np.ones(len(s.points))])  # (4,S)
         planes = np.vstack([s.normals.T, -np.einsum("ij,ij->i", s.normals, s.points)])  # n . c - n . p
-        self.rhs = np.vstack([homogeneous, planes]).astype(np.float32)  # (8,S)
+        squares = (s.points**2).sum(axis=1)[None]  # |p|^2
+        self.rhs = np.vstack([homogeneous, planes, squares]).astype(np.float32)  # (9,S)
         self.value = (s.saliency * s.area_m2).astype(np.float32)  # per sample, before projection
         self.weights = _weight_tables(camera)
 
     def raw_quality(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
-        """Unnormalised Q (N,) of N poses, rendered chunk by chunk on all cores."""
+        """Unnormalised Q (N,) of N poses: framed share x size term."""
+        framed, facing, fill = self.terms(positions, heading_deg, tilt_deg)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share = np.where(facing > 0, framed / facing, 0.0)
+        return share * size_weight(fill, self.target_fill)
+
+    def terms(self, positions: np.ndarray, heading_deg: np.ndarray,
+              tilt_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(framed, facing, fill) (N,) each of N poses, rendered chunk by chunk on all cores:
+        eq. 1's sum, the same sum unweighted over every camera-facing sample, the extent."""
         pos = np.asarray(positions, dtype=float).reshape(-1, 3)
         if len(pos) == 0:
-            return np.zeros(0)
+            return np.zeros(0), np.zeros(0), np.zeros(0)
         ext = Camera.extrinsics(pos, heading_deg, tilt_deg)
         step = max(1, CHUNK_PAIRS // len(self.value))
         chunks = [slice(a, a + step) for a in range(0, len(pos), step)]
@@ -93,33 +128,42 @@ class SaliencyRenderer:
             return self._render(pos[c], ext[c])
 
         if WORKERS == 1 or len(chunks) == 1:
-            return np.concatenate(list(map(render, chunks)))
-        with ThreadPoolExecutor(WORKERS) as pool:  # numpy releases the GIL in the heavy loops
-            return np.concatenate(list(pool.map(render, chunks)))
+            parts = list(map(render, chunks))
+        else:
+            with ThreadPoolExecutor(WORKERS) as pool:  # numpy releases the GIL in the heavy loops
+                parts = list(pool.map(render, chunks))
+        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))
 
-    def _render(self, pos: np.ndarray, ext: np.ndarray) -> np.ndarray:
-        """Raw Q of V poses (positions, extrinsics): cull, occlude, z-buffer, weight and sum."""
+    def _render(self, pos: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(framed, facing, fill) of V poses (positions, extrinsics): cull, occlude, z-buffer,
+        weight and sum; the same over all camera-facing salient surface; the extent."""
         cam, n_views, n_samples = self.camera, len(pos), len(self.value)
         w, h, k = cam.width, cam.height, WEIGHT_LUT
         fx, fy = cam.focal_px
-        # one stacked (V,4,8) x (8,S) product gives right, up, depth and n . (c - p) per pair;
-        # stacked matmul stays single-threaded, where OpenBLAS threads on one flat thin product
-        # are slower than no threads at all, badly so when other processes share the cores
-        lhs = np.zeros((n_views, 4, 8), dtype=np.float32)
+        # one stacked (V,5,9) x (9,S) product gives right, up, depth, n . (c - p) and |c - p|^2
+        # per pair; stacked matmul stays single-threaded, where OpenBLAS threads on one flat thin
+        # product are slower than no threads at all, badly so when other processes share the cores
+        lhs = np.zeros((n_views, 5, 9), dtype=np.float32)
         lhs[:, :3, :4] = ext
         lhs[:, 3, 4:7] = pos
         lhs[:, 3, 7] = 1.0
+        lhs[:, 4, :3] = -2.0 * pos
+        lhs[:, 4, 3] = (pos * pos).sum(axis=1)
+        lhs[:, 4, 8] = 1.0
         cam_xyzf = lhs @ self.rhs
-        x, y, z, facing = cam_xyzf[:, 0], cam_xyzf[:, 1], cam_xyzf[:, 2], cam_xyzf[:, 3]
+        x, y, z, facing, dist2 = (cam_xyzf[:, i] for i in range(5))
         wide, high = w + 2 * MARGIN_PX, h + 2 * MARGIN_PX  # the render with its margin
+        fill = self._fill(ext)
         ok = (z > NEAR_M) & (facing > 0)
+        # the denominator: every camera-facing sample in front, in the frame or not, hidden or not
+        whole = (np.where(ok, facing, np.float32(0.0)) / (dist2 * np.sqrt(dist2))) @ self.value
         ok &= np.abs(x) < z * np.float32(0.9999 * wide / 2.0 / fx)
         ok &= np.abs(y) < z * np.float32(0.9999 * high / 2.0 / fy)
         ok &= self.occlusion.visible(pos)[:, self.probe_of]
         flat = np.flatnonzero(ok)
         view = flat // n_samples
         sample = flat - view * n_samples
-        at = flat + 3 * n_samples * view  # index of the pair's right coordinate in cam_xyzf
+        at = flat + 4 * n_samples * view  # index of the pair's right coordinate in cam_xyzf
         values = cam_xyzf.ravel()
         right, up, z = values[at], values[at + n_samples], values[at + 2 * n_samples]
         inv = np.float32(1.0) / z
@@ -137,11 +181,22 @@ class SaliencyRenderer:
         # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
         shown = z <= zbuf[pixel] * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
         # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
-        dist2 = right * right + up * up + z * z
+        dist2 = values[at + 4 * n_samples]
         solid = values[at + 3 * n_samples] / (dist2 * np.sqrt(dist2))
         table = self.weights
         contrib = solid * self.value[sample] * table.ravel()[(level * table.shape[1] + row) * table.shape[2] + col]
-        return np.bincount(view, contrib * shown, minlength=n_views) * (fx * fy / (w * h))
+        return np.bincount(view, contrib * shown, minlength=n_views), whole, fill
+
+    def _fill(self, ext: np.ndarray) -> np.ndarray:
+        """Apparent extent (V,) from the outline's corners: the larger of the projected width and
+        height as shares of the frame's; inf when a corner is not in front of the camera."""
+        fx, fy = self.camera.focal_px
+        x, y, z = (ext @ self.outline).transpose(1, 0, 2)  # (V,K) each
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v = x / z, y / z  # only rows with every corner in front are kept
+        span_u, span_v = u.max(axis=1) - u.min(axis=1), v.max(axis=1) - v.min(axis=1)
+        fill = np.maximum(span_u * (fx / self.camera.width), span_v * (fy / self.camera.height))
+        return np.where((z > NEAR_M).all(axis=1), fill, np.inf)
 
 
 _LEVEL_EDGES = np.sqrt(np.array(BLUR_LEVELS[:-1]) * np.array(BLUR_LEVELS[1:]))  # geometric midpoints

@@ -38,6 +38,7 @@ from planner.io.heights import (
 )
 from planner.io.notes import Notes
 from planner.scene import (
+    SHOTS,
     CameraSpec,
     FlightRequest,
     GeoOrigin,
@@ -60,7 +61,7 @@ WGS84_NAMES = ("urn:ogc:def:crs:OGC:1.3:CRS84", "urn:ogc:def:crs:OGC::CRS84", "E
                "urn:ogc:def:crs:EPSG::4326")
 _SETTINGS = ("safety_radius_m", "ceiling_m", "min_altitude_m", "move_speed_m_s",
              "transition_speed_m_s")
-_KNOWN_MEMBERS = {"origin", "camera", "order", "terrain", *_SETTINGS}
+_KNOWN_MEMBERS = {"origin", "camera", "order", "terrain", "shot", *_SETTINGS}
 _DEGREES = 9  # decimals written for lon/lat: 0.1 mm
 SKIPPED = "{n} feature{s} that {were} neither polygons nor flight views {were} skipped"
 
@@ -333,7 +334,11 @@ def _settings(flyby: Mapping[str, Any], path: str) -> Settings:
         fov_diag_deg=_number(camera, "fov_diag_deg", path, "camera", CameraSpec.fov_diag_deg),
         aspect=_number(camera, "aspect", path, "camera", CameraSpec.aspect),
         name=str(camera.get("name", CameraSpec.name)))
-    return Settings(camera=spec, **values)
+    shot = flyby.get("shot", Settings.shot)
+    if shot not in SHOTS:
+        raise SceneError(f'shot "{shot}" is not a shot size: use one of {", ".join(SHOTS)}', path=path,
+                         feature="settings")
+    return Settings(camera=spec, shot=shot, **values)
 
 
 def _number(obj: Mapping[str, Any], key: str, path: str, where: str,
@@ -429,6 +434,7 @@ def _settings_member(scene: Scene) -> dict[str, Any]:
     member: dict[str, Any] = {"origin": dataclasses.asdict(scene.origin)}
     member |= {k: getattr(s, k) for k in _SETTINGS if getattr(s, k) is not None}
     member["camera"] = dataclasses.asdict(s.camera)
+    member["shot"] = s.shot
     if scene.request.order is not None:
         member["order"] = list(scene.request.order)
     return member

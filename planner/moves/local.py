@@ -46,7 +46,7 @@ MIN_CELLS = 4  # a move must traverse at least this many cells
 INTERMEDIATE = 4  # poses between two key views (Fig. 7a)
 DEGREE = 5  # B-spline degree
 MAX_STEP_M = 1.0  # sample spacing of the moves we keep, for the collision check
-COARSE_STEP_M = 4.0  # sample spacing when scoring every candidate
+COARSE_STEP_M = 4.0  # sample spacing when scoring every candidate, at least half a field voxel
 HEADING_SMOOTH_M = 6.0  # path length over which the camera heading is averaged
 SCORE_THREADS = min(2, os.cpu_count() or 1)  # candidate batches are costed on this many threads
 PARALLEL_SAMPLES = 300_000  # coordinates in a batch worth splitting
@@ -469,11 +469,13 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
                        groups: list[_Candidates]) -> tuple[list[LocalMove], int, int]:
     """The cheapest safe move of each regions-crossed category.
 
-    Every candidate is scored on samples every COARSE_STEP_M; then, category by category and
+    Every candidate is scored on samples every COARSE_STEP_M (or half a field voxel, finer than
+    the field it samples cannot resolve); then, category by category and
     cheapest first, candidates are re-sampled every metre until one passes the safety check
     there. Returns the moves, the number considered and the number found colliding.
     """
-    coarse = [_score(frame, field, safety, g, COARSE_STEP_M) for g in groups]
+    coarse_step = max(COARSE_STEP_M, field.voxel_m / 2.0)
+    coarse = [_score(frame, field, safety, g, coarse_step) for g in groups]
     considered = sum(len(c["cost"]) for c in coarse)
     table = [(float(c["cost"][i]), int(c["regions"][i]), gi, i)
              for gi, c in enumerate(coarse) for i in range(len(c["cost"]))
