@@ -156,9 +156,9 @@ def test_hidden_parts_of_the_landmark_do_not_count(occlusion, monkeypatch) -> No
     renderer = quality.make_renderer(quality._Setup.of(scene_of(front, back), "Pair", None))
     pos = np.array([[-110.0, 0.0, 25.0], [0.0, -110.0, 25.0]])
     heading, tilt = look_at(pos, np.array([0.0, 0.0, 20.0]))
-    both = renderer.terms(pos, heading, tilt)[0]  # eq. 1's sum, before it is divided
+    both = renderer.terms(pos, heading, tilt).framed  # eq. 1's sum, before it is divided
     renderer.value[renderer.surface.points[:, 0] > 0] = 0.0
-    front_only = renderer.terms(pos, heading, tilt)[0]
+    front_only = renderer.terms(pos, heading, tilt).framed
     assert front_only[0] == pytest.approx(both[0], rel=1e-6)
     assert front_only[1] == pytest.approx(both[1] / 2, rel=0.05)
 

@@ -49,8 +49,8 @@ from planner.field.saliency import landmark_centre, landmark_saliency, landmark_
 from planner.safety import Safety
 from planner.scene import Role, Scene, Structure
 
-CODE_VERSION = "view-quality-3"  # bump whenever the field's values change for the same inputs
-SHOT_FILL = {"wide": 0.4, "medium": 0.65, "close": 0.9}  # target share of the frame, by shot
+CODE_VERSION = "view-quality-4"  # bump whenever the field's values change for the same inputs
+SHOT_FILL = {"wide": 0.45, "medium": 0.75, "close": 0.95}  # target share of the frame, by shot
 FAR_RATIO = 1.6  # S(m) reaches where the landmark fills the target / FAR_RATIO
 TARGET_VOXELS = 12_000
 MAX_GRID_CELLS = 4_000_000  # a requested voxel size giving a bigger grid is refused (memory, time)
@@ -87,8 +87,9 @@ class ViewQualityField:
         """
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         idx = ((pts - self.grid_origin_m) / self.voxel_m).T
-        num = map_coordinates(self.quality.astype(float), idx, order=1, mode="constant", cval=0.0)
-        den = map_coordinates(self.inside.astype(float), idx, order=1, mode="constant", cval=0.0)
+        # grid-constant: a point a rounding error past the last layer still interpolates
+        num = map_coordinates(self.quality.astype(float), idx, order=1, mode="grid-constant", cval=0.0)
+        den = map_coordinates(self.inside.astype(float), idx, order=1, mode="grid-constant", cval=0.0)
         near = np.rint(idx).astype(np.int64)
         shape = np.array(self.inside.shape)[:, None]
         ok = np.all((near >= 0) & (near < shape), axis=0)

@@ -21,7 +21,9 @@ or hiding it behind a neighbour lowers that share. What the share cannot see is 
 in the centre scores like a well-filled frame), so it is multiplied by a size term on the
 landmark's apparent extent, ``fill``: the larger of its projected width and height as a share of
 the frame's, a log-normal bump around the shot's target fill (:func:`size_weight`); a sample
-behind the camera makes the extent unbounded and the size term 0.
+behind the camera makes the extent unbounded and the size term 0. A landmark half hidden by a
+neighbour is a poor shot even where what shows is well composed, so the visible share of the
+in-frame camera-facing salient surface counts OCCLUSION_POWER more times (squared).
 
 Everything is vectorised over (pose, sample) pairs, in chunks small enough for the CPU cache.
 """
@@ -32,6 +34,7 @@ import math
 import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -52,6 +55,7 @@ BLUR_LEVELS = (0.0125, 0.025, 0.05, 0.1, 0.2)  # blur of each table, in frame he
 BASE_WEIGHT = 0.1  # composition weight anywhere in the frame, so "in frame" beats "out of frame"
 CENTRE_SIGMA = 0.15  # centre blob of I^w, in frame heights
 LINE_SIGMA = 0.05  # rule-of-thirds lines of I^w, in frame heights
+OCCLUSION_POWER = 2  # the visible share counts once in ``framed`` and this many times more
 FILL_SIGMA = 0.35  # width of the size term in log fill: at 1.4x or 0.7x the target it is 0.6
 
 
@@ -75,6 +79,16 @@ def composition_weights(x: np.ndarray, y: np.ndarray, aspect: float) -> np.ndarr
         w = np.maximum(w, np.exp(-((x - third) * aspect) ** 2 / (2.0 * LINE_SIGMA**2)))
         w = np.maximum(w, np.exp(-((y - third) ** 2) / (2.0 * LINE_SIGMA**2)))
     return np.maximum(w, BASE_WEIGHT)
+
+
+@dataclass(frozen=True)
+class ViewTerms:
+    """What the quality of N views is made of, each (N,)."""
+
+    framed: np.ndarray  # eq. 1: saliency x I^w x solid angle over the unoccluded samples shown
+    facing: np.ndarray  # saliency x solid angle over every camera-facing sample in front
+    fill: np.ndarray  # apparent extent: share of the frame spanned (inf: part behind the camera)
+    visible: np.ndarray  # share of the in-frame camera-facing salient surface not hidden
 
 
 class SaliencyRenderer:
@@ -107,19 +121,17 @@ class SaliencyRenderer:
         self.weights = _weight_tables(camera)
 
     def raw_quality(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
-        """Unnormalised Q (N,) of N poses: framed share x size term."""
-        framed, facing, fill = self.terms(positions, heading_deg, tilt_deg)
+        """Unnormalised Q (N,) of N poses: framed share x size term x visible share squared."""
+        t = self.terms(positions, heading_deg, tilt_deg)
         with np.errstate(divide="ignore", invalid="ignore"):
-            share = np.where(facing > 0, framed / facing, 0.0)
-        return share * size_weight(fill, self.target_fill)
+            share = np.where(t.facing > 0, t.framed / t.facing, 0.0)
+        return share * size_weight(t.fill, self.target_fill) * t.visible**OCCLUSION_POWER
 
-    def terms(self, positions: np.ndarray, heading_deg: np.ndarray,
-              tilt_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(framed, facing, fill) (N,) each of N poses, rendered chunk by chunk on all cores:
-        eq. 1's sum, the same sum unweighted over every camera-facing sample, the extent."""
+    def terms(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> ViewTerms:
+        """The :class:`ViewTerms` of N poses, rendered chunk by chunk on all cores."""
         pos = np.asarray(positions, dtype=float).reshape(-1, 3)
         if len(pos) == 0:
-            return np.zeros(0), np.zeros(0), np.zeros(0)
+            return ViewTerms(*(np.zeros(0) for _ in range(4)))
         ext = Camera.extrinsics(pos, heading_deg, tilt_deg)
         step = max(1, CHUNK_PAIRS // len(self.value))
         chunks = [slice(a, a + step) for a in range(0, len(pos), step)]
@@ -132,11 +144,11 @@ class SaliencyRenderer:
         else:
             with ThreadPoolExecutor(WORKERS) as pool:  # numpy releases the GIL in the heavy loops
                 parts = list(pool.map(render, chunks))
-        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))
+        return ViewTerms(*(np.concatenate([p[i] for p in parts]) for i in range(4)))
 
-    def _render(self, pos: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(framed, facing, fill) of V poses (positions, extrinsics): cull, occlude, z-buffer,
-        weight and sum; the same over all camera-facing salient surface; the extent."""
+    def _render(self, pos: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The view terms of V poses (positions, extrinsics): cull, occlude, z-buffer, weight
+        and sum; the same over all camera-facing salient surface; the extent; the visible share."""
         cam, n_views, n_samples = self.camera, len(pos), len(self.value)
         w, h, k = cam.width, cam.height, WEIGHT_LUT
         fx, fy = cam.focal_px
@@ -156,10 +168,13 @@ class SaliencyRenderer:
         fill = self._fill(ext)
         ok = (z > NEAR_M) & (facing > 0)
         # the denominator: every camera-facing sample in front, in the frame or not, hidden or not
-        whole = (np.where(ok, facing, np.float32(0.0)) / (dist2 * np.sqrt(dist2))) @ self.value
+        solid_all = np.where(ok, facing, np.float32(0.0)) / (dist2 * np.sqrt(dist2))
+        whole = solid_all @ self.value
         ok &= np.abs(x) < z * np.float32(0.9999 * wide / 2.0 / fx)
         ok &= np.abs(y) < z * np.float32(0.9999 * high / 2.0 / fy)
+        in_frame = np.where(ok, solid_all, np.float32(0.0)) @ self.value
         ok &= self.occlusion.visible(pos)[:, self.probe_of]
+        unoccluded = np.where(ok, solid_all, np.float32(0.0)) @ self.value
         flat = np.flatnonzero(ok)
         view = flat // n_samples
         sample = flat - view * n_samples
@@ -185,7 +200,9 @@ class SaliencyRenderer:
         solid = values[at + 3 * n_samples] / (dist2 * np.sqrt(dist2))
         table = self.weights
         contrib = solid * self.value[sample] * table.ravel()[(level * table.shape[1] + row) * table.shape[2] + col]
-        return np.bincount(view, contrib * shown, minlength=n_views), whole, fill
+        with np.errstate(divide="ignore", invalid="ignore"):
+            visible = np.where(in_frame > 0, unoccluded / in_frame, 0.0)
+        return np.bincount(view, contrib * shown, minlength=n_views), whole, fill, visible
 
     def _fill(self, ext: np.ndarray) -> np.ndarray:
         """Apparent extent (V,) from the outline's corners: the larger of the projected width and
