@@ -3,6 +3,7 @@ head-on, from behind, half out of the frame and hidden behind another box; and w
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ from planner.field.camera import Camera
 from planner.field.saliency import landmark_saliency
 from planner.shots import ShotMeter, measure_flight
 from planner.shots.frames import SURFACE_SAMPLES
+from planner.terrain import Terrain
 from planner.shots.report import Bar, camera_rates, frame_samples, runs, shortfalls, shots_table
 from tests.planning_fixtures import block, constructed_scene
 
@@ -74,6 +76,20 @@ def test_box_half_hidden() -> None:
     assert 0.3 < expected < 0.7
     assert f.occlusion[0] == pytest.approx(expected, abs=1e-9)
     assert f.in_shot[0]
+
+
+def test_box_hidden_behind_a_ridge_of_the_terrain() -> None:
+    y = np.arange(-200.0, 201.0, 10.0)
+    ridge = np.where(np.abs(y + 50.0) <= 5.0, 60.0, 0.0)  # 60 m high, along x, halfway to the box
+    terrain = Terrain(-200.0, -200.0, 10.0, np.repeat(ridge[:, None], len(y), axis=1))
+    scene = dataclasses.replace(meter().scene, terrain=terrain)
+    f = ShotMeter(scene).frames("Box", np.array([CAM]), 0.0, 0.0)
+    assert f.occlusion[0] == pytest.approx(1.0) and not f.in_shot[0]
+    # From 110 m the ray to a wall point at height z crosses the ridge's crest (y = -50, 50 of the
+    # 90 m) at 110 - (110 - z) * 5/9, under the 60 m crest when z < 20: the wall's lower half.
+    # Seen: the roof (400 m2) and the upper half of the south wall (400 of 800 m2).
+    above = ShotMeter(scene).frames("Box", np.array([(0.0, -100.0, 110.0)]), 0.0, -40.0)
+    assert above.occlusion[0] == pytest.approx(400 / 1200, abs=0.02) and above.in_shot[0]
 
 
 def test_camera_near_a_wall_looking_down_past_it() -> None:

@@ -13,9 +13,9 @@ naive orbit) on the thing the product exists for.
   where the frame is [-tan(hfov/2), tan(hfov/2)] x [-tan(vfov/2), tan(vfov/2)].
 - ``centred``: the landmark centre projects inside the frame with a ``CENTRE_MARGIN`` margin.
 - ``in_shot`` and ``occlusion`` cast one ray per camera-facing surface sample inside the frustum
-  (samples as in :mod:`planner.field.saliency`) against the scene's prisms (trimesh, with Embree
-  when ``embreex`` is installed). A sample is hidden when the first hit is another structure
-  before it. ``in_shot``: the unoccluded samples in the frame carry at least ``IN_SHOT_SHARE`` of
+  (samples as in :mod:`planner.field.saliency`) against the scene's prisms and its terrain model
+  (trimesh, with Embree when ``embreex`` is installed). A sample is hidden when the first hit is
+  another structure, or a ridge, before it. ``in_shot``: the unoccluded samples in the frame carry at least ``IN_SHOT_SHARE`` of
   the area of all camera-facing samples, so a landmark behind the camera, behind another building
   or mostly outside the frame is not in shot. ``occlusion``: the share of the samples in the frame
   that are hidden (area-weighted, NaN when none is in the frame).
@@ -168,18 +168,20 @@ class ShotMeter:
 
     @cached_property
     def _mesh(self) -> tuple[trimesh.Trimesh, np.ndarray] | None:
-        """One mesh of every structure that can block a view, with each triangle's structure index."""
+        """One mesh of every structure that can block a view, and of the terrain (ridges hide too),
+        with each triangle's structure index (-1: the terrain)."""
         kept = [i for i, s in enumerate(self.scene.structures) if s.role is not Role.IGNORED]
-        if self._cameras is not None and kept:
-            lm_idx = [i for lm in self.scene.landmarks for i in lm.members]
-            foot = shapely.total_bounds([self.scene.structures[i].footprint for i in lm_idx]) if lm_idx else None
-            lo = np.min([self._cameras[:, :2].min(0), *([foot[:2]] if foot is not None else [])], axis=0)
-            hi = np.max([self._cameras[:, :2].max(0), *([foot[2:]] if foot is not None else [])], axis=0)
+        box_xy = self._region()
+        if box_xy is not None and kept:
+            (x0, y0), (x1, y1) = box_xy
             b = shapely.bounds(np.array([self.scene.structures[i].footprint for i in kept], dtype=object))
-            near = (b[:, 0] <= hi[0]) & (b[:, 2] >= lo[0]) & (b[:, 1] <= hi[1]) & (b[:, 3] >= lo[1])
+            near = (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0)
             kept = [i for i, ok in zip(kept, near) if ok]
         parts = [(prism_mesh(p, s.base_m, max(s.height_m, s.base_m + 0.1)), i)
                  for i in kept for s in (self.scene.structures[i],) for p in polygons(s.footprint)]
+        if self.scene.terrain is not None:
+            parts.append((_terrain_mesh(self.scene, box_xy), -1))
+        parts = [p for p in parts if len(p[0][1])]
         if not parts:
             return None
         offsets = np.cumsum([0] + [len(v) for (v, _), _ in parts[:-1]])
@@ -187,6 +189,41 @@ class ShotMeter:
         faces = np.concatenate([f + o for ((_, f), _), o in zip(parts, offsets)])
         owner = np.concatenate([np.full(len(f), i) for (_, f), i in parts])
         return trimesh.Trimesh(verts, faces, process=False), owner
+
+    def _region(self) -> np.ndarray | None:
+        """(2,2) plan box [lo, hi] of the cameras and the landmarks: every ray stays inside it."""
+        if self._cameras is None:
+            return None
+        lm_idx = [i for lm in self.scene.landmarks for i in lm.members]
+        pts = [self._cameras[:, :2]]
+        if lm_idx:
+            foot = shapely.total_bounds([self.scene.structures[i].footprint for i in lm_idx])
+            pts.append(foot.reshape(2, 2))
+        pts = np.vstack(pts)
+        return np.array([pts.min(axis=0), pts.max(axis=0)])
+
+
+def _terrain_mesh(scene: Scene, box_xy: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Two triangles per terrain cell with data at its four corners (inside ``box_xy``, if given)."""
+    t = scene.terrain
+    ny, nx = t.amsl.shape
+    i0, j0, i1, j1 = 0, 0, nx - 1, ny - 1
+    if box_xy is not None:
+        (x0, y0), (x1, y1) = box_xy
+        i0, i1 = (int(np.clip(v, 0, nx - 1)) for v in (np.floor((x0 - t.x0) / t.cell), np.ceil((x1 - t.x0) / t.cell)))
+        j0, j1 = (int(np.clip(v, 0, ny - 1)) for v in (np.floor((y0 - t.y0) / t.cell), np.ceil((y1 - t.y0) / t.cell)))
+    z = t.amsl[j0:j1 + 1, i0:i1 + 1] - t.datum_amsl_m
+    h, w = z.shape
+    if h < 2 or w < 2:
+        return np.empty((0, 3)), np.empty((0, 3), np.int64)
+    jj, ii = np.mgrid[j0:j1 + 1, i0:i1 + 1]
+    verts = np.c_[t.x0 + ii.ravel() * t.cell, t.y0 + jj.ravel() * t.cell, z.ravel()]
+    a = (np.arange(h - 1)[:, None] * w + np.arange(w - 1)[None, :]).ravel()  # lower-left node of each cell
+    quads = np.c_[a, a + 1, a + w + 1, a + w]
+    ok = np.isfinite(verts[quads, 2]).all(axis=1)
+    quads = quads[ok]
+    faces = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    return np.nan_to_num(verts), faces.astype(np.int64)
 
 
 def _outermost(structures: Sequence[Structure]) -> list[Structure]:
