@@ -39,7 +39,7 @@ _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safel
 MOVE_THREADS = min(2, os.cpu_count() or 1)
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
 # code that moves and transitions depend on: an edit to any of it invalidates their disk entries
-_MOVES_CODE = ("planner.moves", "planner.field", "planner.safety", "planner.scene")
+_MOVES_CODE = ("planner.moves", "planner.field", "planner.safety", "planner.scene", "planner.terrain")
 _EDGES_CODE = _MOVES_CODE + ("planner.chain.routes", "planner.chain.transitions")
 
 
