@@ -30,6 +30,15 @@ class Role(str, enum.Enum):
     IGNORED = "ignored"  # context only (water, piers): drawn, never a no-fly zone
 
 
+class Surface(str, enum.Enum):
+    """What a context area is on the ground, for drawing it (planner.io.surfaces reads it)."""
+
+    UNKNOWN = ""
+    WATER = "water"
+    GREEN = "green"  # parks, gardens, woods
+    PAVED = "paved"  # piers, bridges, quays
+
+
 @dataclass(frozen=True)
 class GeoOrigin:
     """Geographic origin of the local frame: WGS84 latitude/longitude and ground altitude (m)."""
@@ -55,6 +64,7 @@ class Structure:
     # highest, so the prism is conservative on a slope. Both 0 on flat ground.
     ground_low_m: float = 0.0
     ground_high_m: float = 0.0
+    surface: Surface = Surface.UNKNOWN  # of a context area (role IGNORED)
 
     @property
     def own_height_m(self) -> float:

@@ -30,7 +30,15 @@ sys.path.insert(0, str(HERE.parent))
 from planner.geodesy import to_local
 from planner.io import load_scene, load_terrain, save_scene
 from planner.safety import Safety
-from planner.scene import FlightRequest, GeoOrigin, Pose, Role, Scene, Structure
+from planner.scene import (
+    FlightRequest,
+    GeoOrigin,
+    Pose,
+    Role,
+    Scene,
+    Structure,
+    Surface,
+)
 
 SEED = 2018
 REAL = HERE.parent.parent / "shared" / "scenes" / "real"
@@ -162,8 +170,10 @@ def synthetic(site: Site, seed: int) -> Scene:
     if site.water is not None:
         clear = clear.union(site.water)
     obstacles = street_grid(site, np.random.default_rng(seed), clear)
-    context = [Structure(footprint=g, height_m=0.0, name=n, source_id=f"{_slug(n)}/1", role=Role.IGNORED)
-               for n, g in ((("Sea", site.water),) if site.water is not None else ()) + site.context]
+    water = (("Sea", site.water, Surface.WATER),) if site.water is not None else ()
+    context = [Structure(footprint=g, height_m=0.0, name=n, source_id=f"{_slug(n)}/1", role=Role.IGNORED,
+                         surface=surface)
+               for n, g, surface in water + tuple((n, g, Surface.PAVED) for n, g in site.context)]
     scene = Scene(structures=tuple(landmarks + obstacles + context), origin=site.origin,
                   name=site.name, attribution=SYNTHETIC_CREDIT)
     return with_views(scene, site.start, site.end, site.order or tuple(site.landmarks), site.order)

@@ -25,6 +25,7 @@ from planner.scene import (
     Scene,
     Settings,
     Structure,
+    Surface,
 )
 from tests.scene_files import (
     LAT0,
@@ -168,7 +169,8 @@ def test_osm_heights_units_levels_and_unknowns(tmp_path: Path) -> None:
                                                               [30_000, -60], [-30_000, -60],
                                                               [-30_000, -90]]]),
               ({"building": "no", "name": "not a building"}, [square(200, -100, 20)]),
-              ({"landuse": "grass"}, [square(300, -100, 20)])]
+              ({"landuse": "grass", "name": "Green"}, [square(300, -100, 20)]),
+              ({"man_made": "pier", "name": "Pier"}, [square(100, -50, 20)])]
     path = tmp_path / "tags.osm"
     path.write_text(osm_xml(areas))
     scene = load_scene(path)
@@ -181,7 +183,10 @@ def test_osm_heights_units_levels_and_unknowns(tmp_path: Path) -> None:
         assert got[f"unknown{i}"].height_m == 10.0 and not got[f"unknown{i}"].height_from_data
     assert got["Pond"].role is Role.IGNORED and got["River"].role is Role.IGNORED
     assert got["River"].footprint.bounds[2] < 400  # clipped near the buildings
-    assert "not a building" not in got and len(scene.structures) == 13
+    assert "not a building" not in got and len(scene.structures) == 15
+    surfaces = {n: got[n].surface for n in ("Pond", "River", "Green", "Pier")}  # how the studio draws them
+    assert surfaces == {"Pond": Surface.WATER, "River": Surface.WATER, "Green": Surface.GREEN, "Pier": Surface.PAVED}
+    assert {got[n].role for n in surfaces} == {Role.IGNORED}
     assert scene.warnings == ("5 buildings have no height in the data; 10 m assumed",)
     # metres, not degrees (OSM stores 1e-7 degrees, about a centimetre)
     assert got["h0"].footprint.area == pytest.approx(400.0, rel=2e-3)
@@ -406,7 +411,23 @@ def test_round_trip_of_converted_osm(tmp_path: Path) -> None:
     again = load_scene(tmp_path / "parts.geojson")
     assert_same_scene(scene, again)
     assert again.warnings == scene.warnings == ("1 building has no height in the data; 10 m assumed",)
+    assert [s.surface for s in again.structures if s.role is Role.IGNORED] == [Surface.PAVED]
     assert json.loads((tmp_path / "parts.geojson").read_text())["attribution"].startswith("©")
+
+
+def test_geojson_context_surfaces(tmp_path: Path) -> None:
+    """A context area is drawn as its flyby:surface says, else as its OSM-style tags say."""
+    doc = small_scene()
+    doc["features"] += [building(300, 300, 50, name="Lake", height=0, **{"flyby:role": "ignored", "natural": "water"}),
+                        building(400, 300, 50, name="Lawn", height=0, **{"flyby:role": "ignored",
+                                                                        "flyby:surface": "green"}),
+                        building(500, 300, 50, name="Yard", height=0, **{"flyby:role": "ignored"})]
+    scene = load_scene(write_json(tmp_path / "s.geojson", doc))
+    got = {s.name: s.surface for s in scene.structures if s.role is Role.IGNORED}
+    assert got == {"Lake": Surface.WATER, "Lawn": Surface.GREEN, "Yard": Surface.UNKNOWN}
+    doc["features"][-1]["properties"]["flyby:surface"] = "lava"
+    with pytest.raises(SceneError, match='unknown flyby:surface "lava"'):
+        load_scene(write_json(tmp_path / "bad.geojson", doc))
 
 
 def test_save_refuses_other_formats(tmp_path: Path) -> None:

@@ -16,7 +16,7 @@ import viser.transforms as tf
 from shapely.geometry import LineString, Polygon
 from shapely.strtree import STRtree
 
-from planner.scene import CameraSpec, Pose, Structure
+from planner.scene import CameraSpec, Pose, Structure, Surface
 
 TILT_RANGE_DEG = (-90.0, 0.0)
 
@@ -38,6 +38,28 @@ def structure_mesh(s: Structure) -> tuple[np.ndarray, np.ndarray]:
         verts.append(np.asarray(mesh.vertices) + [0.0, 0.0, s.base_m])
         faces.append(np.asarray(mesh.faces) + offset)
         offset += len(mesh.vertices)
+    if not verts:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    return np.concatenate(verts), np.concatenate(faces)
+
+
+# Height of each kind of context sheet above the ground (m): overlapping sheets never flicker.
+SURFACE_Z = {Surface.UNKNOWN: 0.02, Surface.WATER: 0.04, Surface.GREEN: 0.06, Surface.PAVED: 0.08}
+
+
+def flat_mesh(s: Structure) -> tuple[np.ndarray, np.ndarray]:
+    """A context area (water, park, pier) as a flat sheet on the ground, facing up."""
+    verts, faces, offset = [], [], 0
+    for poly in polygons(s.footprint):
+        if poly.is_empty or poly.area <= 0:
+            continue
+        xy, tris = trimesh.creation.triangulate_polygon(poly)
+        (ux, uy), (vx, vy) = (xy[tris[:, 1]] - xy[tris[:, 0]]).T, (xy[tris[:, 2]] - xy[tris[:, 0]]).T
+        down = ux * vy - uy * vx < 0  # clockwise triangles would face the ground
+        tris[down] = tris[down][:, ::-1]
+        verts.append(np.column_stack([xy, np.full(len(xy), SURFACE_Z[s.surface])]))
+        faces.append(tris + offset)
+        offset += len(xy)
     if not verts:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
     return np.concatenate(verts), np.concatenate(faces)

@@ -7,6 +7,7 @@ playhead and camera while sharing the project.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -55,6 +56,11 @@ class Playback:
                     float(np.interp(t, self.t_s, self.tilt_deg)))
 
 
+def slider_end(duration_s: float) -> float:
+    """The time slider's end: the flight's duration rounded up to its 0.1 s step (shown to people)."""
+    return max(math.ceil(round(duration_s * 10, 6)) / 10, 0.1)
+
+
 class Preview:
     """Playback controls, drone frustum and drone-camera panel of one client."""
 
@@ -98,7 +104,7 @@ class Preview:
             self.frustum_scale = frustum_scale
             self.t = min(self.t, flight.duration_s)
             self._remove_drone()
-        self.timeline.max = max(flight.duration_s, 0.1)
+        self.timeline.max = slider_end(flight.duration_s)
         self.play.disabled = self.timeline.disabled = False
         self._refresh_panel()
         self._show(self.t, picture=True)

@@ -1,4 +1,4 @@
-"""Draws the scene in viser: ground, buildings batched into a few meshes, landmark labels.
+"""Draws the scene in viser: ground, water and parks, buildings batched into a few meshes, labels.
 
 The ground is a flat plate, or over an elevation model a smoothly shaded terrain mesh (at most
 :data:`TERRAIN_NODES` nodes a side) just under the buildings, which stand on it.
@@ -16,10 +16,10 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from app.studio.geometry import Picker, merge_meshes, structure_mesh
+from app.studio.geometry import Picker, flat_mesh, merge_meshes, structure_mesh
 from app.studio.notify import errors_to
-from planner.scene import Role, Scene
-from planner.shots.picture import CONTEXT_RGB, LANDMARK_RGB, OBSTACLE_RGB  # the drone picture's colours
+from planner.scene import Role, Scene, Surface
+from planner.shots.picture import LANDMARK_RGB, OBSTACLE_RGB, SURFACE_RGB  # the drone picture's colours
 
 CHUNK = 256
 GROUND_RGB = (222, 226, 214)
@@ -92,12 +92,13 @@ class SceneView:
             handle.remove()
         self.nodes.clear()
         self.scene = scene
-        self.meshes = [structure_mesh(s) for s in scene.structures]
+        self.meshes = [flat_mesh(s) if s.role is Role.IGNORED else structure_mesh(s) for s in scene.structures]
         solid = [i for i, s in enumerate(scene.structures) if s.role is not Role.IGNORED]
         self.picker = Picker(scene.structures, solid)
         self._draw_ground(scene)
-        context = [i for i, s in enumerate(scene.structures) if s.role is Role.IGNORED]
-        self._draw_mesh("/buildings/context", context, CONTEXT_RGB, clickable=False)
+        for surface in Surface:  # water, parks and piers: flat on the ground
+            context = [i for i, s in enumerate(scene.structures) if s.role is Role.IGNORED and s.surface is surface]
+            self._draw_mesh(f"/context/{surface.value or 'other'}", context, SURFACE_RGB[surface], clickable=False)
         for k in range(math.ceil(len(scene.structures) / CHUNK)):
             self._draw_chunk(scene, k)
         self._draw_landmarks(scene)

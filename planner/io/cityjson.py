@@ -25,15 +25,15 @@ from shapely.geometry import Polygon
 
 from planner.errors import SceneError
 from planner.geodesy import to_local
+from planner.io.dem import from_tin
 from planner.io.footprints import DEGENERATE, clean, transform_xy
 from planner.io.heights import DEFAULT_HEIGHT_M, assumed_note, parse_length
 from planner.io.notes import Notes
-from planner.io.dem import from_tin
-from planner.scene import GeoOrigin, Role, Scene, Structure
+from planner.scene import GeoOrigin, Role, Scene, Structure, Surface
 from planner.terrain import Terrain
 
 BUILDING_TYPES = ("Building", "BuildingPart")
-CONTEXT_TYPES = ("WaterBody", "Bridge", "BridgePart")
+CONTEXT_TYPES = {"WaterBody": Surface.WATER, "Bridge": Surface.PAVED, "BridgePart": Surface.PAVED}
 _EPSG = re.compile(r"EPSG(?:::|:|/\d+/)(\d+)$", re.IGNORECASE)
 # Nesting depth of surfaces inside "boundaries" (each surface is a list of rings) per type.
 _SURFACE_DEPTH = {"MultiSurface": 1, "CompositeSurface": 1, "Solid": 2, "MultiSolid": 3,
@@ -49,6 +49,7 @@ class _Solid:
     footprint: shapely.Geometry  # in the file's CRS
     ground_z: float
     top_z: float
+    surface: Surface = Surface.UNKNOWN  # of a context area
 
 
 def read(doc: Mapping[str, Any], path: str, name: str) -> tuple[Scene, Terrain | None]:
@@ -83,7 +84,8 @@ def read(doc: Mapping[str, Any], path: str, name: str) -> tuple[Scene, Terrain |
             notes.add(DEGENERATE, solid.oid)
         height, from_data = _height(solid, notes)
         structures += [Structure(footprint=p, height_m=height, name=str(solid.attributes.get("name") or ""),
-                                 source_id=solid.oid, role=solid.role, height_from_data=from_data)
+                                 source_id=solid.oid, role=solid.role, height_from_data=from_data,
+                                 surface=solid.surface)
                        for p in parts]
     scene = Scene(structures=tuple(structures), origin=origin, name=name, warnings=notes.lines())
     return scene, _relief(objects, vertices, origin, to_wgs84, path)
@@ -126,7 +128,8 @@ def _solid(oid: str, obj: Any, objects: Mapping[str, Any], vertices: np.ndarray,
         return None
     attributes = obj.get("attributes")
     attributes = attributes if isinstance(attributes, dict) else {}
-    return _Solid(oid, role, attributes, footprint, float(z.min()), float(z.max()))
+    return _Solid(oid, role, attributes, footprint, float(z.min()), float(z.max()),
+                  CONTEXT_TYPES.get(obj.get("type"), Surface.UNKNOWN))
 
 
 def _label(oid: str) -> str:

@@ -1,7 +1,8 @@
 """GeoJSON scenes (RFC 7946, WGS84): the primary format and the studio's save format (DESIGN §3).
 
 Polygons are structures; ``"flyby:role"`` marks landmarks (grouped by ``"flyby:landmark"``, else by
-``name``) and context areas (``"ignored"``); Point features with role start, end or keyview carry
+``name``) and context areas (``"ignored"``, drawn as ``"flyby:surface"`` water, green or paved, else
+as their OpenStreetMap tags say); Point features with role start, end or keyview carry
 the flight request, and the top-level ``"flyby"`` member the origin and settings. :func:`write`
 emits everything :func:`read` understands, so read -> write -> read gives the same scene.
 """
@@ -37,6 +38,7 @@ from planner.io.heights import (
     parse_length,
 )
 from planner.io.notes import Notes
+from planner.io.surfaces import surface_of
 from planner.scene import (
     SHOTS,
     CameraSpec,
@@ -48,9 +50,11 @@ from planner.scene import (
     Scene,
     Settings,
     Structure,
+    Surface,
 )
 
 ROLE = "flyby:role"
+SURFACE = "flyby:surface"  # water, green or paved: how a context area is drawn
 GROUP = "flyby:landmark"
 ASSUMED_HEIGHT = "flyby:assumed_height_m"
 VIEW_ROLES = ("start", "end", "keyview")
@@ -214,10 +218,23 @@ def _structures(areas: list[_Area], origin: GeoOrigin, path: str, notes: Notes) 
             notes.add(DEGENERATE, area.label)
         name = area.props.get("name") or ""
         group = _landmark_name(area) if area.role is Role.LANDMARK else ""
+        surface = _surface(area, path) if area.role is Role.IGNORED else Surface.UNKNOWN
         out += [Structure(footprint=p, height_m=height, base_m=base, name=name,
                           source_id=area.source_id, role=area.role, group=group,
-                          height_from_data=from_data) for p in parts]
+                          height_from_data=from_data, surface=surface) for p in parts]
     return out
+
+
+def _surface(area: _Area, path: str) -> Surface:
+    """A context area's ``flyby:surface``, else what OpenStreetMap-style tags say it is."""
+    value = area.props.get(SURFACE)
+    if value is None:
+        return surface_of(area.props) or Surface.UNKNOWN
+    try:
+        return Surface(value)
+    except ValueError:
+        raise SceneError(f'unknown {SURFACE} "{value}" (use water, green or paved)', path=path,
+                         feature=area.label) from None
 
 
 def _height(area: _Area, path: str) -> tuple[float, bool]:
@@ -400,6 +417,8 @@ def _structure_feature(s: Structure, geometry: BaseGeometry) -> dict[str, Any]:
         props[ROLE] = s.role.value
     if s.role is Role.LANDMARK:
         props[GROUP] = s.group or s.label
+    if s.role is Role.IGNORED and s.surface is not Surface.UNKNOWN:
+        props[SURFACE] = s.surface.value
     feature: dict[str, Any] = {"type": "Feature"}
     if s.source_id:
         feature["id"] = s.source_id

@@ -34,16 +34,10 @@ from planner.io.heights import (
     height_from_tags,
 )
 from planner.io.notes import Notes
+from planner.io.surfaces import CONTEXT_KEYS, surface_of
 from planner.scene import GeoOrigin, Role, Scene, Structure
 
 ATTRIBUTION = "© OpenStreetMap contributors, ODbL 1.0"
-CONTEXT_TAGS = {
-    "natural": {"water", "bay"},
-    "water": None,  # any value
-    "waterway": {"riverbank", "dock", "canal", "river"},
-    "landuse": {"basin", "reservoir"},
-    "man_made": {"pier", "bridge", "pontoon", "breakwater", "groyne", "quay"},
-}
 PART_COVERAGE = 0.9  # share of an outline its parts must cover to replace it
 CONTEXT_MARGIN_M = 100.0  # context is clipped to the buildings' extent plus this margin
 UNASSEMBLED = "{n} OpenStreetMap area{s} with missing nodes or broken rings {were} skipped"
@@ -119,7 +113,7 @@ def _areas(path: Path, label: str, notes: Notes) -> list[_Area]:
 
 def _read(path: Path, label: str, with_areas: bool) -> Iterator[Any]:
     """The file's tagged objects (and areas), with OSM read errors as SceneErrors."""
-    keys = ("building", "building:part", *CONTEXT_TAGS)
+    keys = ("building", "building:part", *CONTEXT_KEYS)
     processor = osmium.FileProcessor(str(path))
     processor = processor.with_areas() if with_areas else processor.with_locations()
     try:
@@ -155,10 +149,7 @@ def _kind(tags: dict[str, str]) -> str | None:
         return "part"
     if tags.get("building", "no") != "no":
         return "building"
-    for key, values in CONTEXT_TAGS.items():
-        if key in tags and (values is None or tags[key] in values):
-            return "context"
-    return None
+    return "context" if surface_of(tags) is not None else None
 
 
 def _without_hosting_outlines(solid: list[_Area]) -> list[tuple[_Area, str]]:
@@ -209,9 +200,9 @@ def _buildings(area: _Area, host_name: str, notes: Notes) -> list[Structure]:
 
 
 def _context(area: _Area, bounds: np.ndarray) -> list[Structure]:
-    """Water and piers near the buildings: a river crossing the map must not widen the scene."""
+    """Water, parks and piers near the buildings: a river crossing the map must not widen the scene."""
     x0, y0, x1, y1 = bounds
     m = CONTEXT_MARGIN_M
     clipped = shapely.clip_by_rect(area.geometry, x0 - m, y0 - m, x1 + m, y1 + m)
     return [Structure(footprint=p, height_m=0.0, name=_name(area.tags), source_id=area.source_id,
-                      role=Role.IGNORED) for p in polygons(clipped)]
+                      role=Role.IGNORED, surface=surface_of(area.tags)) for p in polygons(clipped)]

@@ -18,15 +18,24 @@ from shapely.geometry.polygon import orient
 
 from planner.field.camera import camera_axes, fov_deg
 from planner.field.saliency import polygons
-from planner.scene import CameraSpec, Pose, Role, Scene
+from planner.scene import CameraSpec, Pose, Role, Scene, Structure, Surface
 
 OBSTACLE_RGB = (165, 165, 170)
 LANDMARK_RGB = (215, 45, 40)
 CONTEXT_RGB = (190, 210, 225)
+SURFACE_RGB = {Surface.UNKNOWN: CONTEXT_RGB, Surface.WATER: (125, 170, 215), Surface.GREEN: (150, 195, 125),
+               Surface.PAVED: (205, 203, 196)}  # context areas by what they are on the ground
 SKY_RGB = (176, 205, 235)
 GROUND_RGB = (196, 200, 180)
 _NEAR_M = 0.5
 _SUN = np.array([0.45, -0.6, 0.66])  # direction towards the light, for wall shading
+
+
+def structure_rgb(s: Structure) -> tuple[int, int, int]:
+    """Colour of a structure: landmarks red, obstacles grey, context areas by surface."""
+    if s.role is Role.IGNORED:
+        return SURFACE_RGB[s.surface]
+    return LANDMARK_RGB if s.role is Role.LANDMARK else OBSTACLE_RGB
 
 
 class DronePicture:
@@ -44,8 +53,7 @@ class DronePicture:
         self.height = round(width / spec.aspect)
         self.focal = (self.height / 2) / math.tan(math.radians(fov_deg(spec)[1]) / 2)
         self.range_m = 3000.0
-        colors = {Role.LANDMARK: LANDMARK_RGB, Role.OBSTACLE: OBSTACLE_RGB, Role.IGNORED: CONTEXT_RGB}
-        prisms = [(orient(poly), s.base_m, max(s.height_m, s.base_m + 0.1), colors[s.role])
+        prisms = [(orient(poly), s.base_m, max(s.height_m, s.base_m + 0.1), structure_rgb(s))
                   for s in scene.structures for poly in polygons(s.footprint) if poly.area > 0]
         self.base = np.array([p[1] for p in prisms], float)
         self.top = np.array([p[2] for p in prisms], float)

@@ -13,7 +13,7 @@ from app.studio.scene import overview_camera
 from planner.io import load_scene, save_scene
 from planner.scene import Role
 from tests.e2e.conftest import SCENES
-from tests.e2e.harness import Session, label_text, wait_for
+from tests.e2e.harness import Session, has_node, label_text, wait_for
 
 pytestmark = pytest.mark.e2e
 FOUND = "Le Millefiori"  # the names given to two Sea World obstacles
@@ -76,6 +76,10 @@ def test_search_finds_a_building_flies_to_it_and_makes_it_a_landmark(session):
     s.button("Make it a landmark").click()
     wait_for(lambda: members(s, FOUND) == (i,), 15, "the found building to become a landmark")
     s.wait_text(f"• {FOUND}")
+
+
+def test_water_is_drawn_on_the_ground(session):
+    assert has_node(session.page, "/context/water")  # Sea World's sea, flat (see test_studio_logic)
 
 
 def test_hover_shows_the_name_and_height(session):

@@ -15,14 +15,16 @@ from app.studio.geometry import (
     Picker,
     body_wxyz,
     camera_wxyz,
+    flat_mesh,
     pose_from_body,
     pose_from_camera,
 )
 from app.studio.plan import PlanRunner
+from app.studio.preview import slider_end
 from app.studio.state import Change, Project
 from planner.errors import RequestError
 from planner.io import load_scene, save_scene
-from planner.scene import GeoOrigin, Pose, Role, Scene, Structure
+from planner.scene import GeoOrigin, Pose, Role, Scene, Structure, Surface
 from planner.shots.picture import DronePicture
 
 
@@ -194,3 +196,19 @@ def test_autosave_keeps_the_undo_history_beside_the_project(scene, tmp_path):
     assert restarted.undo() and restarted.scene.landmarks == ()
     history_path(path).write_text("{not json")
     assert read_history(path) is None  # a damaged history: the studio starts a fresh one
+
+
+def test_context_areas_are_flat_sheets_on_the_ground():
+    lake = Structure(box(0, 0, 80, 40).difference(box(30, 10, 50, 30)), 0.0, role=Role.IGNORED,
+                     surface=Surface.WATER)
+    verts, faces = flat_mesh(lake)
+    assert np.ptp(verts[:, 2]) == 0 and 0 < verts[0, 2] < 0.1  # flat, just above the ground
+    a, b, c = (verts[faces[:, k]] for k in range(3))
+    up = np.cross(b - a, c - a)[:, 2]
+    assert (up > 0).all()  # every triangle faces up
+    assert np.isclose(up.sum() / 2, lake.footprint.area)  # the hole is kept
+
+
+@pytest.mark.parametrize("duration, shown", [(487.975895, 488.0), (12.0, 12.0), (12.01, 12.1), (0.0, 0.1)])
+def test_time_slider_ends_on_a_round_number(duration, shown):
+    assert slider_end(duration) == shown
