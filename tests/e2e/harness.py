@@ -110,10 +110,12 @@ class Session:
         cam = self.client.camera
         pc = tf.SO3(cam.wxyz).as_matrix().T @ (np.asarray(world, float) - cam.position)
         assert pc[2] > 0, "point is behind the camera"
-        f = (cam.image_height / 2) / np.tan(cam.fov / 2)
+        # The canvas's page size, not cam.image_width/height: under load viser renders (and
+        # reports) fewer pixels than the canvas shows.
         box = self.page.locator("canvas").first.bounding_box()
-        return (box["x"] + cam.image_width / 2 + f * pc[0] / pc[2],
-                box["y"] + cam.image_height / 2 + f * pc[1] / pc[2])
+        f = (box["height"] / 2) / np.tan(cam.fov / 2)
+        return (box["x"] + box["width"] / 2 + f * pc[0] / pc[2],
+                box["y"] + box["height"] / 2 + f * pc[1] / pc[2])
 
     def click_world(self, world) -> None:
         x, y = self.pixel(world)
