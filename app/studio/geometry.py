@@ -48,7 +48,10 @@ SURFACE_Z = {Surface.UNKNOWN: 0.02, Surface.WATER: 0.04, Surface.GREEN: 0.06, Su
 
 
 def flat_mesh(s: Structure) -> tuple[np.ndarray, np.ndarray]:
-    """A context area (water, park, pier) as a flat sheet on the ground, facing up."""
+    """A context area (water, park, pier) as a flat sheet on the ground, facing up.
+
+    On terrain the sheet lies at the highest ground under it (a context area's ``height_m``), the
+    level a lake or a quay has."""
     verts, faces, offset = [], [], 0
     for poly in polygons(s.footprint):
         if poly.is_empty or poly.area <= 0:
@@ -57,7 +60,7 @@ def flat_mesh(s: Structure) -> tuple[np.ndarray, np.ndarray]:
         (ux, uy), (vx, vy) = (xy[tris[:, 1]] - xy[tris[:, 0]]).T, (xy[tris[:, 2]] - xy[tris[:, 0]]).T
         down = ux * vy - uy * vx < 0  # clockwise triangles would face the ground
         tris[down] = tris[down][:, ::-1]
-        verts.append(np.column_stack([xy, np.full(len(xy), SURFACE_Z[s.surface])]))
+        verts.append(np.column_stack([xy, np.full(len(xy), s.height_m + SURFACE_Z[s.surface])]))
         faces.append(tris + offset)
         offset += len(xy)
     if not verts:
