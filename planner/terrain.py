@@ -100,6 +100,29 @@ class Terrain:
         z = self.require(np.vstack(pts), what)
         return float(z.min()), float(z.max())
 
+    def distance(self, points: np.ndarray, reach_m: float = 60.0) -> np.ndarray:
+        """Distance (m) from each point (N, 3) to the ground surface, capped at ``reach_m``.
+
+        Measured to samples of the surface a quarter cell apart (at most a million), so it may
+        overstate the true distance by a sample's half-diagonal; for reporting clearance, never
+        for safety (that is :class:`TerrainLimits`).
+        """
+        from scipy.spatial import cKDTree
+
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        if len(pts) == 0:
+            return np.empty(0)
+        lo, hi = pts[:, :2].min(axis=0) - reach_m, pts[:, :2].max(axis=0) + reach_m
+        step = max(self.cell / 4.0, math.sqrt(float(np.prod(hi - lo)) / 1e6))
+        gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step))
+        xy = np.column_stack([gx.ravel(), gy.ravel()])
+        z = self.ground(xy)
+        surface = np.column_stack([xy, z])[np.isfinite(z)]
+        if len(surface) == 0:
+            return np.full(len(pts), reach_m)
+        dist, _ = cKDTree(surface).query(pts, distance_upper_bound=reach_m)
+        return np.minimum(dist, reach_m)
+
     def limits(self, radius_m: float, floor_m: float, ceiling_m: float) -> TerrainLimits:
         return TerrainLimits(self, radius_m, floor_m, ceiling_m)
 

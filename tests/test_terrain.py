@@ -385,6 +385,52 @@ def test_replayed_waypoints_stay_r_s_from_terrain_and_structures(hill_plan, hill
     _assert_clear_of_terrain(scene, flown, "the flown mission")
 
 
+def _fly_stored(scene: Scene, stored: list[dict]) -> np.ndarray:
+    """Every metre of what a vehicle flies from its stored mission (MISSION_ITEM_INT fields):
+    climb at home, straight legs through the waypoints in their frame, return home."""
+    home = stored[0]
+    hx, hy = (float(v[0]) for v in to_local(scene.origin, np.array([home["y"] / 1e7]),
+                                             np.array([home["x"] / 1e7])))
+    datum = scene.terrain.datum_amsl_m
+
+    def local_z(item) -> float:
+        return item["z"] - datum if item["frame"] == 0 else item["z"] + home["z"] - datum
+
+    takeoff = next(it for it in stored if it["command"] == 22)
+    pts = [[hx, hy, local_z(takeoff)]]
+    for it in stored[1:]:
+        if it["command"] == 16:
+            x, y = to_local(scene.origin, np.array([it["y"] / 1e7]), np.array([it["x"] / 1e7]))
+            pts.append([float(x[0]), float(y[0]), local_z(it)])
+    if stored[-1]["command"] == 20:
+        pts.append([hx, hy, pts[-1][2]])
+    pts = np.array(pts)
+    return np.vstack([a + np.linspace(0, 1, max(int(np.linalg.norm(b - a)), 1) + 1)[:, None] * (b - a)
+                      for a, b in zip(pts[:-1], pts[1:])])
+
+
+@pytest.mark.parametrize("frame", ["relative", "amsl"])
+def test_mission_uploaded_to_the_test_vehicle_flies_clear(hill_plan, hill_files, tmp_path, frame):
+    """The .plan goes through the MAVLink mission protocol to the ArduPilot-like test vehicle; what
+    it stores, flown leg by leg, stays >= r_s from the terrain and the structures."""
+    from app.upload import upload_plan
+    from tests.fake_vehicle import FakeVehicle
+
+    scene, safety, _, _ = hill_plan
+    files = hill_files[0 if frame == "relative" else 1].files
+    path = tmp_path / "hill.plan"
+    path.write_bytes(files["mission.plan"])
+    with FakeVehicle() as vehicle:
+        report = upload_plan(path, vehicle.url, timeout_s=10, fence=False)
+        stored = vehicle.items()
+    assert report.mismatches == ()
+    assert {it["frame"] for it in stored if it["command"] == 16 and it is not stored[0]} == \
+        {3 if frame == "relative" else 0}
+    flown = _fly_stored(scene, stored)
+    assert (safety.zone_index(flown) < 0).all()
+    _assert_clear_of_terrain(scene, flown, f"the uploaded mission ({frame})")
+
+
 def test_a_flat_ground_plan_of_the_hill_town_is_refused_once_the_dem_is_given(hill_plan):
     scene, safety, _, _ = hill_plan
     flat = scene.with_terrain(None)
