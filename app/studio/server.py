@@ -48,7 +48,7 @@ from planner.shots.picture import DronePicture
 from planner.shots.storyboard import Filmed, film
 from planner.shots.video import Timeline, render_video
 
-SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
+SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"  # the repository's scenes/
 DEFAULT_SCENE = SCENES_DIR / "sea_world.geojson"
 MAX_UPLOAD_BYTES = 64 * 1024 * 1024
 

@@ -212,3 +212,22 @@ def test_context_areas_are_flat_sheets_on_the_ground():
 @pytest.mark.parametrize("duration, shown", [(487.975895, 488.0), (12.0, 12.0), (12.01, 12.1), (0.0, 0.1)])
 def test_time_slider_ends_on_a_round_number(duration, shown):
     assert slider_end(duration) == shown
+
+
+def test_a_restarted_studio_undoes_the_last_session_s_edits(tmp_path, monkeypatch):
+    from app.studio.server import DEFAULT_SCENE, SCENES_DIR, Studio, bundled_scenes, initial_scene
+
+    assert DEFAULT_SCENE.exists() and "sea_world" in bundled_scenes()  # the Sample list is not empty
+    monkeypatch.setenv("FLYBY_STATE_DIR", str(tmp_path / "state"))
+    monkeypatch.setenv("FLYBY_CACHE_DIR", str(tmp_path / "cache"))
+    studio = Studio(initial_scene(str(SCENES_DIR / "single_tower.geojson")), port=0)
+    i = next(k for k, s in enumerate(studio.project.scene.structures) if s.role is Role.OBSTACLE)
+    studio.project.toggle_landmark(i)
+    studio.stop()  # saves the project and its history
+    again = Studio(initial_scene(None), port=0)  # the autosaved project
+    try:
+        assert again.project.scene.structures[i].role is Role.LANDMARK
+        assert again.edit_panel.undo.disabled is False
+        assert again.project.undo() and again.project.scene.structures[i].role is Role.OBSTACLE
+    finally:
+        again.stop()
