@@ -69,6 +69,9 @@ def pytest_terminal_summary(terminalreporter) -> None:
     if not TIMINGS:
         return
     terminalreporter.section("studio timings (s)")
+    load = os.getloadavg()
+    terminalreporter.write_line(f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} "
+                                f"(1 / 5 / 15 min) on {os.cpu_count()} cores: timings grow with it")
     for name, seconds in TIMINGS.items():
         terminalreporter.write_line(f"{name:45s} {seconds:8.2f}")
     out = os.environ.get("FLYBY_E2E_TIMINGS")

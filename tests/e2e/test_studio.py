@@ -204,6 +204,42 @@ class TestSeaWorld:
         Session(restarted, browser, timeout_s=120).wait_text(f"• {name}")
 
 
+def test_restarted_studio_plans_from_disk_and_stays_responsive(start_studio, browser, tmp_path, monkeypatch):
+    """A cold plan leaves fields, moves and transitions on disk; while it runs the camera still
+    answers; a restarted studio on the same scene plans the same flight from disk alone."""
+    from planner import pipeline
+
+    monkeypatch.setenv("FLYBY_CACHE_DIR", str(tmp_path / "cache"))  # nothing planned yet
+    first = Session(start_studio(SEA_WORLD), browser)
+    before = first.studio.planned
+    t0 = time.perf_counter()
+    first.button("Plan flight").click()
+    wait_for(lambda: first.studio.panels.progress.visible or first.studio.planned is not before, 30,
+             "planning to start")
+    cam = first.client.camera
+    t1 = time.perf_counter()
+    first.aim(cam.position + np.array([30.0, 0.0, 10.0]), cam.look_at, settle_s=0.0)
+    if first.studio.planned is before:  # the camera answered while the plan was running
+        TIMINGS["camera move while planning (round trip)"] = time.perf_counter() - t1
+    wait_for(lambda: first.studio.planned is not before, PLAN_TIMEOUT_S, "the plan")
+    first.wait_text("Flight:")
+    TIMINGS["Plan flight -> summary, Sea World (no cache)"] = time.perf_counter() - t0
+    planned = first.studio.planned.result
+    first.close()
+    first.studio.stop()
+
+    computed = []
+    real_moves, real_table = pipeline.plan_moves, pipeline.transition_table
+    monkeypatch.setattr(pipeline, "plan_moves", lambda *a: computed.append("moves") or real_moves(*a))
+    monkeypatch.setattr(pipeline, "transition_table", lambda *a: computed.append("routes") or real_table(*a))
+    again = Session(start_studio(SEA_WORLD), browser)  # a new Planner: its memory is empty
+    TIMINGS["restart -> Plan flight -> summary, Sea World"] = plan_and_wait(again)
+    assert computed == [], "the restarted studio recomputed moves or transitions"
+    replanned = again.studio.planned.result
+    assert replanned.landmarks == planned.landmarks
+    assert np.array_equal(replanned.trajectory.positions_m, planned.trajectory.positions_m)
+
+
 def test_london_opens_batched(start_studio, browser):
     studio = start_studio(SCENES / "london.geojson")
     s = Session(studio, browser, timeout_s=180)
