@@ -21,6 +21,7 @@ import tempfile
 import threading
 import zipfile
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Hashable, Iterable, Mapping
 from pathlib import Path
 
@@ -117,8 +118,42 @@ def save_object(key: str, obj: object) -> Path:
     return save(key, arrays)
 
 
+_PENDING: dict[str, object] = {}  # key -> object queued for the writer thread
+_PENDING_LOCK = threading.Lock()
+_WRITER = ThreadPoolExecutor(1, thread_name_prefix="flyby-cache-writer")  # finishes its queue at exit
+
+
+def save_object_later(key: str, obj: object) -> None:
+    """:func:`save_object` on a background thread, so that a plan does not wait for the disk.
+
+    Until it is written, :func:`load_object` in this process returns the object itself. A failed
+    write (disk full) only loses the entry.
+    """
+    def write() -> None:
+        try:
+            save_object(key, obj)
+        except OSError:
+            pass
+        finally:
+            with _PENDING_LOCK:
+                if _PENDING.get(key) is obj:
+                    del _PENDING[key]
+
+    with _PENDING_LOCK:
+        _PENDING[key] = obj
+    _WRITER.submit(write)
+
+
+def flush_writes() -> None:
+    """Wait until every :func:`save_object_later` so far is on disk."""
+    _WRITER.submit(lambda: None).result()
+
+
 def load_object(key: str) -> object | None:
     """What :func:`save_object` stored under ``key``, or None when there is no usable entry."""
+    with _PENDING_LOCK:
+        if key in _PENDING:
+            return _PENDING[key]
     arrays = load(key)
     if arrays is None or "__tree__" not in arrays:
         return None

@@ -259,7 +259,7 @@ class Planner:
 
     def _keep(self, key: tuple, value: object, code: tuple[str, ...]) -> object:
         if self.disk_cache:
-            cache.save_object(self._disk_key(key, code), value)
+            cache.save_object_later(self._disk_key(key, code), value)
         return self.memory.put(key, value)
 
     @staticmethod

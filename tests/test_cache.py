@@ -91,6 +91,18 @@ def test_objects_round_trip_through_the_disk_cache(plans):
     assert back["r"][1] is None and back["r"][0].climbs and np.array_equal(back["r"][0].points, route.points)
 
 
+def test_objects_written_in_the_background_are_found_before_and_after():
+    route = Route(np.arange(6.0).reshape(2, 3), 1.7, 20.0, False)
+    cache.save_object_later("test-later", route)
+    assert cache.load_object("test-later") is not None  # queued or written: found either way
+    cache.flush_writes()
+    assert not cache._PENDING
+    back = cache.load_object("test-later")
+    assert back is not route, "read back from the file"
+    assert np.array_equal(back.points, route.points)
+    assert (back.length_m, back.level_m, back.climbs) == (1.7, 20.0, False)
+
+
 def test_disk_cache_refuses_classes_from_elsewhere():
     cache.save_object("test-foreign", np.arange(3))
     arrays = cache.load("test-foreign")
@@ -140,6 +152,8 @@ def test_a_restarted_planner_plans_from_disk(plans, monkeypatch):
     calls = []
     monkeypatch.setattr(pipeline, "plan_moves", lambda *a: calls.append("moves"))
     monkeypatch.setattr(pipeline, "transition_table", lambda *a: calls.append("transitions"))
+    cache.flush_writes()
+    cache._PENDING.clear()  # nothing from this process's memory: only the files
     again = pipeline.Planner().plan(scene)  # a new process would find the same files
     assert calls == [], "moves and transitions come from the disk cache"
     assert np.array_equal(again.trajectory.positions_m, first.trajectory.positions_m)
