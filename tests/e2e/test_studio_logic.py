@@ -215,7 +215,13 @@ def test_time_slider_ends_on_a_round_number(duration, shown):
 
 
 def test_a_restarted_studio_undoes_the_last_session_s_edits(tmp_path, monkeypatch):
-    from app.studio.server import DEFAULT_SCENE, SCENES_DIR, Studio, bundled_scenes, initial_scene
+    from app.studio.server import (
+        DEFAULT_SCENE,
+        SCENES_DIR,
+        Studio,
+        bundled_scenes,
+        initial_scene,
+    )
 
     assert DEFAULT_SCENE.exists() and "sea_world" in bundled_scenes()  # the Sample list is not empty
     monkeypatch.setenv("FLYBY_STATE_DIR", str(tmp_path / "state"))
