@@ -148,3 +148,9 @@ def test_undo_and_redo_by_buttons_and_keys(session):
     s.button("Redo").click()
     wait_for(lambda: EditState.of(project.scene) == after, 15, "the Redo button")
     wait_for(lambda: s.button("Redo").is_disabled(), 15, "Redo to be disabled with nothing to redo")
+    box = s.text_input("Find building")
+    box.fill("tower")
+    rev = project.revision
+    box.press("Control+z")  # in a text box Ctrl+Z undoes the typing, not an edit
+    wait_for(lambda: box.input_value() != "tower", 15, "the typing to be undone")
+    assert project.revision == rev and EditState.of(project.scene) == after
