@@ -167,7 +167,7 @@ def test_shortfalls_name_every_miss_of_the_bar() -> None:
     assert shortfalls(shots) == []  # a whole box in the frame, filmed all the way
     flipped = measure_flight(m.scene, **dict(flight, heading_deg=flight["heading_deg"] + 180.0), meter=m)
     misses = shortfalls(flipped)
-    assert "Box: median crop 1.00 (wanted <= 0.25)" in misses
-    assert any(s.startswith("Box: in shot 0.00") for s in misses)
-    assert any(s.startswith("flight: landmark in shot during transitions 0.00") for s in misses)
+    assert "Box: median crop 1.000 (wanted <= 0.25)" in misses
+    assert any(s.startswith("Box: in shot 0.000") for s in misses)
+    assert any(s.startswith("flight: landmark in shot during transitions 0.000") for s in misses)
     assert shortfalls(shots, Bar(coverage=(0.3, 0.6)))[0].startswith("Box: median coverage")

@@ -160,7 +160,7 @@ def shortfalls(shots: dict[str, dict], bar: Bar = Bar()) -> list[str]:
 
     def check(name: str, key: str, value: float | None, ok: bool, limit: str) -> None:
         if value is not None and not ok:
-            out.append(f"{name}: {key} {value:.3g} (wanted {limit})")
+            out.append(f"{name}: {key} {value:.3f} (wanted {limit})")
 
     lo, hi = bar.coverage
     for name, s in shots.items():
