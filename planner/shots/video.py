@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -89,6 +90,7 @@ class VideoInfo:
     width: int
     height: int
     codec: str  # "h264" or "mpeg4"
+    cpu_s: float  # CPU seconds of painting and encoding, over every process
 
 
 def render_video(scene: Scene, timeline: Timeline, path: str | os.PathLike[str], *, fps: float = 30.0,
@@ -112,20 +114,27 @@ def render_video(scene: Scene, timeline: Timeline, path: str | os.PathLike[str],
     partial = target.with_name(f".{target.stem}.partial.mp4")
     target.parent.mkdir(parents=True, exist_ok=True)
     try:
+        start, painters = time.process_time(), []
         with _Encoder(partial, fps, width, height) as encoder:
-            for n, frame in enumerate(paint_frames(scene, timeline, times, width, height, overlay, workers), 1):
+            for n, frame in enumerate(paint_frames(scene, timeline, times, width, height, overlay, workers,
+                                                   painters), 1):
                 encoder.write(frame)
                 if n % _CHUNK == 0 or n == len(times):
                     report(n / len(times))
+        cpu_s = time.process_time() - start + sum(painters)
         os.replace(partial, target)
     finally:
         partial.unlink(missing_ok=True)
-    return VideoInfo(target, len(times), fps, width, height, encoder.codec)
+    return VideoInfo(target, len(times), fps, width, height, encoder.codec, cpu_s)
 
 
 def paint_frames(scene: Scene, timeline: Timeline, times: np.ndarray, width: int, height: int,
-            overlay: bool, workers: int | None) -> Iterator[np.ndarray]:
-    """RGB frames in order, painted here or by worker processes in chunks."""
+                 overlay: bool, workers: int | None, spent: list[float] | None = None) -> Iterator[np.ndarray]:
+    """RGB frames in order, painted here or by worker processes in chunks.
+
+    The workers' CPU seconds are appended to ``spent`` (this process's own are its own to measure).
+    """
+    spent = [] if spent is None else spent
     pos, heading, tilt = timeline.poses(times)
     captions = timeline.captions(times) if overlay else [""] * len(times)
     stamps = [_clock(t) + " / " + _clock(timeline.duration_s) for t in times] if overlay else captions
@@ -135,7 +144,7 @@ def paint_frames(scene: Scene, timeline: Timeline, times: np.ndarray, width: int
     if n <= 1 or len(jobs) < 2:
         _start_painter(scene, width, height)
         for job in jobs:
-            yield from _paint(job)
+            yield from _paint(job)[0]
         return
     methods = multiprocessing.get_all_start_methods()
     context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
@@ -144,9 +153,13 @@ def paint_frames(scene: Scene, timeline: Timeline, times: np.ndarray, width: int
         for job in jobs:  # a few chunks ahead of the encoder, never the whole video in memory
             pending.append(pool.apply_async(_paint, (job,)))
             if len(pending) > 2 * n:
-                yield from pending.popleft().get()
+                frames, cpu = pending.popleft().get()
+                spent.append(cpu)
+                yield from frames
         while pending:
-            yield from pending.popleft().get()
+            frames, cpu = pending.popleft().get()
+            spent.append(cpu)
+            yield from frames
 
 
 _painter: tuple[DronePicture, int] | None = None  # this process's camera, made once per worker
@@ -157,7 +170,9 @@ def _start_painter(scene: Scene, width: int, height: int) -> None:
     _painter = (DronePicture(scene, width=width), height)
 
 
-def _paint(job: tuple) -> list[np.ndarray]:
+def _paint(job: tuple) -> tuple[list[np.ndarray], float]:
+    """The frames of one chunk, and the CPU seconds they took."""
+    start = time.process_time()
     camera, height = _painter
     frames = []
     for p, h, t, caption, stamp in zip(*job):
@@ -167,7 +182,7 @@ def _paint(job: tuple) -> list[np.ndarray]:
         if caption or stamp:
             _caption(img, caption, stamp)
         frames.append(img)
-    return frames
+    return frames, time.process_time() - start
 
 
 def _caption(img: np.ndarray, caption: str, stamp: str) -> None:
@@ -183,7 +198,7 @@ def _caption(img: np.ndarray, caption: str, stamp: str) -> None:
         text = text.encode("ascii", "replace").decode()  # Hershey fonts draw ASCII only
         (tw, _), _ = cv2.getTextSize(text, font, scale, thick)
         org = (w - margin - tw if right else margin, h - margin)
-        cv2.putText(img, text, org, font, scale, (20, 20, 20), 2 * thick + 1, cv2.LINE_AA)
+        cv2.putText(img, text, org, font, scale, (20, 20, 20), thick + max(1, round(2 * scale)), cv2.LINE_AA)
         cv2.putText(img, text, org, font, scale, (255, 255, 255), thick, cv2.LINE_AA)
 
 

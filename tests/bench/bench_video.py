@@ -2,7 +2,9 @@
 
 Run: ``python -m tests.bench.bench_video [--seconds S] [--workers N] [SCENE ...]``. The target
 (issue 11) is a video rendered in at most the flight's own duration on 2 cores (``ratio`` <= 1).
-Prints one table with the load average before and after each row: the machine is shared.
+Prints one table with the load average before and after each row: on a shared machine the wall
+time says little, so ``cpu s`` adds the CPU seconds of every process (painters and encoder) and
+``cpu/2`` what that makes on two otherwise idle cores, as a share of the flight's duration.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def run(names: list[str], seconds: float, width: int, fps: float, workers: int) 
     from planner.shots.video import render_video
 
     header = (f"{'scene':12} {'bldg':>5} {'flight s':>8} {'frames':>6} {'size':>9} {'codec':>5} "
-              f"{'render s':>8} {'ratio':>5} {'ms/frame':>8} {'MB':>5} {'load':>9}")
+              f"{'render s':>8} {'ratio':>5} {'ms/frame':>8} {'cpu s':>6} {'cpu/2':>5} {'MB':>5} {'load':>9}")
     print(f"{width} px wide, {fps:g} fps, {workers} painter processes, {os.cpu_count()} cores")
     print(header)
     print("-" * len(header))
@@ -53,7 +55,7 @@ def run(names: list[str], seconds: float, width: int, fps: float, workers: int) 
             size = info.path.stat().st_size / 2**20
         print(f"{name:12} {count:5d} {timeline.duration_s:8.1f} {info.frames:6d} "
               f"{info.width:>4}x{info.height:<4} {info.codec:>5} {wall:8.1f} {wall / timeline.duration_s:5.2f} "
-              f"{1000 * wall / info.frames:8.1f} {size:5.1f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}")
+              f"{1000 * wall / info.frames:8.1f} {info.cpu_s:6.0f} {info.cpu_s / 2 / timeline.duration_s:5.2f} {size:5.1f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}")
 
 
 def main() -> None:
