@@ -13,9 +13,10 @@ from planner.field.camera import Camera
 from planner.field.saliency import landmark_saliency
 from planner.shots import ShotMeter, measure_flight
 from planner.shots.frames import SURFACE_SAMPLES
+from planner.flight.timelaw import compute_flight
 from planner.terrain import Terrain
 from planner.shots.report import Bar, camera_rates, frame_samples, runs, shortfalls, shots_table
-from tests.planning_fixtures import block, constructed_scene
+from tests.planning_fixtures import block, constructed_scene, sample_scene
 
 CAM = (0.0, -100.0, 20.0)  # 90 m from the box's south wall, level with its middle
 TX = math.tan(math.radians(Camera().hfov) / 2)  # frame half-width at unit depth
@@ -171,3 +172,18 @@ def test_shortfalls_name_every_miss_of_the_bar() -> None:
     assert any(s.startswith("Box: in shot 0.000") for s in misses)
     assert any(s.startswith("flight: landmark in shot during transitions 0.000") for s in misses)
     assert shortfalls(shots, Bar(coverage=(0.3, 0.6)))[0].startswith("Box: median coverage")
+
+
+@pytest.mark.parametrize("name", ["single_tower", "sea_world"])
+def test_planned_flight_heading_flipped_loses_every_landmark(plans, name) -> None:
+    scene = sample_scene(name)
+    traj = compute_flight(plans.result(name).trajectory, scene.settings).trajectory
+    views = dict(positions_m=traj.positions_m, tilt_deg=traj.tilt_deg, segment=traj.segment, t_s=traj.t_s)
+    meter = ShotMeter(scene, traj.positions_m)
+    shots = measure_flight(scene, heading_deg=traj.heading_deg, meter=meter, **views)
+    flipped = measure_flight(scene, heading_deg=traj.heading_deg + 180.0, meter=meter, **views)
+    for lm in scene.landmarks:
+        assert shots[lm.name]["in_shot_fraction"] >= 0.8, lm.name  # the moves film their landmark
+        assert flipped[lm.name]["in_shot_fraction"] <= 0.05, lm.name
+        assert flipped[lm.name]["crop_median"] == 1.0 and flipped[lm.name]["coverage_median"] == 0.0
+    assert flipped["flight"]["transition_in_shot_fraction"] < 0.5 * shots["flight"]["transition_in_shot_fraction"]
