@@ -8,6 +8,7 @@ keys; they do not fire while the user types in a text box, where Ctrl+Z undoes t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,7 @@ class EditPanel:
                                        hint="Redo what was undone (Ctrl+Shift+Z)")
             self.query = gui.add_text("Find building", "", hint="Part of a name; accents do not matter")
             self.matches = gui.add_dropdown("Matches", ("(none)",), disabled=True)
+            self.found_note = gui.add_markdown("")
             self.make = gui.add_button("Make it a landmark", icon=viser.Icon.FLAG, disabled=True)
             self.join = gui.add_dropdown("Shift-click adds to", (NO_LANDMARK,),
                                          hint="Shift-click a building to add it to this landmark "
@@ -83,8 +85,9 @@ class EditPanel:
         self._wire()
 
     def _wire(self) -> None:
-        def guarded(fn):
-            def callback(event) -> None:
+        def guarded(fn: Callable[[viser.ClientHandle], None]) -> Callable[[viser.GuiEvent], None]:
+            """``fn(client)`` for a user's event, its errors shown to that user."""
+            def callback(event: viser.GuiEvent) -> None:
                 if event.client is None:  # the studio itself set a value
                     return
                 with errors_to(event.client, self.server):
@@ -114,13 +117,22 @@ class EditPanel:
     # ---- finding buildings -----------------------------------------------------------------
 
     def _searched(self, client: viser.ClientHandle) -> None:
-        found = self._found = find(self.project.scene, self.query.value)
+        query = self.query.value.strip()
+        found = self._found = find(self.project.scene, query)
         self.matches.options = [m.caption for m in found] or ("(none)",)
         self.matches.disabled = self.make.disabled = not found
         if found:
             self._fly(client, found[0])
-        elif self.query.value.strip():
-            notify([client], "No building found", f'No building name contains "{self.query.value.strip()}".')
+        self.found_note.content = (f"{len(found)} match{'es' if len(found) != 1 else ''}" if found
+                                   else f"No building name contains “{query}”." if query else "")
+
+    def clear_search(self) -> None:
+        """Another scene is open: the matches were of the last one."""
+        self._found = []
+        self.query.value = ""
+        self.matches.options = ("(none)",)
+        self.matches.disabled = self.make.disabled = True
+        self.found_note.content = ""
 
     def _chosen(self) -> Match | None:
         return next((m for m in self._found if m.caption == self.matches.value), None)
@@ -138,6 +150,10 @@ class EditPanel:
     def _make_landmark(self, client: viser.ClientHandle) -> None:
         match = self._chosen()
         if match is None:
+            return
+        structures = self.project.scene.structures
+        if all(structures[i].group == match.name for i in match.members):
+            notify([client], "Already a landmark", match.name)
             return
         self.project.make_landmark(list(match.members), match.name)
         self.select(match.name)

@@ -133,6 +133,7 @@ class Studio:
     def _changed(self, scene: Scene, revision: int, change: Change) -> None:
         with self._draw_lock:
             if change is Change.SCENE:
+                self.edit_panel.clear_search()
                 self.scene_view.show(scene)
                 self.views.show(scene, rebuild=True)
                 self._forget_plan()

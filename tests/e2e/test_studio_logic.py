@@ -11,6 +11,7 @@ import pytest
 from shapely.geometry import box
 
 from app.studio.autosave import Autosave, history_path, read_history
+from app.studio.edit_panel import find
 from app.studio.geometry import (
     Picker,
     body_wxyz,
@@ -237,3 +238,15 @@ def test_a_restarted_studio_undoes_the_last_session_s_edits(tmp_path, monkeypatc
         assert again.project.undo() and again.project.scene.structures[i].role is Role.OBSTACLE
     finally:
         again.stop()
+
+
+def test_find_groups_a_name_by_site_and_ignores_accents():
+    parts = [(box(0, 0, 20, 20), 45.0, "Le Millefiori"), (box(20, 0, 40, 20), 30.0, "Le Millefiori"),
+             (box(100, 0, 120, 20), 20.0, "Résidence Héliotrope"),
+             (box(300, 0, 310, 10), 8.0, "Shop"), (box(900, 0, 910, 10), 9.0, "Shop")]
+    scene = Scene(tuple(Structure(f, h, name=n) for f, h, n in parts), GeoOrigin(47.0, 8.0))
+    assert [(m.members, m.caption) for m in find(scene, "MILLEFIORI")] == [((0, 1), "Le Millefiori · 45 m · 2 parts")]
+    assert [m.members for m in find(scene, "heliotrope")] == [(2,)]
+    shops = find(scene, "shop")
+    assert sorted(m.members for m in shops) == [(3,), (4,)] and all("site" in m.caption for m in shops)
+    assert find(scene, "  ") == [] and find(scene, "zzz") == []
