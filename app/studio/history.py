@@ -77,17 +77,17 @@ class History:
 
     # ---- on disk ---------------------------------------------------------------------------
 
-    def to_json(self, current: EditState, n_structures: int) -> dict[str, Any]:
-        """The history with the state it leads to, so it is only restored onto that state."""
-        return {"format": FORMAT, "structures": n_structures, "current": state_json(current),
+    def to_json(self, scene: Scene) -> dict[str, Any]:
+        """The history with the scene and state it leads to, so it is only restored onto those."""
+        return {"format": FORMAT, "scene": scene_key(scene), "current": state_json(EditState.of(scene)),
                 "undo": [state_json(s) for s in self.undo_stack],
                 "redo": [state_json(s) for s in self.redo_stack]}
 
-    def restore(self, doc: dict[str, Any], current: EditState, n_structures: int) -> bool:
-        """Take the stacks of ``doc`` if it was saved at ``current``; whether it was."""
+    def restore(self, doc: dict[str, Any], scene: Scene) -> bool:
+        """Take the stacks of ``doc`` if it was saved at ``scene`` as it is now; whether it was."""
         try:
-            if (doc.get("format") != FORMAT or doc.get("structures") != n_structures
-                    or not same_state(state_from_json(doc["current"]), current)):
+            if (doc.get("format") != FORMAT or doc.get("scene") != scene_key(scene)
+                    or not same_state(state_from_json(doc["current"]), EditState.of(scene))):
                 return False
             undo = [state_from_json(s) for s in doc["undo"]]
             redo = [state_from_json(s) for s in doc["redo"]]
@@ -97,6 +97,11 @@ class History:
         self.undo_stack.extend(undo)
         self.redo_stack.extend(redo)
         return True
+
+
+def scene_key(scene: Scene) -> list[Any]:
+    """What tells one scene from another across a save: name, size and extent (to the metre)."""
+    return [scene.name, len(scene.structures), [round(v) for v in scene.extent]]
 
 
 def same_state(a: EditState, b: EditState, tol: float = 1e-3) -> bool:

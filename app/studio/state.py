@@ -140,12 +140,12 @@ class Project:
     def history_json(self) -> dict:
         """The undo history as saved beside the autosaved project."""
         with self._lock:
-            return self.history.to_json(EditState.of(self._scene), len(self._scene.structures))
+            return self.history.to_json(self._scene)
 
     def restore_history(self, doc: dict) -> bool:
         """Take a saved history if it was saved for the scene being edited; whether it was."""
         with self._lock:
-            return self.history.restore(doc, EditState.of(self._scene), len(self._scene.structures))
+            return self.history.restore(doc, self._scene)
 
     def toggle_landmark(self, index: int) -> str:
         """Make structure ``index`` a landmark, or an obstacle again if it was one; returns its name."""

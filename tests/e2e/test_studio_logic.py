@@ -3,6 +3,7 @@ worker's stale-result rule, the drone-camera picture and autosave (fast; not mar
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 
@@ -183,6 +184,8 @@ def test_undo_history_survives_a_restart(scene, tmp_path):
     assert not any(s.role is Role.LANDMARK for s in restarted.scene.structures)
     other = Project(scene.with_landmark(0, "B0"))  # another project: its history is not this one
     assert not other.restore_history(doc)
+    renamed = Project(dataclasses.replace(load_scene(saved), name="another scene"))  # same edits
+    assert not renamed.restore_history(doc)
 
 
 def test_autosave_keeps_the_undo_history_beside_the_project(scene, tmp_path):
