@@ -28,6 +28,7 @@ from planner.terrain import TerrainLimits
 LEVEL_STEP_M = 20.0  # altitude levels are multiples of this
 MIN_STEP_CELLS = 1.8  # shortest step of the sight-line march, in raster cells
 GRAPH_MARGIN_M = 4.0  # corners sit this far outside the zones, so smoothing has room
+HULL_BLOCK = 8  # samples merged into one step of a climb-over route's height profile
 
 
 @dataclass(frozen=True)
@@ -297,7 +298,7 @@ class RoutePlanner:
     def _over_terrain(self, best: list[Route | None], pairs: list[tuple[int, int]]) -> None:
         """Routes that climb over the terrain: around the zones taller than a level in plan, with
         the lowest straight climbs and descents (the upper hull of the terrain and lower zones
-        under the path) in height. Tried at the lower endpoint's level and two cruise levels."""
+        under the path) in height. Tried at the lower endpoint's level and the next cruise level."""
         pending = [k for k, r in enumerate(best) if r is None or r.length_m > 1.05 * np.linalg.norm(
             np.subtract(*self.endpoints[list(pairs[k])]))]
         candidates = []
@@ -305,10 +306,12 @@ class RoutePlanner:
             a, b = pairs[k]
             za, zb = self.endpoints[a, 2], self.endpoints[b, 2]
             low = float(np.floor(min(za, zb) / LEVEL_STEP_M) * LEVEL_STEP_M)
-            above = [float(v) for v in self._climb_levels if v > max(za, zb)][:2]
+            above = [float(v) for v in self._climb_levels if v > max(za, zb)][:1]
+            seen = set()
             for level in [low, *above]:
                 path = self._path(level, a, b, terrain=False)
-                if path is not None:
+                if path is not None and path.tobytes() not in seen:  # levels often share a path
+                    seen.add(path.tobytes())
                     candidates.append((k, self._hull(path, za, zb), np.nan, True))
         self._keep_best(best, candidates)
 
@@ -327,7 +330,7 @@ class RoutePlanner:
         tops[on] = raster.touched[cj[on], ci[on]]
         stub = (s > GRAPH_MARGIN_M) & (s < total - GRAPH_MARGIN_M)  # endpoints may hug a zone
         need = np.maximum(need, np.where(stub, tops, -np.inf)) + 1.0
-        hull_s, hull_z = _upper_hull(np.r_[0.0, s[1:-1], total], np.r_[za, need[1:-1], zb])
+        hull_s, hull_z = _upper_hull(*_above_chord(s[1:-1], need[1:-1], total, za, zb))
         keep = np.union1d(hull_s, s_corner)
         z = np.interp(keep, hull_s, hull_z)
         return np.column_stack([np.interp(keep, s_corner, path2d[:, 0]),
@@ -353,8 +356,11 @@ class RoutePlanner:
             bad[leg_owner[self.safety.segment_out_of_altitude(a, b)]] = True
         by_level: dict[float, list[int]] = {}
         exact = [i for i, c in enumerate(candidates) if np.isnan(c[2])]  # no level: all legs exact
-        for i in exact:
-            bad[i] |= bool((self.safety.segment_zone_index(polys[i][:-1], polys[i][1:]) >= 0).any())
+        if exact:
+            owner = np.repeat(exact, [len(polys[i]) - 1 for i in exact])
+            hit = self.safety.segment_zone_index(np.concatenate([polys[i][:-1] for i in exact]),
+                                                 np.concatenate([polys[i][1:] for i in exact]))
+            bad[owner[hit >= 0]] = True
         for i, (_, _, level, _) in enumerate(candidates):
             if not np.isnan(level):
                 by_level.setdefault(level, []).append(i)
@@ -423,6 +429,26 @@ def _sphere_trace(a: np.ndarray, b: np.ndarray, start: np.ndarray, end: np.ndarr
         c = c[~blocked & ~done]
         t[active] = np.minimum(t[active] + np.maximum(c, min_step), end[active])
     return visible
+
+
+def _above_chord(s: np.ndarray, z: np.ndarray, total: float, za: float, zb: float,
+                 block: int = HULL_BLOCK) -> tuple[np.ndarray, np.ndarray]:
+    """The points the upper hull of (0, za), (s, z), (total, zb) depends on, fewer of them.
+
+    Runs of ``block`` samples become their highest z at both ends of the run (the hull over
+    those is at least as high at every sample), and points under the chord from end to end
+    cannot be hull vertices.
+    """
+    n = len(s)
+    if n:
+        start = np.arange(0, n, block)
+        top = np.maximum.reduceat(z, start)
+        end = np.minimum(start + block - 1, n - 1)
+        s = np.column_stack([s[start], s[end]]).ravel()
+        z = np.repeat(top, 2)
+        above = z > za + (zb - za) * s / max(total, 1e-9)
+        s, z = s[above], z[above]
+    return np.r_[0.0, s, total], np.r_[za, z, zb]
 
 
 def _upper_hull(s: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
