@@ -165,6 +165,11 @@ class Session:
         """The text box of the panel labelled ``label``."""
         return self.page.locator(f"xpath=//*[normalize-space(text())='{label}']/following::input[1]")
 
+    def upload_input(self, label: str):
+        """The file input of the upload button ``label`` (viser puts it just before the button)."""
+        return self.page.locator(
+            f"xpath=//button[normalize-space()='{label}']/preceding-sibling::input[@type='file']")
+
     def button(self, name: str):
         return self.page.get_by_role("button", name=name, exact=True)
 

@@ -184,11 +184,11 @@ class TestSeaWorld:
         studio = session.studio
         broken = tmp_path / "broken.geojson"
         broken.write_text('{"type": "FeatureCollection", "features": [')
-        session.page.locator("input[type=file]").set_input_files(str(broken))
+        session.upload_input("Open scene").set_input_files(str(broken))
         session.wait_text("broken.geojson: not valid JSON")
         assert studio.project.scene.name.startswith("Sea World")
         good = SCENES / "single_tower.geojson"
-        session.page.locator("input[type=file]").set_input_files(str(good))
+        session.upload_input("Open scene").set_input_files(str(good))
         wait_for(lambda: studio.project.scene.name == load_scene(good).name, 30, "the good upload to open")
         session.wait_text("Scene opened")
 
