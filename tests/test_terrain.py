@@ -515,3 +515,36 @@ def test_studio_draws_the_terrain_under_the_buildings():
     for s in scene.structures:  # every building's base is at or below the drawn ground under it
         c = s.footprint.centroid
         assert s.base_m <= float(scene.ground(np.array([[c.x, c.y]]))[0]) + 1e-6
+
+
+def test_studio_open_terrain_keeps_the_dem_beside_the_project(tmp_path, monkeypatch):
+    """Open terrain: the scene stands on the upload, the DEM stays in the state folder (so the
+    autosaved project reopens on it), and a bad upload replaces nothing."""
+    from types import SimpleNamespace
+
+    from app.studio.server import Studio
+    from app.studio.state import Project
+
+    monkeypatch.setenv("FLYBY_STATE_DIR", str(tmp_path / "state"))
+    scene = GEN.synthetic(GEN.HILL_TOWN, GEN.SEED + 100)
+    GEN.write_hill_dem(scene, tmp_path / "dem.tif")
+    studio = SimpleNamespace(project=Project(scene))
+    notes = []
+    client = SimpleNamespace(add_notification=lambda *a, **k: notes.append(a))
+    good = (tmp_path / "dem.tif").read_bytes()
+    Studio.open_terrain(studio, client, "dem.tif", good)
+    opened = studio.project.scene
+    assert opened.terrain is not None and notes[-1][0] == "Terrain opened"
+    kept = tmp_path / "state" / "terrain" / "dem.tif"
+    assert kept.read_bytes() == good and Path(opened.terrain.source) == kept.resolve()
+    save_scene(opened, tmp_path / "state" / "project.geojson")
+    reopened = load_scene(tmp_path / "state" / "project.geojson").terrain  # what a restart reads
+    assert Path(reopened.source) == kept.resolve()
+    np.testing.assert_allclose(reopened.amsl, opened.terrain.amsl, atol=1e-6)
+    assert reopened.datum_amsl_m == pytest.approx(opened.terrain.datum_amsl_m, abs=1e-3)
+    with pytest.raises(SceneError, match="dem.tif.*not a readable elevation model"):
+        Studio.open_terrain(studio, client, "dem.tif", b"garbage")
+    with pytest.raises(SceneError, match="empty"):
+        Studio.open_terrain(studio, client, "dem.tif", b"")
+    assert kept.read_bytes() == good and list(kept.parent.iterdir()) == [kept]
+    assert studio.project.scene is opened

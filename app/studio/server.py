@@ -198,9 +198,15 @@ class Studio:
         _check_upload(base, content, "elevation models")
         folder = state_dir() / "terrain"
         folder.mkdir(parents=True, exist_ok=True)
-        path = folder / base
-        write_atomic(path, content)
-        self.project.replace_scene(load_terrain(path, self.project.scene, base))
+        trial = folder / f".{base}.trial"  # a bad file never replaces a DEM a project stands on
+        write_atomic(trial, content)
+        try:
+            load_terrain(trial, self.project.scene, base)
+        except BaseException:
+            trial.unlink(missing_ok=True)
+            raise
+        trial.replace(folder / base)
+        self.project.replace_scene(load_terrain(folder / base, self.project.scene, base))
         notify([client], "Terrain opened", f"{base}: the scene now stands on it")
 
     def save_scene(self, client: viser.ClientHandle) -> None:
