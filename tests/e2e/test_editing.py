@@ -4,6 +4,7 @@ grouping, and undo / redo by buttons and keyboard. One studio and one page for t
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from app.studio.scene import overview_camera
 from planner.io import load_scene, save_scene
 from planner.scene import Role
 from tests.e2e.conftest import SCENES
-from tests.e2e.harness import Session, has_node, label_text, wait_for
+from tests.e2e.harness import TIMINGS, Session, has_node, label_text, wait_for
 
 pytestmark = pytest.mark.e2e
 FOUND = "Le Millefiori"  # the names given to two Sea World obstacles
@@ -60,10 +61,12 @@ def test_search_finds_a_building_flies_to_it_and_makes_it_a_landmark(session):
     i = index_of(s, FOUND)
     s.aim(*overview_camera(s.studio.project.scene))  # from afar: flying to it is a real move
     stamp = s.client.camera.update_timestamp
+    t0 = time.perf_counter()
     s.text_input("Find building").fill("millefiori")  # lower case, no article
     wait_for(lambda: s.client.camera.update_timestamp > stamp and
              np.linalg.norm(s.client.camera.look_at[:2] - wall_point(s, i)[:2]) < 5.0, 30,
              "the camera to fly to the found building")
+    TIMINGS["Find building typed -> camera at the match"] = time.perf_counter() - t0
     caption = f"{FOUND} · {s.studio.project.scene.structures[i].height_m:.0f} m"
     wait_for(lambda: label_text(s.page, "/found") == f"🔎 {caption}", 15, "the label on the found building")
     s.text_input("Find building").fill("heliotrope")  # accents ignored
@@ -93,8 +96,10 @@ def test_hover_shows_the_name_and_height(session):
     for attempt in range(3):  # under heavy load a pointer move can be lost, like a click
         s.page.mouse.move(x - 30 - attempt, y)
         s.page.mouse.move(x, y + attempt, steps=5)
+        t0 = time.perf_counter()
         try:
             wait_for(lambda: label_text(s.page, "/hover") == text, 8, "the hover label")
+            TIMINGS["pointer rests on a building -> hover label"] = time.perf_counter() - t0
             break
         except AssertionError:
             if attempt == 2:
