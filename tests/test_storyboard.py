@@ -54,3 +54,17 @@ def test_storyboard_of_an_orbit() -> None:
     assert "crop 0.00" in framed[0].caption
     cell = board[:90, 160:320]  # the first move frame: the box, in red, in the middle
     assert landmark_share(cell) == pytest.approx(framed[0].coverage, abs=0.02)
+
+
+def test_transition_panel_reports_the_end_it_frames() -> None:
+    # Box A ahead of the camera, box B behind it: mid-transition from A to B the frame holds A.
+    scene = constructed_scene([block(-10, -10, 10, 10, 40.0, "A", landmark=True),
+                               block(-10, -320, 10, -300, 40.0, "B", landmark=True)])
+    seg = np.array(["move:A"] * 10 + ["transition"] * 10 + ["move:B"] * 10)
+    n = len(seg)
+    board, shown = render_storyboard(scene, np.tile(CAM, (n, 1)), np.zeros(n), np.zeros(n), seg,
+                                     np.arange(n, dtype=float), width=160)
+    (link,) = [p for p in shown if p.col == 0 and p.row == 1]
+    assert link.title == "to B" and link.landmark == "A" and link.ends == ("A", "B")
+    assert link.crop < 1e-9 and "A: crop 0.00" in link.caption
+    assert all(p.landmark == "B" and p.crop == 1.0 for p in shown if p.row == 1 and p.col > 0)

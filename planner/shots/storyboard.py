@@ -4,12 +4,13 @@ One row per move in visiting order: the transition that leads into it (its middl
 ``PER_MOVE`` frames evenly over the move (at the middle of each sixth, so no row repeats the
 frame at a move's ends). The transition after the last move gets a row of its own. Captions give
 the landmark, the flight time and the landmark's crop and coverage, so that a bad framing is seen
-and named in the same place. A transition frame is measured against the landmark it approaches
-(the one it leaves after the last move).
+and named in the same place. A transition frame is measured against whichever of the landmark
+it leaves and the one it approaches it frames best, and its caption names that landmark.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -38,18 +39,20 @@ class Panel:
     col: int
     sample: int  # index of the trajectory sample shown
     t_s: float
-    landmark: str | None  # the landmark measured (None: a transition without any)
+    landmark: str | None  # the landmark measured: a move's; on a transition the end framed best
     title: str  # "Ocean Tower" or "to Ocean Tower" / "from Ocean Tower"
     crop: float = float("nan")
     coverage: float = float("nan")
+    ends: tuple[str, ...] = ()  # a transition's landmarks (left, approached) that may be measured
 
     @property
     def caption(self) -> str:
-        """Second caption line: time and metrics."""
+        """Second caption line: time and metrics (on a transition, of which landmark)."""
         m, s = divmod(int(round(self.t_s)), 60)
         if self.landmark is None:
             return f"{m}:{s:02d}"
-        return f"{m}:{s:02d}  crop {self.crop:.2f}  cover {self.coverage:.2f}"
+        which = f"{self.landmark}: " if self.ends else ""
+        return f"{m}:{s:02d}  {which}crop {self.crop:.2f}  cover {self.coverage:.2f}"
 
 
 def panels(segment: np.ndarray, t_s: np.ndarray, *, per_move: int = PER_MOVE) -> list[Panel]:
@@ -62,29 +65,37 @@ def panels(segment: np.ndarray, t_s: np.ndarray, *, per_move: int = PER_MOVE) ->
         if run.landmark is None:
             after = found[i + 1].landmark if i + 1 < len(found) else None
             before = found[i - 1].landmark if i > 0 else None
-            if after is None and before is None:
+            ends = tuple(n for n in (before, after) if n is not None)
+            if not ends:
                 continue
             title = f"to {after}" if after else f"from {before}"
-            out.append(Panel(row, 0, _nearest(t, run.start, run.stop, 0.5), 0.0, after or before, title))
+            out.append(Panel(row, 0, _nearest(t, run.start, run.stop, 0.5), 0.0, ends[-1], title, ends=ends))
             continue
         for k in range(per_move):
             out.append(Panel(row, 1 + k, _nearest(t, run.start, run.stop, (k + 0.5) / per_move), 0.0,
                              run.landmark, run.landmark))
         row += 1
-    return [Panel(p.row, p.col, p.sample, float(t[p.sample]), p.landmark, p.title) for p in out]
+    return [dataclasses.replace(p, t_s=float(t[p.sample])) for p in out]
 
 
 def measured(panels_: list[Panel], meter: ShotMeter, positions_m: np.ndarray, heading_deg: np.ndarray,
              tilt_deg: np.ndarray) -> list[Panel]:
-    """The panels with their landmark's crop and coverage (one vectorised call per landmark)."""
-    out = list(panels_)
-    for name in {p.landmark for p in panels_ if p.landmark is not None}:
-        which = [i for i, p in enumerate(panels_) if p.landmark == name]
+    """The panels with their landmark's crop and coverage (one vectorised call per landmark); a
+    transition panel reports whichever of its ends it frames best (least cropped)."""
+    asked = {(i, name) for i, p in enumerate(panels_) for name in (p.ends or (p.landmark,)) if name is not None}
+    found: dict[tuple[int, str], tuple[float, float]] = {}
+    for name in {n for _, n in asked}:
+        which = sorted(i for i, n in asked if n == name)
         idx = np.array([panels_[i].sample for i in which])
         f = meter.frames(name, positions_m[idx], heading_deg[idx], tilt_deg[idx])
-        for j, i in enumerate(which):
-            p = out[i]
-            out[i] = Panel(p.row, p.col, p.sample, p.t_s, p.landmark, p.title, float(f.crop[j]), float(f.coverage[j]))
+        found.update({(i, name): (float(c), float(v)) for i, c, v in zip(which, f.crop, f.coverage)})
+    out = []
+    for i, p in enumerate(panels_):
+        options = [(found[(i, n)], n) for n in (p.ends or (p.landmark,)) if (i, n) in found]
+        if options:
+            (crop, coverage), name = min(options, key=lambda o: o[0][0])
+            p = dataclasses.replace(p, landmark=name, crop=crop, coverage=coverage)
+        out.append(p)
     return out
 
 
