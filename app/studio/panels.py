@@ -15,7 +15,7 @@ import viser
 from app.studio.notify import errors_to
 from app.studio.overlays import Layer
 from app.studio.state import Project
-from planner.scene import Scene
+from planner.scene import SHOTS, Scene, Settings
 
 UPLOAD_SUFFIXES = ".geojson, .json, .osm, .pbf, .city.json"
 PICK_SAMPLE = "Open a sample…"
@@ -80,6 +80,8 @@ class Panels:
             self.key_choice = gui.add_dropdown("Key view", ("(none)",))
             self.delete_key = gui.add_button("Delete key view", icon=viser.Icon.TRASH, disabled=True)
         with gui.add_folder("Plan", order=4):
+            self.shot = gui.add_dropdown("Shot", SHOTS, initial_value=Settings.shot,
+                                         hint="How much of the frame each landmark fills (close may crop)")
             self.plan = gui.add_button("Plan flight", icon=viser.Icon.ROUTE, color="green")
             self.progress = gui.add_progress_bar(0.0, animated=False, visible=False)
             self.status = gui.add_markdown("")
@@ -127,6 +129,7 @@ class Panels:
         on(self.fixed_order, lambda e: self.project.set_order_fixed(self.fixed_order.value))
         on(self.add_key, lambda e: a.add_keyview(e.client))
         on(self.delete_key, lambda e: self._delete_key())
+        on(self.shot, lambda e: self.project.set_shot(self.shot.value))
         on(self.plan, lambda e: a.plan())
         for layer, box in self.layers.items():
             on(box, lambda e, layer=layer, box=box: a.show_layer(layer, box.value))
@@ -165,6 +168,7 @@ class Panels:
             info += f"  \n<small>{scene.attribution}</small>"
         self.scene_info.content = info
         self.fixed_order.value = scene.request.order is not None
+        self.shot.value = scene.settings.shot
         self._landmark_rows(scene)
         keys = [f"{i + 1}. {k.landmark}" for i, k in enumerate(scene.request.keyviews)]
         self.key_choice.options = keys or ("(none)",)

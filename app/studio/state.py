@@ -197,6 +197,13 @@ class Project:
 
         self._edit(apply, Change.ORDER)
 
+    def set_shot(self, shot: str) -> None:
+        """Set the shot size (the scene's ``shot`` setting); like an order change, it replans."""
+        def apply(scene: Scene) -> Scene:
+            return dataclasses.replace(scene, settings=dataclasses.replace(scene.settings, shot=shot))
+
+        self._edit(apply, Change.ORDER)
+
     def move_in_order(self, name: str, step: int) -> None:
         """Move a landmark ``step`` places earlier (-1) or later (+1) in the fixed order."""
         def apply(scene: Scene) -> Scene:

@@ -8,7 +8,13 @@ Every pair of key views gives two moves (the heading around the landmark swept e
 interpolated in (heading ψ and tilt φ as seen from C_m, distance d to the landmark's no-fly
 surface) with four intermediate poses and a quintic B-spline. Colliding moves are dropped, the
 rest are scored with E_local (eq. 2), and the best move of each "regions crossed" category is
-kept: K <= S + 1 candidates.
+kept: K <= S + 1 candidates. Beyond the paper, a move is kept only once its frames, measured by
+:mod:`planner.shots`, meet the videographer's bar (:mod:`planner.moves.framing`).
+
+Distances: the key views come from a field that prefers views framing the landmark whole
+(:mod:`planner.field.render`), so they lie a landmark-size or more away, and the moves
+interpolating between them in (ψ, φ, d) stay out there; the camera aims at C_m, which puts the
+landmark at the centre of the frame, the composition the field scored.
 
 Layers (departs from the paper where the sky is short): the paper stacks L + 2 layers of
 max(h_min, (h_m + r_s) / L) from h_min, which with the defaults (h_min = 20 m, 120 m ceiling)
@@ -25,6 +31,7 @@ from __future__ import annotations
 import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +43,8 @@ from planner.errors import PlanningError, RequestError
 from planner.field.camera import look_at, view_direction
 from planner.field.quality import ViewQualityField
 from planner.field.saliency import landmark_centre, landmark_structures
+from planner.moves import framing
+from planner.moves.framing import ShotCheck
 from planner.safety import Safety
 from planner.scene import KeyView, Scene
 
@@ -60,13 +69,14 @@ class LocalMove:
     positions_m: np.ndarray  # (N, 3)
     heading_deg: np.ndarray  # (N,)
     tilt_deg: np.ndarray  # (N,)
-    cost: float  # E_local, eq. (2)
+    cost: float  # E_local, eq. (2), plus e_shot
     e_quality: float  # eq. (3)
     e_axis: float  # eq. (4)
     e_rot: float  # eq. (5)
     regions: int  # viewing regions crossed: the move's category
     cells: int  # view cells traversed
     quality: np.ndarray  # (N,) Q_m at each sample
+    e_shot: float = 0.0  # shortfall of its frames (planner.moves.framing), part of ``cost``
 
     @property
     def length_m(self) -> float:
@@ -466,13 +476,15 @@ def _costs(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
 
 
 def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Safety,
-                       groups: list[_Candidates]) -> tuple[list[LocalMove], int, int]:
-    """The cheapest safe move of each regions-crossed category.
+                       groups: list[_Candidates], check: ShotCheck | None) -> tuple[list[LocalMove], int, int]:
+    """The cheapest safe move of each regions-crossed category that films what it should.
 
     Every candidate is scored on samples every COARSE_STEP_M (or half a field voxel, finer than
-    the field it samples cannot resolve); then, category by category and
-    cheapest first, candidates are re-sampled every metre until one passes the safety check
-    there. Returns the moves, the number considered and the number found colliding.
+    the field it samples cannot resolve); then, category by category and cheapest first,
+    candidates are measured by ``check`` (:mod:`planner.moves.framing`) and re-sampled every
+    metre until one passes both that and the safety check there; after ``framing.TRIES``
+    short ones, the least short safe one is kept, its shortfall added to its cost. Returns the
+    moves, the number considered and the number found colliding.
     """
     coarse_step = max(COARSE_STEP_M, field.voxel_m / 2.0)
     coarse = [_score(frame, field, safety, g, coarse_step) for g in groups]
@@ -481,25 +493,44 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
              for gi, c in enumerate(coarse) for i in range(len(c["cost"]))
              if c["flyable"][i] and c["cells"][i] >= MIN_CELLS]
     collided = sum(int((~c["flyable"]).sum()) for c in coarse)
-    queue: dict[int, list[tuple[float, int, int]]] = {}
-    for cost, regions, gi, i in sorted(table):
-        queue.setdefault(regions, []).append((cost, gi, i))
+    queue: dict[int, list[tuple[int, int]]] = {}
+    for _, regions, gi, i in sorted(table):
+        queue.setdefault(regions, []).append((gi, i))
+
+    def shortfall(gi: int, i: int) -> float:
+        c = coarse[gi]
+        return 0.0 if check is None else check.shortfall(c["positions"][i], c["heading"][i], c["tilt"][i])
+
+    def fine(regions: int, gi: int, i: int, short: float) -> LocalMove | None:
+        nonlocal collided
+        f = _score(frame, field, safety, groups[gi].take(np.array([i])), MAX_STEP_M)
+        if not f["flyable"][0]:
+            collided += 1
+            return None
+        return LocalMove(
+            landmark=field.landmark, positions_m=f["positions"][0], heading_deg=f["heading"][0],
+            tilt_deg=f["tilt"][0], cost=float(f["cost"][0]) + short, e_quality=float(f["e_quality"][0]),
+            e_axis=float(f["e_axis"][0]), e_rot=float(f["e_rot"][0]), regions=regions,
+            cells=int(f["cells"][0]), quality=f["quality"][0], e_shot=short)
+
     moves: dict[int, LocalMove] = {}
-    while queue:
-        batch = {r: q.pop(0) for r, q in queue.items()}
-        queue = {r: q for r, q in queue.items() if q}
-        for regions, (_, gi, i) in batch.items():
-            fine = _score(frame, field, safety, groups[gi].take(np.array([i])), MAX_STEP_M)
-            if not fine["flyable"][0]:
-                collided += 1
-                continue
-            moves[regions] = LocalMove(
-                landmark=field.landmark, positions_m=fine["positions"][0], heading_deg=fine["heading"][0],
-                tilt_deg=fine["tilt"][0], cost=float(fine["cost"][0]),
-                e_quality=float(fine["e_quality"][0]), e_axis=float(fine["e_axis"][0]),
-                e_rot=float(fine["e_rot"][0]), regions=regions, cells=int(fine["cells"][0]),
-                quality=fine["quality"][0])
-            queue.pop(regions, None)
+    for regions, ranked in queue.items():
+        short_ones: list[tuple[float, int, int]] = []
+        k = 0
+        while k < len(ranked) and len(short_ones) < framing.TRIES and regions not in moves:
+            gi, i = ranked[k]
+            k += 1
+            short = shortfall(gi, i)
+            if short > 0.0:
+                short_ones.append((short, gi, i))
+            elif (move := fine(regions, gi, i, 0.0)) is not None:
+                moves[regions] = move
+        # none passed: the least short safe one, then (all tried were unsafe) the rest by cost
+        fallback = itertools.chain(sorted(short_ones), ((shortfall(gi, i), gi, i) for gi, i in ranked[k:]))
+        for short, gi, i in fallback if regions not in moves else ():
+            if (move := fine(regions, gi, i, short)) is not None:
+                moves[regions] = move
+                break
     return [moves[r] for r in sorted(moves)], considered, collided
 
 
@@ -547,7 +578,8 @@ def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Saf
     rows = _candidate_anchors(keys, len(mine))
     groups = [_generate(frame, keys, key_views, np.array([r[:w] for r in rows if (r >= 0).sum() == w]))
               for w in sorted({int((r >= 0).sum()) for r in rows})]
-    moves, considered, collided = _best_per_category(frame, field, safety, groups)
+    check = ShotCheck(scene, landmark, field.points())
+    moves, considered, collided = _best_per_category(frame, field, safety, groups, check)
     if not moves:
         reason = (f"all {considered} candidate moves enter a no-fly zone or leave the flight altitudes"
                   if collided >= considered else

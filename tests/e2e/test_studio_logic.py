@@ -253,3 +253,14 @@ def test_find_groups_a_name_by_site_and_ignores_accents():
     shops = find(scene, "shop")
     assert sorted(m.members for m in shops) == [(3,), (4,)] and all("site" in m.caption for m in shops)
     assert find(scene, "  ") == [] and find(scene, "zzz") == []
+
+
+def test_shot_size_is_a_scene_setting_that_replans_and_is_saved(scene, tmp_path):
+    project = Project(scene)
+    seen: list[Change] = []
+    project.subscribe(lambda _s, _r, change: seen.append(change))
+    project.set_shot("close")
+    assert project.scene.settings.shot == "close" and len(seen) == 1  # the planning worker listens
+    path = tmp_path / "close.geojson"
+    save_scene(project.scene, path)
+    assert load_scene(path).settings.shot == "close"

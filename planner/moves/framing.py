@@ -1,0 +1,49 @@
+"""What a candidate move films, measured before it is kept (issue 10; beyond the paper).
+
+The field scores each voxel's default view with a coarse model of occlusion (horizon maps
+through probes a height-map cell off the surface, :mod:`planner.field.occlusion`): in a city
+of attached buildings a probe in the gap between a wall and its neighbour sees the sky where
+the wall itself is hidden below the neighbour's roof, so a move the field rates well can film
+a landmark a third hidden. The paper has no occlusion by other structures at all. Here every
+candidate that would be kept is first measured at ``FRAMES`` poses by :mod:`planner.shots`
+(exact silhouettes, ray casting): it passes when its frames meet the videographer's bar
+(:class:`planner.shots.report.Bar`: median crop, centred, in shot, mean occlusion; a close shot
+may crop). Each category takes its cheapest candidate that passes, trying up to ``TRIES``;
+when none does, the least short one is kept, its cost raised by its shortfall so that the chain
+prefers any move that passes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.scene import Scene
+from planner.shots.frames import ShotMeter
+from planner.shots.report import Bar
+
+FRAMES = 12  # poses measured per candidate, evenly along it
+TRIES = 12  # candidates of one category measured before the least short one is kept
+CROPPING_SHOTS = ("close",)  # shot sizes that may crop on purpose
+
+
+class ShotCheck:
+    """Measures candidate moves of one landmark against the bar; ``around`` (P,3) bounds the
+    cameras (the viewing space), so the ray-casting mesh holds only what can hide the landmark."""
+
+    def __init__(self, scene: Scene, landmark: str, around: np.ndarray, bar: Bar = Bar()):
+        self.landmark = landmark
+        self.meter = ShotMeter(scene, around)
+        self.bar = bar
+        self.crop_limit = 1.0 if scene.settings.shot in CROPPING_SHOTS else bar.crop_move
+
+    def shortfall(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> float:
+        """How far the move's frames fall short of the bar, summed relative to each limit (0: passes)."""
+        idx = np.linspace(0, len(positions) - 1, FRAMES).round().astype(int)
+        f = self.meter.frames(self.landmark, positions[idx], heading_deg[idx], tilt_deg[idx])
+        occluded = f.occlusion[np.isfinite(f.occlusion)]
+        occlusion = float(occluded.mean()) if len(occluded) else 0.0
+        b = self.bar
+        return (max(0.0, float(np.median(f.crop)) - self.crop_limit) / self.crop_limit
+                + max(0.0, occlusion - b.occlusion) / b.occlusion
+                + max(0.0, b.in_shot - float(f.in_shot.mean())) / b.in_shot
+                + max(0.0, b.centred - float(f.centred.mean())) / b.centred)
