@@ -8,14 +8,19 @@ assertion and is kept independent of ``planner``.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from tests.shared import GTSPLIB_DIR  # the instances live in the shared data folder
+from tests.shared import GTSPLIB_DIR as SHARED_GTSPLIB_DIR
 
-# Known optimal closed-tour costs, from GTSPLIB_DIR/README.md.
+# The instances live in the shared data folder; FLYBY_GTSPLIB_DIR names another folder, such
+# as the full GTSPLIB collection for the benchmark.
+GTSPLIB_DIR = Path(os.environ.get("FLYBY_GTSPLIB_DIR") or SHARED_GTSPLIB_DIR)
+
+# Known optimal closed-tour costs of the files in shared/gtsplib, from its README.md.
 OPTIMA = {
     "3burma14": 1805,
     "4br17": 31,
@@ -39,6 +44,45 @@ OPTIMA = {
     "40kroA200": 13406,
 }
 
+# More of the full collection (benchmark only): optima from Helsgaun 2015 / Fischetti et al.
+# 1997, or the exact DP where no literature value was found (marked), as tabulated in
+# shared/reference/set_tsp_solvers.md section 4.3.
+MORE_OPTIMA = {
+    "4gr17": 1309,  # DP; Helsgaun's table misprints 1389
+    "5gr21": 1740,  # DP; Helsgaun's table misprints 4539
+    "6bays29": 822,
+    "8ftv38": 511,
+    "9swiss42": 630,  # DP
+    "9p43": 5563,  # DP
+    "9ftv44": 510,  # DP
+    "10ftv47": 569,  # DP
+    "10ry48p": 6284,  # DP
+    "10gr48": 1834,
+    "10hk48": 6386,
+    "11ft53": 2648,  # DP
+    "12ftv55": 689,  # DP
+    "13ftv64": 708,  # DP
+    "14ft70": 7707,  # DP
+    "15ftv70": 594,  # DP
+    "16pr76": 64925,
+    "20gr96": 29440,
+    "20kroB100": 10328,
+    "20kroC100": 9554,
+    "20kroD100": 9450,
+    "20kroE100": 9523,
+    "20rd100": 3650,
+    "20kro124p": 11203,  # DP
+    "21lin105": 8213,
+    "22pr107": 27898,
+    "35si175": 5564,
+    "35ftv170": 1205,  # GLNS 2017, Table A7
+    "36brg180": 4420,
+    "39rat195": 854,
+    "40d198": 10557,
+    "40kroB200": 13111,
+}
+KNOWN = OPTIMA | MORE_OPTIMA
+
 
 @dataclass(frozen=True)
 class Instance:
@@ -48,7 +92,7 @@ class Instance:
 
     @property
     def optimum(self) -> int:
-        return OPTIMA[self.name]
+        return KNOWN[self.name]
 
 
 def _nint(x: float) -> int:

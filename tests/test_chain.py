@@ -8,6 +8,8 @@ is forced by construction.
 from __future__ import annotations
 
 import itertools
+import json
+import os
 import re
 from unittest import mock
 
@@ -16,8 +18,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from planner.chain.neighbourhoods import Space
+from planner.chain.reduced import reduce_problem
+from planner.chain.search import _GRACE_S, run_worker, workers_for
 from planner.chain.set_tsp import ChainError, ChainSolution, solve_set_tsp
-from tests.bench.bench_chain import drone_instance
+from tests.bench.bench_chain import (
+    BEST_FILE,
+    DRONE3D_SIZES,
+    drone3d_instance,
+    drone_instance,
+    flight_energy,
+)
 from tests.gtsplib import GTSPLIB_DIR, OPTIMA, load, read_gtsplib, tour_cost
 from tests.shared import needs
 
@@ -31,12 +42,19 @@ def n_clusters(name: str) -> int:
 
 
 SMALL = sorted((k for k in OPTIMA if n_clusters(k) <= 16), key=n_clusters)
-MEDIUM = [k for k in OPTIMA if 20 <= n_clusters(k) <= 21]
+MEDIUM = [k for k in OPTIMA if 20 <= n_clusters(k) <= 22]
 
 
 def heuristic_only():
     """Force the heuristic path, whatever the size (it is otherwise used only for big M)."""
     return mock.patch("planner.chain.set_tsp._held_karp_fits", return_value=False)
+
+
+@pytest.fixture
+def cpu_clock(monkeypatch):
+    """Time limits in CPU seconds per worker: quality tests measure the search, not the load
+    of a shared machine (on free cores the two clocks agree)."""
+    monkeypatch.setenv("FLYBY_CHAIN_CLOCK", "cpu")
 
 
 # --- oracles ------------------------------------------------------------------------------
@@ -310,10 +328,12 @@ def test_planner_sized_calls_are_fast_and_exact():
     assert sol.solver == "layered-dp" and sol.elapsed_s < 0.5
 
 
-def test_time_limit_is_respected_by_the_heuristic():
+@pytest.mark.parametrize("limit", [0.5, 1.5])  # one worker, then two processes
+def test_time_limit_is_respected_by_the_heuristic(limit):
     costs, clusters, w, s, t = drone_instance(30, seed=0)
-    sol = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, time_limit_s=0.5)
-    assert sol.solver == "ils" and sol.elapsed_s < 1.5
+    sol = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, time_limit_s=limit)
+    # a late child is waited for at most _GRACE_S past the deadline, then dropped
+    assert sol.solver == "ils" and sol.elapsed_s < limit + 1.0 + (_GRACE_S if limit > 1 else 0)
     check_path(sol, clusters, s, t)
     assert sol.cost == pytest.approx(walk_cost(costs, w, sol.path, closed=False, endpoints={s, t}))
 
@@ -416,31 +436,198 @@ def test_gtsplib_given_order_reproduces_the_optimum():
 @needs_gtsplib
 @pytest.mark.slow
 @pytest.mark.parametrize("name", MEDIUM)
-def test_gtsplib_20_clusters_within_one_percent(name):
+def test_gtsplib_20_to_22_clusters_reach_the_optimum(name, cpu_clock):
     inst = load(name)
-    # the spec is 1 % within 10 s; a 4 s budget checks it with room and keeps the suite short
-    sol = solve_set_tsp(inst.costs, inst.clusters, time_limit_s=4.0)
-    assert sol.solver == "ils" and sol.elapsed_s < 4.5
-    assert tour_cost(inst.costs, sol.path) == sol.cost
-    assert inst.optimum <= sol.cost <= 1.01 * inst.optimum
+    # the spec is the optimum within 10 s on 2 cores; 6 s checks it with room
+    sol = solve_set_tsp(inst.costs, inst.clusters, time_limit_s=6.0)
+    assert sol.solver == "ils" and not sol.optimal
+    assert tour_cost(inst.costs, sol.path) == sol.cost == inst.optimum
     check_path(sol, inst.clusters, None, None)
 
 
 @needs_gtsplib
 @pytest.mark.slow
-def test_gtsplib_20_clusters_as_path_within_one_percent():
+def test_gtsplib_20_clusters_as_path_reach_the_optimum(cpu_clock):
     inst = load("20kroA100")
-    sol = pinned_path_optimum(inst, time_limit_s=4.0)
-    assert sol.solver == "ils" and sol.elapsed_s < 4.5
-    assert inst.optimum <= sol.cost <= 1.01 * inst.optimum
+    sol = pinned_path_optimum(inst, time_limit_s=6.0)
+    assert sol.solver == "ils" and sol.cost == inst.optimum
 
 
 @needs_gtsplib
 @pytest.mark.slow
-def test_gtsplib_40kroA200_within_three_percent():
+def test_gtsplib_40kroA200_within_half_a_percent(cpu_clock):
     inst = load("40kroA200")
-    sol = solve_set_tsp(inst.costs, inst.clusters, time_limit_s=9.5)
-    assert sol.elapsed_s < 10
+    sol = solve_set_tsp(inst.costs, inst.clusters, time_limit_s=10.0)
     assert tour_cost(inst.costs, sol.path) == sol.cost
-    assert inst.optimum <= sol.cost <= 1.03 * inst.optimum
+    assert inst.optimum <= sol.cost <= 1.005 * inst.optimum
     check_path(sol, inst.clusters, None, None)
+
+
+@needs_gtsplib
+@pytest.mark.slow
+def test_gtsplib_40kroA200_made_asymmetric_keeps_its_optimum(cpu_clock):
+    """c'(u, v) = c(u, v) + p(u) - p(v) changes every edge, not one tour: the optimum stays."""
+    inst = load("40kroA200")
+    p = np.random.default_rng(4).integers(0, 3000, len(inst.costs)).astype(float)
+    skewed = inst.costs + p[:, None] - p[None, :]
+    assert np.abs(skewed - skewed.T)[np.isfinite(skewed)].max() > 1000  # strongly asymmetric
+    sol = solve_set_tsp(skewed, inst.clusters, time_limit_s=10.0)
+    assert tour_cost(skewed, sol.path) == sol.cost == tour_cost(inst.costs, sol.path)
+    assert inst.optimum <= sol.cost <= 1.005 * inst.optimum
+
+
+# --- the local search's parts ---------------------------------------------------------------
+
+
+def packed(costs, clusters, s, t, w):
+    """The reduced problem solve_set_tsp hands to the search (open path s -> t)."""
+    c = np.array(costs, dtype=float)
+    np.fill_diagonal(c, INF)
+    groups = [np.asarray(g) for g in clusters]
+    return reduce_problem(c, groups, w, s, t, None, list(range(len(groups))))
+
+
+def rescored(space, seq):
+    return space.cost(space.forward(seq))
+
+
+def swapped(seq, i, j, c):
+    return np.concatenate([seq[:i], seq[j:c], seq[i:j], seq[c:]])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_every_neighbourhood_scores_its_best_move_exactly(seed):
+    """Each neighbourhood's vectorised score equals rescoring every move one by one."""
+    costs, clusters, w, s, t = drone3d_instance(8, seed=seed)
+    space = Space(packed(costs, clusters, s, t, w))
+    m = space.m
+    seq = np.r_[m, np.random.default_rng(seed).permutation(m), m + 1]
+    F, G = space.forward(seq), space.backward(seq)
+    triples = list(itertools.combinations(range(1, m + 2), 3))
+    moved = [np.insert(np.delete(seq, p), g, seq[p]) for p in range(1, m + 1) for g in range(1, m + 1)]
+    flipped = [np.r_[seq[:i], seq[i : j + 1][::-1], seq[j + 1 :]] for i, j in triples_2(m)]
+    for move, every in (
+        (space.relocation, moved),
+        (space.segment_swap, [swapped(seq, *x) for x in triples]),
+        (space.reversal, flipped),
+    ):
+        value, order = move(seq, F, G)
+        assert sorted(order) == sorted(seq) and order[0] == m and order[-1] == m + 1
+        assert value == pytest.approx(rescored(space, order))
+        assert value == pytest.approx(min(rescored(space, o) for o in every))
+
+
+def triples_2(m):
+    return [(i, j) for i in range(1, m + 1) for j in range(i + 1, m + 1)]
+
+
+def test_descent_ends_in_a_local_optimum_of_all_three_neighbourhoods():
+    costs, clusters, w, s, t = drone3d_instance(10, seed=3)
+    space = Space(packed(costs, clusters, s, t, w))
+    seq, cost = space.descend(space.construct(np.random.default_rng(0)), deadline=INF)
+    F, G = space.forward(seq), space.backward(seq)
+    assert cost == pytest.approx(rescored(space, seq))
+    for move in (space.relocation, space.segment_swap, space.reversal):
+        assert move(seq, F, G)[0] >= cost - 1e-9
+
+
+def test_assignment_tour_follows_the_only_cheap_cycle():
+    costs, clusters, s, t = one_way_chain(9)
+    space = Space(packed(costs, clusters, s, t, np.zeros(len(costs))))
+    assert space.assignment_tour().tolist() == [9, *range(9), 10]
+    noisy = space.assignment_tour(np.random.default_rng(0))  # perturbed costs: same forced cycle
+    assert noisy.tolist() == [9, *range(9), 10]
+
+
+def test_assignment_tour_patches_subtours_into_one_order():
+    costs, clusters, w, s, t = drone3d_instance(20, seed=1)
+    space = Space(packed(costs, clusters, s, t, w))
+    for rng in (None, np.random.default_rng(1), np.random.default_rng(2)):
+        tour = space.assignment_tour(rng)
+        assert tour[0] == 20 and tour[-1] == 21 and sorted(tour) == list(range(22))
+
+
+# --- asymmetric instances with known optima -------------------------------------------------
+
+
+def sub_instance(inst, m, seed):
+    """Random clusters of 2-4 nodes drawn from a GTSPLIB matrix, plus distinct start and end."""
+    rng = np.random.default_rng(seed)
+    sizes = rng.integers(2, 5, size=m)
+    nodes = rng.permutation(len(inst.costs))[: sizes.sum() + 2]
+    costs = inst.costs[np.ix_(nodes, nodes)]
+    clusters = [list(range(o, o + k)) for o, k in zip(np.r_[0, np.cumsum(sizes)[:-1]], sizes)]
+    return costs, clusters, len(nodes) - 2, len(nodes) - 1
+
+
+@needs_gtsplib
+@pytest.mark.parametrize("name, m, seed", [("7ftv33", 7, 0), ("8ftv35", 7, 1), ("8ftv35", 9, 2)])
+def test_asymmetric_sub_instances_reach_the_known_optimal_order(name, m, seed):
+    costs, clusters, s, t = sub_instance(load(name), m, seed)
+    exact = solve_set_tsp(costs, clusters, start=s, end=t)
+    if m <= 7:  # independent oracle: every cluster order, nodes by a plain-Python DP
+        zero = np.zeros(len(costs))
+        assert exact.cost == pytest.approx(brute_force_order_dp(costs, clusters, s, t, zero))
+    reverse = solve_set_tsp(costs, clusters, start=s, end=t, order=exact.order[::-1])
+    assert reverse.cost > exact.cost  # asymmetric: the optimal order backwards is worse
+    with heuristic_only():
+        found = solve_set_tsp(costs, clusters, start=s, end=t, time_limit_s=60, seed=seed)
+    assert found.cost == exact.cost
+    again = solve_set_tsp(costs, clusters, start=s, end=t, order=found.order)
+    assert again.cost == exact.cost
+
+
+@needs_gtsplib
+@pytest.mark.parametrize("name", ["7ftv33", "8ftv35"])
+def test_heuristic_reaches_asymmetric_gtsplib_optima(name):
+    inst = load(name)
+    with heuristic_only():
+        sol = solve_set_tsp(inst.costs, inst.clusters, time_limit_s=60)
+    assert sol.solver == "ils" and tour_cost(inst.costs, sol.path) == sol.cost == inst.optimum
+
+
+# --- drone-like 3D instances ---------------------------------------------------------------
+
+
+def test_drone3d_climbing_costs_more_than_descending():
+    low, high = np.array([0.0, 0.0, 10.0]), np.array([30.0, 40.0, 60.0])
+    level = low + [30.0, 40.0, 0.0]
+    assert flight_energy(low, high) > flight_energy(high, low) > flight_energy(low, level)
+    costs, clusters, w, s, _ = drone3d_instance(6, seed=0)
+    assert costs[s, clusters[0][0]] > costs[clusters[0][0], s]  # taking off vs landing
+    assert not np.allclose(w[0::2][:30], w[1::2][:30])  # a move climbs one way, descends back
+
+
+def test_two_workers_are_deterministic_and_keep_the_cheaper():
+    costs, clusters, w, s, t = drone3d_instance(12, seed=4, moves=2)
+    exact = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w)
+    workers = workers_for(60, 12)
+    assert workers == (2 if len(os.sched_getaffinity(0)) >= 2 else 1)
+    with heuristic_only():  # a roomy limit: every worker stops on patience, never on the clock
+        found = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, time_limit_s=60)
+    assert found.cost == pytest.approx(exact.cost)
+    # the same workers run here one after the other give the same answer
+    red = packed(costs, clusters, s, t, w)
+    alone = min(run_worker(red, 0, k, INF, INF) for k in range(workers))
+    assert found.order == [int(k) for k in alone[2]]
+
+
+def test_drone3d_30_to_50_are_valid_and_near_the_stored_best():
+    """One second per solve (one worker): far less than the spec's 10 s, so 2 % is the bar."""
+    best = json.loads(BEST_FILE.read_text())["drone3d"]
+    for m in DRONE3D_SIZES:
+        costs, clusters, w, s, t = drone3d_instance(m, seed=0)
+        sol = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, time_limit_s=1.0)
+        check_path(sol, clusters, s, t)
+        walked = walk_cost(costs, w, sol.path, closed=False, endpoints={s, t})
+        assert sol.cost == pytest.approx(walked)
+        assert best[str(m)]["cost"] <= sol.cost <= 1.02 * best[str(m)]["cost"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("m", DRONE3D_SIZES)
+def test_drone3d_within_half_a_percent_of_the_stored_best(m, cpu_clock):
+    best = json.loads(BEST_FILE.read_text())["drone3d"][str(m)]["cost"]
+    costs, clusters, w, s, t = drone3d_instance(m, seed=0)
+    sol = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w, time_limit_s=10.0)
+    assert best - 1e-6 <= sol.cost <= 1.005 * best

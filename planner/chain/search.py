@@ -1,226 +1,153 @@
 """Iterated local search over cluster orders, for chains too big for the exact DP.
 
 A candidate is an order of the free clusters; its cost is exact: the layered DP picks the best
-node per cluster ("cluster optimisation"). Both neighbourhoods are scored for every move at
-once with forward/backward DP vectors, so one local-search step is O(M) numpy calls:
+node per cluster ("cluster optimisation" inside every move, not only at the end). The
+neighbourhoods of :mod:`planner.chain.neighbourhoods` score every move of a kind at once.
 
-- relocation (Or-opt): move one cluster to any other gap;
-- reversal (2-opt): reverse a segment. Costs are asymmetric, so the reversed inner path is
-  re-optimised (its own DP product), not assumed to keep its cost.
+A run starts from an order, descends, then repeats kick + descent, keeping the result when
+it is not worse. Kicks are mostly double bridges (a random segment swap), with one in four a
+GLNS-style removal of related clusters and cheapest re-insertion: on drone-like M = 50 and
+35ftv170 the bridges found nearly every new best. A run ends after ``_patience`` kicks
+without a new best and the worker restarts, up to ``_RUNS`` runs or the deadline. Start
+orders: the assignment-relaxation tour (worker 0's first run), the same relaxation on
+randomly perturbed arc costs, or cheapest insertion in a random order.
 
-Kicks alternate a double bridge (segment swap, no reversal) and a random removal of a few
-clusters followed by cheapest re-insertion. Forbidden (inf) edges are replaced by a penalty
-larger than any finite path, so the search first minimises how many it uses.
+Limits over a second use two processes with fixed seeds (worker w draws from the seed
+sequence (seed, w)); the cheaper result wins, ties to the lower worker. For a seed the
+answer is therefore deterministic unless the deadline cuts a run short.
+
+Benchmarks on a shared machine may set FLYBY_CHAIN_CLOCK=cpu: every worker then stops after
+``time_limit_s`` seconds of its own CPU time, as if it had a core to itself.
 """
 
 from __future__ import annotations
 
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from planner.chain.neighbourhoods import Space, tol
 from planner.chain.reduced import Reduced
 
+_RUNS = 4  # runs per worker: the first start order, then restarts
+_PARALLEL_MIN_M = 12  # below this a second process costs more than the whole search
+_KICKS = ("bridge", "bridge", "bridge", "related")
+_GRACE_S = 1.0  # how long past its deadline a child may take to report
 
-def search_order(red: Reduced, rng: np.random.Generator, deadline: float) -> list[int]:
-    """Best order of ``red``'s free clusters found before ``deadline`` (perf_counter time)."""
-    space = _Space(red)
-    m = red.m
-    seq = space.construct(rng)
+
+def workers_for(time_limit_s: float, m: int) -> int:
+    """Processes to use: both cores when the limit is over a second and the problem is big."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return 2 if time_limit_s > 1.0 and m >= _PARALLEL_MIN_M and (cores or 1) >= 2 else 1
+
+
+def search_order(red: Reduced, seed: int, budget_s: float, workers: int = 1) -> list[int]:
+    """Best order of ``red``'s free clusters found within ``budget_s`` seconds from now.
+
+    Workers after the first run in fresh interpreters (``python -m planner.chain.search``):
+    unlike fork they are safe in a threaded caller (the studio), and unlike multiprocessing's
+    spawn they never re-import the caller's main module. perf_counter is a system-wide
+    monotonic clock, so every worker compares against the same wall deadline.
+    """
+    deadline = time.perf_counter() + budget_s
+    with tempfile.TemporaryDirectory(prefix="flyby-chain-") as tmp:
+        jobs = [(red, seed, w, deadline, budget_s) for w in range(1, workers)]
+        children = [_start_child(job, Path(tmp)) for job in jobs]
+        results = [run_worker(red, seed, 0, deadline, budget_s)]
+        results += [r for r in (_collect(child, deadline) for child in children) if r]
+    return min(results)[2]
+
+
+def _start_child(job: tuple, tmp: Path) -> subprocess.Popen | None:
+    path = tmp / f"worker{job[2]}.pickle"
+    path.write_bytes(pickle.dumps(job))
+    root = str(Path(__file__).resolve().parents[2])
+    paths = [root, os.environ.get("PYTHONPATH", "")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in paths if p))
+    cmd = [sys.executable, "-m", "planner.chain.search", str(path)]
+    try:
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    except OSError:  # no second process here: the first worker's answer stands alone
+        return None
+
+
+def _collect(child: subprocess.Popen | None, deadline: float):
+    """A child's (cost, worker, order), or None if it failed or overran the deadline."""
+    if child is None:
+        return None
+    wait = max(0.0, deadline - time.perf_counter()) + _GRACE_S
+    if _cpu_clock():  # the child's CPU deadline may lie far beyond the wall one
+        wait = None
+    try:
+        out, _ = child.communicate(timeout=wait)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        child.communicate()
+        return None
+    return pickle.loads(out) if child.returncode == 0 else None
+
+
+def _cpu_clock() -> bool:
+    return os.environ.get("FLYBY_CHAIN_CLOCK") == "cpu"
+
+
+def run_worker(red: Reduced, seed: int, worker: int, deadline: float, budget_s: float):
+    """One worker's runs; returns (cost, worker, order) so that min() breaks ties by worker."""
+    if _cpu_clock():
+        space = Space(red, clock=time.process_time)
+        deadline = time.process_time() + budget_s
+    else:
+        space = Space(red)
+    rng = np.random.default_rng([seed, worker])
+    best, best_cost = None, np.inf
+    for run in range(_RUNS):
+        if run and space.clock() >= deadline:
+            break
+        if run == 0 and worker == 0:
+            start = space.assignment_tour()
+        elif (run + worker) % 2:
+            start = space.assignment_tour(rng)
+        else:
+            start = space.construct(rng)
+        seq, cost = _ils(space, start, rng, deadline)
+        if best is None or cost < best_cost - tol(best_cost):
+            best, best_cost = seq, cost
+    return best_cost, worker, [int(k) for k in best[1:-1]]
+
+
+def _ils(space: Space, seq: np.ndarray, rng: np.random.Generator, deadline: float):
     seq, cost = space.descend(seq, deadline)
     best, best_cost = seq, cost
-    patience = _patience(m)
-    stall = 0
-    kick = 0
-    while m >= 2 and stall < patience and time.perf_counter() < deadline:
+    stall = kick = 0
+    while space.m >= 2 and stall < _patience(space.m) and space.clock() < deadline:
+        kind = _KICKS[kick % len(_KICKS)]
         kick += 1
-        cand = space.double_bridge(seq, rng) if kick % 2 else space.reinsert_some(seq, rng)
+        cand = space.double_bridge(seq, rng) if kind == "bridge" else space.reinsert(seq, rng)
         cand, cand_cost = space.descend(cand, deadline)
-        if cand_cost < best_cost - _tol(best_cost):
+        if cand_cost < best_cost - tol(best_cost):
             best, best_cost, stall = cand, cand_cost, 0
         else:
             stall += 1
-        if cand_cost <= cost + _tol(cost):
+        if cand_cost <= cost + tol(cost):
             seq, cost = cand, cand_cost
-    return [int(k) for k in best[1:-1]]
+    return best, best_cost
 
 
 def _patience(m: int) -> int:
-    """Kicks without a new best before stopping; more clusters, more chances to improve.
+    """Kicks without a new best before a run ends and the worker restarts.
 
-    On 21eil101 (measured) new bests still came up to ~140 kicks apart; 10 M covers that.
+    35ftv170 from some starts stays 3.5 % above the optimum for hundreds of kicks while other
+    starts reach it within 20, so runs are short and restarts many.
     """
-    return 10 * m
+    return 3 * m
 
 
-def _tol(cost: float) -> float:
-    return 1e-9 * max(1.0, abs(cost))
-
-
-def _step(F: np.ndarray, blocks: np.ndarray) -> np.ndarray:
-    """out[..., b, v] = min_u F[..., b, u] + blocks[..., u, v]."""
-    return np.minimum.reduce(F[..., :, :, None] + blocks[..., None, :, :], axis=-2)
-
-
-def _back(blocks: np.ndarray, G: np.ndarray) -> np.ndarray:
-    """out[..., b, u] = min_v blocks[..., u, v] + G[..., b, v]."""
-    return np.minimum.reduce(blocks[..., None, :, :] + G[..., :, None, :], axis=-1)
-
-
-class _Space:
-    """Padded cluster-to-cluster cost blocks; sequences run source M -> ... -> sink M + 1."""
-
-    def __init__(self, red: Reduced):
-        m, nb = red.m, red.entry.shape[0]
-        sizes = np.diff(red.offsets)
-        k = int(max(nb, sizes.max()))
-        E = np.full((m + 2, m + 2, k, k), np.inf)
-        for a in range(m):
-            ka = sizes[a]
-            for c in range(m):
-                if c != a:
-                    E[a, c, :ka, : sizes[c]] = red.D[red.nodes(a), red.nodes(c)]
-            E[m, a, :nb, :ka] = red.entry[:, red.nodes(a)]
-            E[a, m + 1, :ka, :nb] = red.exit[red.nodes(a)]
-        real = np.zeros((m + 2, k), bool)
-        real[:m] = np.arange(k)[None, :] < sizes[:, None]
-        real[m:, :nb] = True
-        real_cell = real[:, None, :, None] & real[None, :, None, :]
-        finite = E[real_cell & np.isfinite(E)]
-        if finite.size:
-            hi, lo = float(finite.max()), float(finite.min())
-            penalty = (m + 1) * abs(hi) + m * abs(lo) + 1.0
-            E[real_cell & np.isinf(E)] = penalty
-        self.E = E
-        self.m = m
-        self.ident = np.full((nb, k), np.inf)  # source b starts (and sink b ends) at b
-        self.ident[np.arange(nb), np.arange(nb)] = 0.0
-
-    # --- exact scoring -------------------------------------------------------------------
-    def forward(self, seq: np.ndarray) -> np.ndarray:
-        F = np.empty((len(seq),) + self.ident.shape)
-        F[0] = self.ident
-        for i in range(1, len(seq)):
-            F[i] = _step(F[i - 1], self.E[seq[i - 1], seq[i]])
-        return F
-
-    def backward(self, seq: np.ndarray) -> np.ndarray:
-        G = np.empty((len(seq),) + self.ident.shape)
-        G[-1] = self.ident
-        for i in range(len(seq) - 2, -1, -1):
-            G[i] = _back(self.E[seq[i], seq[i + 1]], G[i + 1])
-        return G
-
-    def cost(self, F: np.ndarray) -> float:
-        return float(np.min(F[-1] + self.ident))
-
-    def best_insertion(self, seq: np.ndarray, x: int) -> np.ndarray:
-        F, G = self.forward(seq), self.backward(seq)
-        into = _step(F[:-1], self.E[seq[:-1], x])
-        total = (_step(into, self.E[x, seq[1:]]) + G[1:]).min(axis=(1, 2))
-        g = int(np.argmin(total))
-        return np.concatenate([seq[: g + 1], [x], seq[g + 1 :]])
-
-    # --- neighbourhoods ------------------------------------------------------------------
-    def relocations(self, seq: np.ndarray, F: np.ndarray, G: np.ndarray):
-        """Cost of moving the cluster at position p (1..M) into gap g of the rest, all at once.
-
-        Returns (costs (M, M), reduced sequences (M, M + 1)); the move (p, g) gives
-        reduced[p - 1] with cluster seq[p] inserted after its position g.
-        """
-        m, E = self.m, self.E
-        bypass = E[seq[:-2], seq[2:]]  # bypass[p - 1]: the edge that skips position p
-        bypass_f, bypass_b = _step(F[:-2], bypass), _back(bypass, G[2:])
-        FP = np.empty((m, m + 1) + self.ident.shape)  # forward values of each reduced sequence
-        GP = np.empty_like(FP)
-        for j in range(m + 1):
-            FP[j:, j] = F[j]
-            if j >= 1:
-                FP[j - 1, j] = bypass_f[j - 1]
-                FP[: j - 1, j] = _step(FP[: j - 1, j - 1], E[seq[j], seq[j + 1]])
-        for j in range(m, -1, -1):
-            GP[:j, j] = G[j + 1]
-            if j <= m - 1:
-                GP[j, j] = bypass_b[j]
-                GP[j + 1 :, j] = _back(E[seq[j], seq[j + 1]], GP[j + 1 :, j + 1])
-        pos = np.arange(m + 1)
-        removed = np.arange(1, m + 1)
-        reduced = np.where(pos[None, :] < removed[:, None], seq[pos], seq[pos + 1])
-        x = seq[removed][:, None]
-        into = _step(FP[:, :-1], E[reduced[:, :-1], x])
-        total = (_step(into, E[x, reduced[:, 1:]]) + GP[:, 1:]).min(axis=(2, 3))
-        return total, reduced
-
-    def reversals(self, seq: np.ndarray, F: np.ndarray, G: np.ndarray):
-        """Cost of reversing seq[i..j] for every 1 <= i < j <= M: returns (costs, i, j)."""
-        m, E = self.m, self.E
-        k = self.ident.shape[1]
-        zero = np.full((k, k), np.inf)
-        np.fill_diagonal(zero, 0.0)
-        # R[i, j][x, y]: cheapest walk from x in seq[j] down through seq[j-1].. to y in seq[i]
-        R = np.empty((m + 2, m + 2, k, k))
-        for i in range(m, 0, -1):
-            R[i, i] = zero
-            R[i, i + 1 : m + 1] = _step(R[i + 1, i + 1 : m + 1], E[seq[i + 1], seq[i]])
-        i, j = np.triu_indices(m, 1)
-        i, j = i + 1, j + 1
-        head = _step(F[i - 1], E[seq[i - 1], seq[j]])
-        inner = _step(head, R[i, j])
-        total = (_step(inner, E[seq[i], seq[j + 1]]) + G[j + 1]).min(axis=(1, 2))
-        return total, i, j
-
-    def descend(self, seq: np.ndarray, deadline: float) -> tuple[np.ndarray, float]:
-        """Local search: best relocation until none improves, then the best reversal; repeat.
-
-        Relocations are the cheaper neighbourhood, so reversals are scored only at their
-        local optima (variable neighbourhood descent). Returns (seq, cost).
-        """
-        flipped_last = False
-        while True:
-            F, G = self.forward(seq), self.backward(seq)
-            cost = self.cost(F)
-            if self.m < 2 or time.perf_counter() >= deadline:
-                return seq, cost
-            moved, reduced = self.relocations(seq, F, G)
-            p, g = np.unravel_index(int(np.argmin(moved)), moved.shape)
-            if moved[p, g] < cost - _tol(cost):
-                rest = reduced[p]
-                seq = np.concatenate([rest[: g + 1], [seq[p + 1]], rest[g + 1 :]])
-                flipped_last = False
-                continue
-            if flipped_last:
-                return seq, cost
-            flipped, ri, rj = self.reversals(seq, F, G)
-            r = int(np.argmin(flipped))
-            if flipped[r] >= cost - _tol(cost):
-                return seq, cost
-            a, b = ri[r], rj[r]
-            seq = np.concatenate([seq[:a], seq[a : b + 1][::-1], seq[b + 1 :]])
-            flipped_last = True
-
-    # --- construction and kicks ----------------------------------------------------------
-    def construct(self, rng: np.random.Generator) -> np.ndarray:
-        """Cheapest insertion of the clusters in a random order."""
-        seq = np.array([self.m, self.m + 1])
-        for x in rng.permutation(self.m):
-            seq = self.best_insertion(seq, int(x))
-        return seq
-
-    def double_bridge(self, seq: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """A B C D -> A C B D on the inner order (a segment swap; no edge is reversed).
-
-        A may be empty, so the first cluster can move too.
-        """
-        inner = seq[1:-1]
-        a, b, c = np.sort(rng.choice(len(inner) + 1, size=3, replace=False))
-        inner = np.concatenate([inner[:a], inner[b:c], inner[a:b], inner[c:]])
-        return np.concatenate([seq[:1], inner, seq[-1:]])
-
-    def reinsert_some(self, seq: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Remove 2..max(2, M/4) random clusters and re-insert each at its cheapest gap."""
-        count = int(rng.integers(2, max(3, self.m // 4 + 1)))
-        out = rng.choice(seq[1:-1], size=min(count, self.m), replace=False)
-        kept = seq[~np.isin(seq, out)]
-        for x in rng.permutation(out):
-            kept = self.best_insertion(kept, int(x))
-        return kept
+if __name__ == "__main__":  # a worker process: job pickle in, (cost, worker, order) out
+    job = pickle.loads(Path(sys.argv[1]).read_bytes())
+    sys.stdout.buffer.write(pickle.dumps(run_worker(*job)))

@@ -16,12 +16,12 @@ with 10 nodes per cluster unless named (tests/bench/bench_chain.py prints the fu
   M = 8: 11 ms, 10: 30 ms, 12: 87 ms, 14: 0.44 s, 16: 1.8 s (140 MB), 17: 3.6 s (230 MB).
   Every GTSPLIB tour with <= 16 clusters is solved to its known optimum (16eil76: 0.4 s).
 - otherwise (M >= 18 at the default budget) -> "ils": iterated local search over cluster
-  orders (planner/chain/search.py), every order scored exactly by the layered DP. Not proven
-  optimal, but it stopped at the optimum on every instance we have one for: drone-like M = 20
-  in 3.3 s (the DP needs 358 s and 1.7 GB), 20kroA100 1.8 s, 20rat99 3.5 s, 21eil101 5 s;
-  40kroA200 came within 0-0.4 % of its optimum in 10 s (3 seeds). It stops at the deadline
-  or after 10 M kicks without a new best, so for a seed it is deterministic unless the
-  deadline cuts it short.
+  orders (planner/chain/search.py, moves in planner/chain/neighbourhoods.py), every order
+  scored exactly by the layered DP, on both cores when the limit is over a second. Not
+  proven optimal. With 10 s of CPU per worker it reached the optimum of 35ftv170
+  (asymmetric), 39rat195 and 40kroA200, and 10574 (+0.16 %) on 40d198; the full table is
+  in tests/bench/bench_chain.py's output. It stops at the deadline or after its restarts
+  run out of patience, so for a seed it is deterministic unless the deadline cuts it short.
 
 Why our own heuristic: the survey in shared/reference/set_tsp_solvers.md measured OR-Tools
 (GLS, 5 s) and PyVRP (5 s) at 0-0.27 % above the optimum on drone-like M = 20 and up to 6.9 %
@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.chain.reduced import Reduced, layered_path, reduce_problem
-from planner.chain.search import search_order
+from planner.chain.search import search_order, workers_for
 from planner.errors import PlanningError
 
 # Held-Karp budget: measured throughput of its min-plus steps (element ops/s, conservative)
@@ -110,8 +110,10 @@ def solve_set_tsp(
         value, b, picks = _held_karp(red)
     else:
         solver, optimal = "ils", False
-        rng = np.random.default_rng(seed)
-        value, b, picks = layered_path(red, search_order(red, rng, deadline=t0 + time_limit_s))
+        workers = workers_for(time_limit_s, red.m)
+        budget_s = max(0.0, t0 + time_limit_s - time.perf_counter())
+        found = search_order(red, seed, budget_s, workers=workers)
+        value, b, picks = layered_path(red, found)
     if not np.isfinite(value):
         raise ChainError(
             f"no finite path visits every cluster ({len(groups)} clusters, start={start}, "
