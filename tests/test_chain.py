@@ -547,6 +547,24 @@ def test_assignment_tour_patches_subtours_into_one_order():
         assert tour[0] == 20 and tour[-1] == 21 and sorted(tour) == list(range(22))
 
 
+def test_dominated_nodes_leave_the_search_but_not_the_answer():
+    """Copies of cluster 0's nodes that cost 1 more to enter: the search drops them."""
+    costs, clusters, w, s, t = drone3d_instance(6, seed=2)
+    n, extra = len(costs), clusters[0]
+    big = np.empty((n + len(extra),) * 2)
+    big[:n, :n] = costs
+    big[n:, :n] = costs[extra]
+    big[:, n:] = big[:, extra] + 1.0
+    w2 = np.r_[w, w[extra]]
+    padded = [clusters[0] + list(range(n, n + len(extra)))] + clusters[1:]
+    space = Space(packed(big, padded, s, t, w2))
+    assert space.E.shape[-1] == len(extra)  # the copies are gone from every block
+    exact = solve_set_tsp(costs, clusters, start=s, end=t, node_costs=w)
+    with heuristic_only():
+        found = solve_set_tsp(big, padded, start=s, end=t, node_costs=w2, time_limit_s=60)
+    assert found.cost == pytest.approx(exact.cost) and max(found.path) < n
+
+
 # --- asymmetric instances with known optima -------------------------------------------------
 
 

@@ -41,22 +41,47 @@ def _back(blocks: np.ndarray, G: np.ndarray) -> np.ndarray:
     return np.minimum.reduce(blocks[..., None, :, :] + G[..., :, None, :], axis=-1)
 
 
+def _undominated(red: Reduced, a: int) -> np.ndarray:
+    """Packed nodes of free cluster a that no other node of a dominates.
+
+    u dominates v when every arc into u costs at most the same arc into v and every arc out
+    of u at most the same arc out of v: any path through v is then no cheaper than through
+    u, so dropping v keeps every order's exact cost. Blocks are padded to the largest
+    cluster, so one big cluster (36brg180 has one of 110 nodes, 29 undominated) would
+    otherwise slow every move.
+    """
+    nodes = red.nodes(a)
+    outside = np.ones(red.D.shape[0], bool)
+    outside[nodes] = False
+    into = np.vstack([red.D[outside][:, nodes], red.entry[:, nodes]])  # (arcs, K)
+    out = np.hstack([red.D[nodes][:, outside], red.exit[nodes]]).T  # (arcs, K)
+    le = (into[:, :, None] <= into[:, None, :]).all(0) & (out[:, :, None] <= out[:, None, :]).all(0)
+    dominated = np.zeros(len(le), bool)
+    for v in range(len(le)):  # le[u, v]: u dominates v; of identical nodes the last stays
+        dominated[v] = bool((le[:, v] & ~dominated & (np.arange(len(le)) != v)).any())
+    return np.arange(nodes.start, nodes.stop)[~dominated]
+
+
 class Space:
-    """Padded cluster-to-cluster cost blocks E[a, c] (k x k) and the moves over them."""
+    """Padded cluster-to-cluster cost blocks E[a, c] (k x k) and the moves over them.
+
+    Dominated nodes are left out (see _undominated): orders cost the same, moves run faster.
+    """
 
     def __init__(self, red: Reduced, clock=time.perf_counter):
         self.clock = clock  # what deadlines are measured in
         m, nb = red.m, red.entry.shape[0]
-        sizes = np.diff(red.offsets)
+        kept = [_undominated(red, a) for a in range(m)]
+        sizes = np.array([len(x) for x in kept])
         k = int(max(nb, sizes.max()))
         E = np.full((m + 2, m + 2, k, k), np.inf)
         for a in range(m):
             ka = sizes[a]
             for c in range(m):
                 if c != a:
-                    E[a, c, :ka, : sizes[c]] = red.D[red.nodes(a), red.nodes(c)]
-            E[m, a, :nb, :ka] = red.entry[:, red.nodes(a)]
-            E[a, m + 1, :ka, :nb] = red.exit[red.nodes(a)]
+                    E[a, c, :ka, : sizes[c]] = red.D[np.ix_(kept[a], kept[c])]
+            E[m, a, :nb, :ka] = red.entry[:, kept[a]]
+            E[a, m + 1, :ka, :nb] = red.exit[kept[a]]
         real = np.zeros((m + 2, k), bool)
         real[:m] = np.arange(k)[None, :] < sizes[:, None]
         real[m:, :nb] = True

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import resource
 import sys
 import time
@@ -138,7 +139,7 @@ def gtsplib_rows(limit: float) -> None:
     if not GTSPLIB_DIR.is_dir():
         print(f"(GTSPLIB not found at {GTSPLIB_DIR}; skipped)")
         return
-    for name in sorted(KNOWN, key=lambda k: (int("".join(filter(str.isdigit, k[:3]))), k)):
+    for name in sorted(KNOWN, key=lambda k: (int(re.match(r"\d+", k).group()), k)):
         path = GTSPLIB_DIR / f"{name}.gtsp"
         if path.is_file():
             inst = read_gtsplib(path)
