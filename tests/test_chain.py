@@ -504,7 +504,8 @@ def test_every_neighbourhood_scores_its_best_move_exactly(seed):
     seq = np.r_[m, np.random.default_rng(seed).permutation(m), m + 1]
     F, G = space.forward(seq), space.backward(seq)
     triples = list(itertools.combinations(range(1, m + 2), 3))
-    moved = [np.insert(np.delete(seq, p), g, seq[p]) for p in range(1, m + 1) for g in range(1, m + 1)]
+    gaps = range(1, m + 1)
+    moved = [np.insert(np.delete(seq, p), g, seq[p]) for p in range(1, m + 1) for g in gaps]
     flipped = [np.r_[seq[:i], seq[i : j + 1][::-1], seq[j + 1 :]] for i, j in triples_2(m)]
     for move, every in (
         (space.relocation, moved),
@@ -630,8 +631,8 @@ def test_two_workers_are_deterministic_and_keep_the_cheaper():
     assert found.order == [int(k) for k in alone[2]]
 
 
-def test_drone3d_30_to_50_are_valid_and_near_the_stored_best():
-    """One second per solve (one worker): far less than the spec's 10 s, so 2 % is the bar."""
+def test_drone3d_30_to_50_are_valid_and_near_the_stored_best(cpu_clock):
+    """One CPU second per solve (one worker): far less than the spec's 10 s, so 2 % is the bar."""
     best = json.loads(BEST_FILE.read_text())["drone3d"]
     for m in DRONE3D_SIZES:
         costs, clusters, w, s, t = drone3d_instance(m, seed=0)
