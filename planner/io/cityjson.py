@@ -141,6 +141,8 @@ def _role(obj: Any, objects: Mapping[str, Any]) -> Role | None:
     if not isinstance(obj, dict):
         return None
     kind = obj.get("type")
+    if not isinstance(kind, str):
+        return None
     if kind in CONTEXT_TYPES:
         return Role.IGNORED
     if kind not in BUILDING_TYPES:
