@@ -451,6 +451,12 @@ def test_cli_plan_with_terrain_option_and_scene_info(tmp_path):
     info = run("scene", "info", "--json", str(tmp_path / "flat.geojson"))
     assert json.loads(info.stdout)["terrain"]["model"] == "flat"
     assert "terrain:    flat" in run("scene", "info", str(tmp_path / "flat.geojson")).stdout
+    save_scene(load_terrain(tmp_path / "dem.tif", scene), tmp_path / "hills.geojson")
+    facts = json.loads(run("scene", "info", "--json", str(tmp_path / "hills.geojson")).stdout)
+    assert facts["terrain"]["model"] == "elevation"
+    assert 0.0 < facts["terrain"]["no_data_fraction"] < 0.1  # corners of the turned UTM raster
+    assert facts["start"]["above_ground_m"] == pytest.approx(GEN.HILL_TOWN.start[2])
+    assert facts["end"]["above_ground_m"] == pytest.approx(GEN.HILL_TOWN.end[2])
     out = tmp_path / "plan"
     proc = run("plan", str(tmp_path / "flat.geojson"), "--terrain", str(tmp_path / "dem.tif"),
                "--landmarks", "Bell Tower", "--out", str(out), "--format", "waypoints", "--quiet")
@@ -548,3 +554,41 @@ def test_studio_open_terrain_keeps_the_dem_beside_the_project(tmp_path, monkeypa
         Studio.open_terrain(studio, client, "dem.tif", b"")
     assert kept.read_bytes() == good and list(kept.parent.iterdir()) == [kept]
     assert studio.project.scene is opened
+
+
+def test_no_data_is_never_ground_at_zero(tmp_path):
+    """A hole in the DEM: under a landmark it is an error naming it; elsewhere nothing flies over it."""
+    import rasterio
+
+    scene = GEN.synthetic(GEN.HILL_TOWN, GEN.SEED + 100)
+    GEN.write_hill_dem(scene, tmp_path / "dem.tif")
+    with rasterio.open(tmp_path / "dem.tif") as src:
+        profile, heights, inv = src.profile, src.read(1), ~src.transform
+
+    def holed(at_lonlat: tuple[float, float], name: str) -> Path:
+        from pyproj import Transformer
+
+        e, n = Transformer.from_crs("EPSG:4326", GEN.HILL_DEM_CRS, always_xy=True).transform(*at_lonlat)
+        col, row = (int(v) for v in inv @ (e, n))
+        data = heights.copy()
+        data[row - 3:row + 4, col - 3:col + 4] = profile["nodata"]
+        with rasterio.open(tmp_path / name, "w", **profile) as dst:
+            dst.write(data, 1)
+        return tmp_path / name
+
+    from planner.geodesy import to_geographic
+
+    castle = scene.landmark_footprint("Castle").centroid
+    lon, lat = to_geographic(scene.origin, np.array([castle.x]), np.array([castle.y]))
+    with pytest.raises(SceneError, match="no data under Castle"):
+        load_terrain(holed((float(lon[0]), float(lat[0])), "castle_hole.tif"), scene)
+    # a hole in open ground south of the hill: unflyable at any height, and so are legs over it
+    lon, lat = to_geographic(scene.origin, np.array([0.0]), np.array([-400.0]))
+    standing = load_terrain(holed((float(lon[0]), float(lat[0])), "open_hole.tif"), scene)
+    safety = Safety.of(standing)
+    over = np.array([[0.0, -400.0, z] for z in (30.0, 80.0, 200.0)])
+    assert np.isnan(standing.ground(over[:, :2])).all()
+    assert safety.out_of_altitude(over).all()
+    a, b = np.array([[-100.0, -400.0, 60.0]]), np.array([[100.0, -400.0, 60.0]])
+    assert not safety.out_of_altitude(np.vstack([a, b])).any() and safety.segment_out_of_altitude(a, b)[0]
+    assert "no data" in safety.altitude_problem(over[0])

@@ -54,8 +54,8 @@ def summary(scene: Scene) -> dict[str, Any]:
         "height_from_data_m": _stats(measured),
         "origin": {"lat": scene.origin.lat, "lon": scene.origin.lon, "alt_m": scene.origin.alt_m},
         "terrain": terrain_summary(scene),
-        "start": _pose(req.start),
-        "end": _pose(req.end),
+        "start": _pose(scene, req.start),
+        "end": _pose(scene, req.end),
         "keyviews": len(req.keyviews),
         "order": list(req.order) if req.order is not None else None,
         "attribution": scene.attribution,
@@ -84,11 +84,14 @@ def _stats(values: np.ndarray) -> dict[str, float] | None:
             "max": round(float(values.max()), 2)}
 
 
-def _pose(pose: Pose | None) -> dict[str, Any] | None:
+def _pose(scene: Scene, pose: Pose | None) -> dict[str, Any] | None:
     if pose is None:
         return None
-    return {"position_m": [round(v, 2) for v in pose.position], "heading_deg": pose.heading_deg,
-            "tilt_deg": pose.tilt_deg}
+    out = {"position_m": [round(v, 2) for v in pose.position], "heading_deg": pose.heading_deg,
+           "tilt_deg": pose.tilt_deg}
+    if scene.terrain is not None:  # z is above the take-off ground; say how high above its own
+        out["above_ground_m"] = round(pose.position[2] - float(scene.ground(pose.xyz[None, :2])[0]), 2)
+    return out
 
 
 def names(scene: Scene, min_height_m: float = 0.0) -> list[dict[str, Any]]:
@@ -149,7 +152,8 @@ def _text(facts: dict[str, Any]) -> str:
         pose = facts[which]
         if pose:
             x, y, z = pose["position_m"]
-            lines.append(f"{which + ':':11} ({x:g}, {y:g}) m at {z:g} m, heading "
+            agl = f" ({pose['above_ground_m']:g} m above the ground)" if "above_ground_m" in pose else ""
+            lines.append(f"{which + ':':11} ({x:g}, {y:g}) m at {z:g} m{agl}, heading "
                          f"{pose['heading_deg']:.1f} deg, tilt {pose['tilt_deg']:.1f} deg")
     if facts["keyviews"]:
         lines.append(f"key views:  {facts['keyviews']}")
