@@ -12,13 +12,14 @@ over it; every candidate leg is then checked against the terrain exactly.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
 
 import cv2
 import numpy as np
 import shapely
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Polygon
 
@@ -29,6 +30,7 @@ LEVEL_STEP_M = 20.0  # altitude levels are multiples of this
 MIN_STEP_CELLS = 1.8  # shortest step of the sight-line march, in raster cells
 GRAPH_MARGIN_M = 4.0  # corners sit this far outside the zones, so smoothing has room
 HULL_BLOCK = 8  # samples merged into one step of a climb-over route's height profile
+CORNER_GRAPHS_KEPT = 64  # corner graphs kept per scene for regions that meet the same zones
 
 
 @dataclass(frozen=True)
@@ -45,33 +47,44 @@ class _LevelGraph:
     """Visibility among the convex corners of the zones taller than one level, in a region.
 
     Corner-to-corner sight lines do not depend on the route endpoints, so they are built once;
-    an endpoint's sight lines are cached by its coordinates.
+    an endpoint's sight lines are cached by its coordinates. Without terrain, the graphs of
+    regions that meet the same zones share all of that (:class:`_Sights`).
     """
 
     _NOT_OWNED = ("raster", "free_m")  # the safety's and the LevelClearance's (cache.nbytes_of)
 
-    def __init__(self, safety: Safety, level_m: float, region: Polygon, free_m: np.ndarray,
+    def __init__(self, safety: Safety, level_m: float, region: Polygon, clearance: LevelClearance,
                  terrain: bool = True):
         tall = [i for i, (z, top) in enumerate(zip(safety.zones, safety.tops))
                 if top >= level_m and z.intersects(region)]
-        # Mitred corners: a box building keeps 4 corners, each outside the round zone.
-        grow = safety.radius_m + GRAPH_MARGIN_M
-        grown = shapely.union_all([
-            shapely.buffer(safety.structures[i].footprint, grow, join_style="mitre", mitre_limit=2.0)
-            for i in tall]) if tall else Polygon()
-        grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
         self.terrain = (_TerrainSight(safety.limits, level_m, region)
                         if terrain and safety.limits is not None else None)
-        if self.terrain is not None:
-            grown = shapely.union_all([grown, self.terrain.outline])
         self.raster = safety.raster
-        self.free_m = free_m
+        self.free_m = clearance.free_m(level_m)
         self.stub_m = 3.5 * self.raster.cell  # beyond the dilated cells next to an endpoint
-        self.corners = _convex_corners(grown)
-        i, j = np.triu_indices(len(self.corners), 1)
-        ok = self.visible(self.corners[i], self.corners[j])
-        self.corner_edges = (i[ok], j[ok])
-        self._sight: dict[bytes, np.ndarray] = {}
+        # regions meeting the same zones share corners and sight lines (the terrain is cut to the region)
+        key = (level_m, tuple(tall)) if self.terrain is None else None
+        if key is None or key not in clearance.corner_graphs:
+            # Mitred corners: a box building keeps 4 corners, each outside the round zone.
+            grow = safety.radius_m + GRAPH_MARGIN_M
+            grown = shapely.union_all([
+                shapely.buffer(safety.structures[i].footprint, grow, join_style="mitre", mitre_limit=2.0)
+                for i in tall]) if tall else Polygon()
+            grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
+            if self.terrain is not None:
+                grown = shapely.union_all([grown, self.terrain.outline])
+            corners = _convex_corners(grown)
+            i, j = np.triu_indices(len(corners), 1)
+            ok = self.visible(corners[i], corners[j])
+            self.shared = _Sights(corners, (i[ok], j[ok]))
+            if key is not None:
+                clearance.corner_graphs[key] = self.shared
+                while len(clearance.corner_graphs) > CORNER_GRAPHS_KEPT:
+                    clearance.corner_graphs.popitem(last=False)
+        else:
+            self.shared = clearance.corner_graphs[key]
+            clearance.corner_graphs.move_to_end(key)
+        self.corners, self.corner_edges = self.shared.corners, self.shared.corner_edges
 
     def visible(self, a: np.ndarray, b: np.ndarray, skip_a: np.ndarray | float = 0.0,
                 skip_b: np.ndarray | float = 0.0) -> np.ndarray:
@@ -112,17 +125,18 @@ class _LevelGraph:
     def sight(self, points: np.ndarray) -> list[np.ndarray]:
         """Which corners each 2D point sees; cached by coordinates, new points traced together."""
         keys = [np.asarray(p, float).tobytes() for p in points]
-        new = [k for k in dict.fromkeys(keys) if k not in self._sight]
+        known = self.shared.of_point
+        new = [k for k in dict.fromkeys(keys) if k not in known]
         if new:
             starts = np.array([np.frombuffer(k) for k in new])
             n = len(self.corners)
             seen = self.visible(np.repeat(starts, n, axis=0), np.tile(self.corners, (len(new), 1)),
                                 skip_a=self.stub_m).reshape(len(new), n)
-            self._sight.update(zip(new, seen))
-        return [self._sight[k] for k in keys]
+            known.update(zip(new, seen))
+        return [known[k] for k in keys]
 
-    def shortest_paths(self, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Dijkstra from every endpoint over corners plus endpoints: (dist, pred, node points)."""
+    def graph(self, ends: np.ndarray) -> tuple[csr_matrix, np.ndarray]:
+        """The visibility graph over endpoints (first) and corners, and its node points."""
         n_end, n_corner = len(ends), len(self.corners)
         pts = np.vstack([ends, self.corners]) if n_corner else ends
         ci, cj = self.corner_edges
@@ -132,25 +146,55 @@ class _LevelGraph:
             rows.append(np.full(len(seen), k))
             cols.append(seen + n_end)
         ei, ej = np.triu_indices(n_end, 1)
-        ok = self.visible(ends[ei], ends[ej], skip_a=self.stub_m, skip_b=self.stub_m)
+        ok = self._mutual(ends, ei, ej)
         rows.append(ei[ok])
         cols.append(ej[ok])
         r, c = np.concatenate(rows), np.concatenate(cols)
         w = np.linalg.norm(pts[r] - pts[c], axis=1)
-        graph = coo_matrix((np.r_[w, w], (np.r_[r, c], np.r_[c, r])), shape=(len(pts), len(pts))).tocsr()
-        dist, pred = dijkstra(graph, directed=False, indices=np.arange(n_end), return_predecessors=True)
-        return dist, pred, pts
+        return coo_matrix((np.r_[w, w], (np.r_[r, c], np.r_[c, r])), shape=(len(pts), len(pts))).tocsr(), pts
+
+    def _mutual(self, ends: np.ndarray, ei: np.ndarray, ej: np.ndarray) -> np.ndarray:
+        """Sight lines ends[ei] -> ends[ej]; those among the last call's endpoints (traced the same
+        way round) are reused, so moving one view traces only the lines from its endpoints."""
+        keys = [np.asarray(p, float).tobytes() for p in ends]
+        last = self.shared
+        old = np.array([last.ends.get(k, -1) for k in keys], dtype=np.int64)
+        oi, oj = old[ei], old[ej]
+        known = (oi >= 0) & (oj >= 0) & (oi < oj)
+        ok = np.zeros(len(ei), dtype=bool)
+        ok[known] = last.ends_seen[oi[known], oj[known]]
+        new = ~known
+        ok[new] = self.visible(ends[ei[new]], ends[ej[new]], skip_a=self.stub_m, skip_b=self.stub_m)
+        last.ends = {k: i for i, k in enumerate(keys)}
+        last.ends_seen = np.zeros((len(ends), len(ends)), dtype=bool)
+        last.ends_seen[ei, ej] = ok
+        return ok
+
+
+class _Sights:
+    """A level's corner graph and the sight lines traced to it: from points to the corners (by
+    the point's coordinates) and among the last set of route endpoints."""
+
+    def __init__(self, corners: np.ndarray, corner_edges: tuple[np.ndarray, np.ndarray]):
+        self.corners = corners
+        self.corner_edges = corner_edges
+        self.of_point: dict[bytes, np.ndarray] = {}
+        self.ends: dict[bytes, int] = {}  # the last endpoints' indices, by coordinates ...
+        self.ends_seen = np.zeros((0, 0), dtype=bool)  # ... and which pairs i < j saw each other
 
 
 class LevelClearance:
     """Per altitude level, metres from each raster cell to the nearest one a zone that tall
-    touches: the same for every region, so the region graphs of a scene share it."""
+    touches, and the corner graphs: the same for every region, so the region graphs of a scene
+    share them."""
 
     _NOT_OWNED = ("safety",)
 
     def __init__(self, safety: Safety):
         self.safety = safety
         self._free: dict[float, np.ndarray] = {}
+        # (level, zones met) -> corners and sight lines, for _LevelGraph
+        self.corner_graphs: OrderedDict[tuple, _Sights] = OrderedDict()
 
     def free_m(self, level_m: float) -> np.ndarray:
         if level_m not in self._free:
@@ -219,8 +263,7 @@ class ZoneGraphs:
         """The graph of one level; ``terrain=False`` leaves the terrain out (zones only)."""
         key = (level_m, terrain and self.safety.limits is not None)
         if key not in self._levels:
-            self._levels[key] = _LevelGraph(self.safety, level_m, self.region,
-                                            self.clearance.free_m(level_m), key[1])
+            self._levels[key] = _LevelGraph(self.safety, level_m, self.region, self.clearance, key[1])
         return self._levels[key]
 
 
@@ -231,20 +274,32 @@ class RoutePlanner:
         self.graphs = graphs
         self.safety = graphs.safety
         self.endpoints = np.asarray(endpoints, float).reshape(-1, 3)
-        self._paths: dict[tuple[float, bool], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._graph: dict[tuple[float, bool], tuple[csr_matrix, np.ndarray]] = {}
+        self._from: dict[tuple[float, bool], dict[int, tuple[np.ndarray, np.ndarray]]] = {}
+
+    def _search(self, level: float, terrain: bool, sources) -> None:
+        """Dijkstra over a level's graph from the sources not searched yet, all in one call
+        (each source's search is its own: the same distances as searching from every endpoint)."""
+        key = (level, terrain)
+        if key not in self._graph:
+            self._graph[key] = self.graphs.level(level, terrain).graph(self.endpoints[:, :2])
+            self._from[key] = {}
+        done = self._from[key]
+        todo = sorted({int(a) for a in sources} - done.keys())
+        if todo:
+            dist, pred = dijkstra(self._graph[key][0], directed=False, indices=todo, return_predecessors=True)
+            done.update((a, (dist[i], pred[i])) for i, a in enumerate(todo))
 
     def _path(self, level: float, a: int, b: int, terrain: bool = True) -> np.ndarray | None:
         """2D polyline from endpoint a to b at a level, or None when unreachable there."""
-        if (level, terrain) not in self._paths:
-            graph = self.graphs.level(level, terrain)
-            self._paths[(level, terrain)] = graph.shortest_paths(self.endpoints[:, :2])
-        dist, pred, pts = self._paths[(level, terrain)]
-        if not np.isfinite(dist[a, b]):
+        self._search(level, terrain, [a])
+        dist, pred = self._from[(level, terrain)][a]
+        if not np.isfinite(dist[b]):
             return None
         nodes = [b]
         while nodes[-1] != a:
-            nodes.append(int(pred[a, nodes[-1]]))
-        return pts[nodes[::-1]]
+            nodes.append(int(pred[nodes[-1]]))
+        return self._graph[(level, terrain)][1][nodes[::-1]]
 
     @cached_property
     def _climb_levels(self) -> np.ndarray:
@@ -265,9 +320,13 @@ class RoutePlanner:
         """
         best: list[Route | None] = [None] * len(pairs)
         flat = []
+        lows = [float(np.floor(min(self.endpoints[a, 2], self.endpoints[b, 2]) / LEVEL_STEP_M) * LEVEL_STEP_M)
+                for a, b in pairs]
+        for low in sorted(set(lows)):
+            self._search(low, True, [a for (a, _), at in zip(pairs, lows) if at == low])
         for k, (a, b) in enumerate(pairs):
             pa, pb = self.endpoints[a], self.endpoints[b]
-            low = float(np.floor(min(pa[2], pb[2]) / LEVEL_STEP_M) * LEVEL_STEP_M)
+            low = lows[k]
             path = self._path(low, a, b)
             if path is not None:
                 flat.append((k, _ramp(path, pa[2], pb[2]), low, False))
@@ -279,6 +338,7 @@ class RoutePlanner:
             todo = [k for k in pending if level > self.endpoints[list(pairs[k])][:, 2].max()]
             if not todo:
                 continue
+            self._search(float(level), True, [pairs[k][0] for k in todo])
             climbs = []
             for k in todo:
                 a, b = pairs[k]
@@ -301,18 +361,20 @@ class RoutePlanner:
         under the path) in height. Tried at the lower endpoint's level and the next cruise level."""
         pending = [k for k, r in enumerate(best) if r is None or r.length_m > 1.05 * np.linalg.norm(
             np.subtract(*self.endpoints[list(pairs[k])]))]
-        candidates = []
+        tries = []
         for k in pending:
-            a, b = pairs[k]
-            za, zb = self.endpoints[a, 2], self.endpoints[b, 2]
+            za, zb = self.endpoints[list(pairs[k]), 2]
             low = float(np.floor(min(za, zb) / LEVEL_STEP_M) * LEVEL_STEP_M)
-            above = [float(v) for v in self._climb_levels if v > max(za, zb)][:1]
-            seen = set()
-            for level in [low, *above]:
-                path = self._path(level, a, b, terrain=False)
-                if path is not None and path.tobytes() not in seen:  # levels often share a path
-                    seen.add(path.tobytes())
-                    candidates.append((k, self._hull(path, za, zb), np.nan, True))
+            tries += [(k, level) for level in [low, *[float(v) for v in self._climb_levels if v > max(za, zb)][:1]]]
+        for level in sorted({level for _, level in tries}):
+            self._search(level, False, [pairs[k][0] for k, at in tries if at == level])
+        candidates, seen = [], set()
+        for k, level in tries:
+            a, b = pairs[k]
+            path = self._path(level, a, b, terrain=False)
+            if path is not None and (k, path.tobytes()) not in seen:  # levels often share a path
+                seen.add((k, path.tobytes()))
+                candidates.append((k, self._hull(path, self.endpoints[a, 2], self.endpoints[b, 2]), np.nan, True))
         self._keep_best(best, candidates)
 
     def _hull(self, path2d: np.ndarray, za: float, zb: float) -> np.ndarray:
