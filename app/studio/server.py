@@ -16,6 +16,7 @@ import tempfile
 import threading
 import time
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,7 +70,6 @@ class Planned:
     result: PlanResult
     flight: Flight
     camera: DronePicture  # draws the drone's picture of this scene
-    filmed: Filmed  # shot metrics and the storyboard (frames STORYBOARD_WIDTH wide)
 
 
 def bundled_scenes() -> dict[str, Path]:
@@ -85,6 +85,10 @@ class Studio:
         self.project = Project(scene)
         self.planner = Planner()
         self.planned: Planned | None = None
+        # shot metrics and storyboard of self.planned (frames STORYBOARD_WIDTH wide), measured
+        # after the path is drawn so that an edit shows its new path at once
+        self.filmed: Filmed | None = None
+        self._filmer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flyby-film")
         self.planned_revision = -1  # the project revision self.planned was made for
         self.wants_plan = False  # after the first "Plan flight", every edit replans
         self.previews: dict[int, Preview] = {}
@@ -120,6 +124,7 @@ class Studio:
     def stop(self) -> None:
         """Save pending edits, end the worker and the previews, and free the port."""
         self.runner.close()
+        self._filmer.shutdown(wait=False, cancel_futures=True)
         for preview in list(self.previews.values()):
             preview.close()
         self.autosave.flush()
@@ -149,7 +154,7 @@ class Studio:
             self.runner.request(scene, revision)
 
     def _forget_plan(self) -> None:
-        self.planned = None
+        self.planned = self.filmed = None
         self.playback = None
         self.wants_plan = False
         self.overlays.clear()
@@ -298,8 +303,7 @@ class Studio:
         result = self.planner.plan(scene, progress)
         progress("timing", 1.0)
         flight = compute_flight(result.trajectory, scene.settings)
-        progress("shots", 0.0)
-        return Planned(result, flight, DronePicture(scene), film(scene, flight.trajectory, width=STORYBOARD_WIDTH))
+        return Planned(result, flight, DronePicture(scene))
 
     def _planned(self, outcome: Outcome[Planned]) -> None:
         with self._draw_lock:
@@ -307,17 +311,36 @@ class Studio:
             if outcome.revision != revision:
                 return
             planned = self.planned = outcome.result
+            self.filmed = None
             self.planned_revision = revision
             self.overlays.show_plan(planned.result)
-            self.storyboard.show(planned.filmed.storyboard, planned.filmed.panels)
+            self.storyboard.clear()
             self.show_field()
             self.panels.set_progress(None)
-            self.panels.show_summary(summary_line(planned, outcome.seconds),
+            self.panels.show_summary(summary_line(planned, outcome.seconds, None),
                                      planned.result.warnings + planned.flight.warnings)
             self.playback = Playback.of(planned.flight)
             for preview in list(self.previews.values()):
                 self._preview(preview, scene)
         notify(self._clients(), "Flight planned", summary_text(planned.flight))
+        self._filmer.submit(self._film, scene, planned, outcome.seconds)
+
+    def _film(self, scene: Scene, planned: Planned, seconds: float) -> None:
+        """Measure the shots and draw the storyboard of ``planned`` unless a newer plan came."""
+        if self.planned is not planned:
+            return
+        try:
+            filmed = film(scene, planned.flight.trajectory, width=STORYBOARD_WIDTH)
+        except Exception as exc:  # noqa: BLE001 - shown to the user; the plan itself stands
+            report(self._clients(), exc)
+            return
+        with self._draw_lock:
+            if self.planned is not planned:
+                return
+            self.filmed = filmed
+            self.storyboard.show(filmed.storyboard, filmed.panels)
+            self.panels.show_summary(summary_line(planned, seconds, filmed),
+                                     planned.result.warnings + planned.flight.warnings)
 
     def _plan_failed(self, exc: Exception) -> None:
         self.panels.set_progress(None)
@@ -350,12 +373,13 @@ def summary_text(flight: Flight) -> str:
     return f"Flight: {flight.distance_m:.0f} m, {format_duration(flight.duration_s)}"
 
 
-def summary_line(planned: Planned, seconds: float) -> str:
-    """The Plan panel's summary: length and duration, clearance, solver."""
+def summary_line(planned: Planned, seconds: float, filmed: Filmed | None) -> str:
+    """The Plan panel's summary: length and duration, clearance, solver, then the shots."""
     result, chain = planned.result, planned.result.chain
     solver = f"{chain.solver} ({'optimal' if chain.optimal else 'not proven optimal'})"
+    shots = shots_markdown(filmed.shots) if filmed else "*Measuring the shots…*"
     return (f"**{summary_text(planned.flight)}**  \nClearance {result.min_clearance_m:.1f} m · "
-            f"solver {solver} · planned in {seconds:.1f} s  \n{shots_markdown(planned.filmed.shots)}")
+            f"solver {solver} · planned in {seconds:.1f} s  \n{shots}")
 
 
 def slug(name: str) -> str:

@@ -22,10 +22,10 @@ def test_storyboard_frame_click_moves_the_preview(start_studio, browser):
         wait_for(lambda: studio.planned is not None, PLAN_TIMEOUT_S, "the plan")
         s.wait_text("Shots")
         name = studio.planned.result.landmarks[0]
-        shots = studio.planned.filmed.shots[name]
+        shots = studio.filmed.shots[name]
         s.wait_text(f"{name}: {shots['crop_median']:.2f} · {shots['coverage_median']:.2f}")  # in the summary
         s.page.get_by_text("Storyboard", exact=True).first.click()  # open the folder
-        panels = studio.planned.filmed.panels
+        panels = studio.filmed.panels
         row = sorted((p for p in panels if p.row == 0), key=lambda p: p.col)
         assert [p.col for p in row] == list(range(len(row))) and len(row) == 7
         images = s.page.locator("img")
