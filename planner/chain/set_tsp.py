@@ -18,10 +18,12 @@ with 10 nodes per cluster unless named (tests/bench/bench_chain.py prints the fu
 - otherwise (M >= 18 at the default budget) -> "ils": iterated local search over cluster
   orders (planner/chain/search.py, moves in planner/chain/neighbourhoods.py), every order
   scored exactly by the layered DP, on both cores when the limit is over a second. Not
-  proven optimal. With 10 s of CPU per worker it reached the optimum of 35ftv170
-  (asymmetric), 39rat195 and 40kroA200, and 10574 (+0.16 %) on 40d198; the full table is
-  in tests/bench/bench_chain.py's output. It stops at the deadline or after its restarts
-  run out of patience, so for a seed it is deterministic unless the deadline cuts it short.
+  proven optimal. With 10 s of CPU per worker (the limit on two free cores) it reached the
+  optimum of all 12 GTSPLIB tours with 20-22 clusters and of 35ftv170 (asymmetric),
+  35si175, 36brg180, 39rat195, 40kroA200 and 40kroB200; 40d198 ends at +0.16 %. Drone-like
+  3D M = 30 and 50 reach the best cost of 120 s runs, M = 40 +0.52 % (seed 0; seeds 1, 2
+  reach it); tests/bench/bench_chain.py prints the table. It stops at the deadline or when its restarts run out of patience, so for a
+  seed it is deterministic unless the deadline cuts it short.
 
 Why our own heuristic: the survey in shared/reference/set_tsp_solvers.md measured OR-Tools
 (GLS, 5 s) and PyVRP (5 s) at 0-0.27 % above the optimum on drone-like M = 20 and up to 6.9 %
