@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+import trimesh
 import viser
 
 from app.studio.geometry import Picker, flat_mesh, merge_meshes, structure_mesh
@@ -25,6 +26,8 @@ CHUNK = 256
 GROUND_RGB = (222, 226, 214)
 TERRAIN_NODES = 180
 TERRAIN_DROP_M = 0.3  # below the true ground, so building bases do not flicker into it
+LOW_GROUND_RGB, HIGH_GROUND_RGB = (236, 242, 226), (236, 214, 170)  # terrain tint by height
+SUN = np.array([-0.5, -0.7, 1.0]) / np.linalg.norm([-0.5, -0.7, 1.0])  # as the studio's sun light
 
 PickHandler = Callable[[int], object]  # gets the index of the clicked structure
 
@@ -65,6 +68,17 @@ def terrain_mesh(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     quads = quads[np.isfinite(z[quads]).all(axis=1)]
     faces = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
     return verts.astype(np.float32), faces.astype(np.uint32)
+
+
+def terrain_colours(verts: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """RGBA per vertex: tinted by height and hill-shaded by the sun, so slopes read at a glance."""
+    z = verts[:, 2]
+    f = ((z - z.min()) / max(float(np.ptp(z)), 1e-9))[:, None]
+    tint = (1.0 - f) * np.array(LOW_GROUND_RGB) + f * np.array(HIGH_GROUND_RGB)
+    # glTF vertex colours are lit again by the studio's lights: brighten, and shade the slopes
+    shade = 0.9 + 0.6 * np.clip(normals @ SUN - SUN[2], -1.0, 1.0)[:, None]
+    rgb = np.clip(tint * shade, 0, 255).astype(np.uint8)
+    return np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
 
 
 class SceneView:
@@ -122,9 +136,11 @@ class SceneView:
     def _draw_ground(self, scene: Scene) -> None:
         if scene.terrain is not None:
             verts, faces = terrain_mesh(scene)
-            self.nodes["/ground"] = self.server.scene.add_mesh_simple(
-                "/ground", verts, faces, color=GROUND_RGB, flat_shading=False, cast_shadow=False,
-                receive_shadow=False)
+            mesh = trimesh.Trimesh(verts, faces, process=False)
+            mesh.visual.vertex_colors = terrain_colours(verts, mesh.vertex_normals)
+            self.nodes["/ground"] = self.server.scene.add_mesh_trimesh("/ground", mesh,
+                                                                       cast_shadow=False,
+                                                                       receive_shadow=False)
             return
         size = 1.6 * scene_size(scene)
         self.nodes["/ground"] = self.server.scene.add_box(
