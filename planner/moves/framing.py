@@ -15,6 +15,9 @@ prefers any move that passes.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+
 import numpy as np
 
 from planner.scene import Scene
@@ -26,13 +29,33 @@ TRIES = 12  # candidates of one category measured before the least short one is 
 CROPPING_SHOTS = ("close",)  # shot sizes that may crop on purpose
 
 
-class ShotCheck:
-    """Measures candidate moves of one landmark against the bar; ``around`` (P,3) bounds the
-    cameras (the viewing space), so the ray-casting mesh holds only what can hide the landmark."""
+_METERS: OrderedDict[int, tuple[tuple, ShotMeter]] = OrderedDict()  # by the scene's structures
+_METERS_LOCK = threading.Lock()  # the studio plans in a worker thread
 
-    def __init__(self, scene: Scene, landmark: str, around: np.ndarray, bar: Bar = Bar()):
+
+def scene_meter(scene: Scene) -> ShotMeter:
+    """One meter (one ray-casting mesh of every structure) for all the landmarks of a scene: the
+    mesh costs more to build than a landmark's candidates cost to measure. Kept for the last two
+    structure sets (the tuple is held, so its id stays unique while cached)."""
+    key = id(scene.structures)
+    with _METERS_LOCK:
+        found = _METERS.get(key)
+        if found is not None and found[0] is scene.structures:
+            _METERS.move_to_end(key)
+            return found[1]
+        meter = ShotMeter(scene)
+        _METERS[key] = (scene.structures, meter)
+        while len(_METERS) > 2:
+            _METERS.popitem(last=False)
+        return meter
+
+
+class ShotCheck:
+    """Measures candidate moves of one landmark against the bar."""
+
+    def __init__(self, scene: Scene, landmark: str, bar: Bar = Bar()):
         self.landmark = landmark
-        self.meter = ShotMeter(scene, around)
+        self.meter = scene_meter(scene)
         self.bar = bar
         self.crop_limit = 1.0 if scene.settings.shot in CROPPING_SHOTS else bar.crop_move
 
