@@ -470,7 +470,8 @@ def test_gtsplib_40kroA200_made_asymmetric_keeps_its_optimum(cpu_clock):
     inst = load("40kroA200")
     p = np.random.default_rng(4).integers(0, 3000, len(inst.costs)).astype(float)
     skewed = inst.costs + p[:, None] - p[None, :]
-    assert np.abs(skewed - skewed.T)[np.isfinite(skewed)].max() > 1000  # strongly asymmetric
+    off = np.where(np.isfinite(skewed), skewed, 0.0)  # the diagonal is inf
+    assert np.abs(off - off.T).max() > 1000  # strongly asymmetric
     sol = solve_set_tsp(skewed, inst.clusters, time_limit_s=10.0)
     assert tour_cost(skewed, sol.path) == sol.cost == tour_cost(inst.costs, sol.path)
     assert inst.optimum <= sol.cost <= 1.005 * inst.optimum
