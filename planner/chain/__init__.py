@@ -6,7 +6,8 @@
   directed moves;
 - :mod:`~planner.chain.reduced`: the Set-TSP in the packed form both solvers read;
 - :mod:`~planner.chain.set_tsp`: :func:`solve_set_tsp`, exact (layered DP, Held–Karp) where it
-  fits, else the local search of :mod:`~planner.chain.search` (§5.2).
+  fits, else the local search of :mod:`~planner.chain.search` (§5.2) on both cores, with the
+  moves of :mod:`~planner.chain.neighbourhoods`.
 """
 
 from planner.chain.routes import Route, RoutePlanner
