@@ -17,18 +17,12 @@ from planner.io.names import mark_landmarks
 from planner.missions import fly
 from planner.pipeline import Planner, with_default_views
 from planner.scene import SHOTS
-from planner.shots import measure_flight
+from planner.shots import measure_flight, shortfalls
 from tests.planning_fixtures import block, constructed_scene, sample_scene, scene_params
 from tests.scene_files import building, scene_doc, write_json
 from tests.shared import REAL, needs
 
 TOWER = block(-15, -15, 15, 15, 60.0, "Tower", landmark=True)
-
-# the targets of issue 10, item 2 (medium shot, the default)
-CROP_MOVE, CROP_PLAN = 0.25, 0.20
-COVERAGE = (0.05, 0.50)
-CENTRED, IN_SHOT, OCCLUSION = 0.95, 0.95, 0.10
-RATE_P95, RATE_MAX = 20.0, 30.0
 
 # One London Wall is left out: OSM tags the livery hall inside it (27-36 m) as another building and
 # attached neighbours hide its podium: 5 % of it is hidden from the best flyable view, a fifth
@@ -103,32 +97,11 @@ def _measure(scene, result) -> dict:
     return measure_flight(scene, path.positions_m, path.heading_deg, path.tilt_deg, path.segment, path.t_s)
 
 
-def framing_misses(shots: dict, landmarks) -> list[str]:
-    """Every target of issue 10, item 2 that the shots miss, as readable lines."""
-    misses = []
-    for name in landmarks:
-        s = shots[name]
-        checks = [(s["crop_median"] <= CROP_MOVE, f"crop median {s['crop_median']:.2f}"),
-                  (COVERAGE[0] <= s["coverage_median"] <= COVERAGE[1], f"coverage median {s['coverage_median']:.2f}"),
-                  (s["centred_fraction"] >= CENTRED, f"centred {s['centred_fraction']:.0%}"),
-                  (s["in_shot_fraction"] >= IN_SHOT, f"in shot {s['in_shot_fraction']:.0%}"),
-                  ((s["occlusion_mean"] or 0.0) <= OCCLUSION, f"occlusion mean {s['occlusion_mean']:.0%}")]
-        misses += [f"{name}: {why}" for ok, why in checks if not ok]
-    f = shots["flight"]
-    if f["crop_median"] > CROP_PLAN:
-        misses.append(f"all moves: crop median {f['crop_median']:.2f}")
-    for angle in ("heading", "tilt"):
-        p95, top = f[f"{angle}_rate_p95_deg_s"], f[f"{angle}_rate_max_deg_s"]
-        if p95 > RATE_P95 or top > RATE_MAX + 0.05:  # the time law caps the rate at the limit
-            misses.append(f"{angle} rate p95 {p95:.1f} / max {top:.1f} deg/s")
-    return misses
-
-
 @pytest.mark.parametrize("name", scene_params())
 def test_sample_scene_flights_frame_every_landmark(plans, name):
     result = plans.result(name)
     shots = _measure(sample_scene(name), result)
-    assert not framing_misses(shots, result.landmarks), framing_misses(shots, result.landmarks)
+    assert not shortfalls(shots), shortfalls(shots)  # issue 10's bar for a medium shot
 
 
 @pytest.mark.slow
@@ -139,7 +112,7 @@ def test_real_osm_flights_frame_every_landmark(file):
     scene = with_default_views(scene)
     result = Planner().plan(scene)
     shots = _measure(scene, result)
-    assert not framing_misses(shots, result.landmarks), framing_misses(shots, result.landmarks)
+    assert not shortfalls(shots), shortfalls(shots)  # issue 10's bar for a medium shot
 
 
 def test_close_shots_fill_more_of_the_frame_than_wide_ones(plans):
