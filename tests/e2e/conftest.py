@@ -15,8 +15,10 @@ from tests.e2e.harness import CHROMIUM, TIMINGS, launch
 SCENES = Path(__file__).resolve().parents[2] / "scenes"
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
+    """Chromium for one test module: it ends with the module, so no page left open keeps
+    software WebGL rendering (a core's worth of CPU) through the rest of the suite."""
     if not Path(CHROMIUM).exists():
         pytest.skip(f"the e2e tests need Chromium at {CHROMIUM} (apt-get install chromium)")
     from playwright.sync_api import sync_playwright

@@ -20,7 +20,7 @@ def test_storyboard_frame_click_moves_the_preview(start_studio, browser):
     try:
         s.button("Plan flight").click()
         wait_for(lambda: studio.planned is not None, PLAN_TIMEOUT_S, "the plan")
-        s.wait_text("Shots")
+        wait_for(lambda: studio.filmed is not None, PLAN_TIMEOUT_S, "the shots, measured after the plan")
         name = studio.planned.result.landmarks[0]
         shots = studio.filmed.shots[name]
         s.wait_text(f"{name}: {shots['crop_median']:.2f} · {shots['coverage_median']:.2f}")  # in the summary
