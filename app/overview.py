@@ -5,8 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from planner.pipeline import PlanResult
-from planner.scene import Role, Scene
+from planner import PlanResult, Role, Scene
 
 GREY, RED, YELLOW, BLUE = (170, 170, 170), (40, 40, 210), (0, 215, 255), (220, 120, 30)
 ORANGE, BROWN, DARK, WHITE = (0, 140, 255), (30, 70, 130), (40, 40, 40), (255, 255, 255)

@@ -9,9 +9,7 @@ from __future__ import annotations
 import numpy as np
 from shapely.geometry import box
 
-from planner.flight.timelaw import Flight, compute_flight
-from planner.flight.trajectory import Trajectory
-from planner.safety import Safety
+from planner import Flight, Safety, Trajectory, compute_flight
 from planner.scene import GeoOrigin, Role, Scene, Settings, Structure, wrap_heading
 
 ORIGIN = GeoOrigin(lat=47.3769, lon=8.5417, alt_m=408.0)

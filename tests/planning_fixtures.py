@@ -17,10 +17,19 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from planner.io import load_scene
-from planner.pipeline import Planner, PlanResult
-from planner.safety import Safety
-from planner.scene import FlightRequest, GeoOrigin, Pose, Role, Scene, Settings, Structure
+from planner import (
+    FlightRequest,
+    GeoOrigin,
+    Planner,
+    PlanResult,
+    Pose,
+    Role,
+    Safety,
+    Scene,
+    Settings,
+    Structure,
+    load_scene,
+)
 
 SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
 SYNTHETIC = ("single_tower", "sea_world", "fig1_three_landmarks", "fig2_four_landmarks",

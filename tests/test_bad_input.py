@@ -24,8 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from app.cli import main as cli_main
-from planner.errors import SceneError
-from planner.io import load_scene
+from planner import SceneError, load_scene
 from tests.scene_files import (
     RD_X,
     RD_Y,

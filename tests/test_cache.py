@@ -11,10 +11,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from planner import cache, pipeline
+from planner import MoveSet, Pose, cache, pipeline
 from planner.chain.routes import Route
-from planner.moves.local import MoveSet
-from planner.scene import Pose
 from tests.planning_fixtures import sample_scene, with_request
 
 MB = 2**20

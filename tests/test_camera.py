@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from planner import CameraSpec
 from planner.field.camera import Camera, look_at, view_direction
-from planner.scene import CameraSpec
 
 
 def test_fov_from_84_degree_diagonal_and_16_9() -> None:

@@ -17,12 +17,9 @@ import cv2
 import numpy as np
 import pytest
 
-from planner.export import FORMATS
-from planner.geodesy import to_geographic
+from planner import FORMATS, Pose, Safety, to_geographic
 from planner.missions import ALL_FORMATS
-from planner.safety import Safety
 from planner.shots.storyboard import CAPTION_PX, PER_MOVE, WIDTH
-from planner.scene import Pose
 from tests.planning_fixtures import SCENES_DIR, pose_miss, sample_scene, steps_m
 
 REPO = Path(__file__).resolve().parents[1]

@@ -19,12 +19,8 @@ import numpy as np
 import pytest
 from lxml import etree
 
-from planner.errors import RequestError
+from planner import FlightLimits, RequestError, Safety, compute_flight, sample_waypoints, to_local
 from planner.export import FORMATS, UnsafeMissionError, dji_wpml, export_mission, litchi_csv, write_missions
-from planner.flight.timelaw import FlightLimits, compute_flight
-from planner.flight.waypoints import sample_waypoints
-from planner.geodesy import to_local
-from planner.safety import Safety
 from tests.flight_fixtures import ORIGIN, box_scene, helix
 
 ARDUCOPTER_OK = {16, 20, 22, 115, 178, 1000, 2500, 2501}  # what the appendix's SITL accepted

@@ -8,9 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import make_interp_spline
 
-from planner.errors import PlanningError, RequestError
-from planner.flight.timelaw import FlightLimits, compute_flight
-from planner.flight.trajectory import Trajectory
+from planner import FlightLimits, PlanningError, RequestError, Trajectory, compute_flight
 from planner.scene import Settings, wrap_heading
 from tests.flight_fixtures import helix, threading_path
 

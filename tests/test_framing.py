@@ -9,15 +9,13 @@ import dataclasses
 import numpy as np
 import pytest
 
+from planner import RequestError, SceneError, fly, measure_flight, shortfalls
 from planner.field import quality
 from planner.field.camera import look_at
-from planner.errors import RequestError, SceneError
 from planner.io import geojson, load_scene
 from planner.io.names import mark_landmarks
-from planner.missions import fly
 from planner.pipeline import Planner, with_default_views
 from planner.scene import SHOTS
-from planner.shots import measure_flight, shortfalls
 from tests.planning_fixtures import block, constructed_scene, sample_scene, scene_params
 from tests.scene_files import building, scene_doc, write_json
 from tests.shared import REAL, needs

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pyproj import Geod, Transformer
 
+from planner import GeoOrigin
 from planner.geodesy import lonlat_of, to_geographic, to_local, transformer_from
-from planner.scene import GeoOrigin
 
 GEOD = Geod(ellps="WGS84")
 ORIGINS = [GeoOrigin(51.5139, -0.0983), GeoOrigin(-33.86, 151.21), GeoOrigin(0.0, 0.0),

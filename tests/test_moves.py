@@ -11,23 +11,19 @@ import itertools
 import numpy as np
 import pytest
 
-from planner.errors import PlanningError, RequestError
+from planner import KeyView, Planner, PlanningError, Pose, RequestError, Safety, compute_field
 from planner.field.camera import Camera, look_at, view_direction
 from planner.moves.local import (
     LAYERS,
     MIN_CELLS,
     SECTORS,
     LandmarkFrame,
-    fit_layers,
     e_axis,
     e_quality,
     e_rot,
+    fit_layers,
     plan_moves,
 )
-from planner.field.quality import compute_field
-from planner.pipeline import Planner
-from planner.safety import Safety
-from planner.scene import KeyView, Pose
 from tests.planning_fixtures import (
     REAL,
     SCENES_DIR,

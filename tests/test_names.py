@@ -16,12 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.errors import RequestError
-from planner.geodesy import to_geographic
-from planner.io import load_scene
+from planner import RequestError, Role, Safety, load_scene, to_geographic
 from planner.io.names import fold, mark_landmarks, named_structures, search
-from planner.safety import Safety
-from planner.scene import Role
 from tests.scene_files import building, scene_doc, write_json
 from tests.shared import REAL, needs
 

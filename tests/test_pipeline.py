@@ -13,12 +13,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from planner import fly, pipeline
+from planner import KeyView, PlanningError, Pose, RequestError, Trajectory, fly, pipeline
 from planner.field.camera import Camera
-from planner.errors import PlanningError, RequestError
-from planner.flight.trajectory import Trajectory
 from planner.pipeline import without_landmarks
-from planner.scene import KeyView, Pose
 from tests.planning_fixtures import (
     angle_diff_deg,
     assert_path_safe,

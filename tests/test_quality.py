@@ -14,14 +14,12 @@ import pytest
 from shapely.geometry import box
 
 from app.cli import main as flyby
-from planner.errors import RequestError
+from planner import GeoOrigin, RequestError, Role, Safety, Scene, Settings, Structure
 from planner.field import quality
 from planner.field.camera import Camera, look_at, view_direction
 from planner.field.occlusion import HorizonOcclusion
 from planner.field.quality import compute_field, max_viewing_distance, view_quality
 from planner.field.render import BASE_WEIGHT, composition_weights
-from planner.safety import Safety
-from planner.scene import GeoOrigin, Role, Scene, Settings, Structure
 
 TOWER = Structure(box(-15, -15, 15, 15), 60.0, role=Role.LANDMARK, group="Tower", name="Tower")
 BLOCK = Structure(box(40, -25, 55, 25), 90.0, name="Block")  # taller neighbour, east of the tower

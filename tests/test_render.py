@@ -17,10 +17,8 @@ import cv2
 import numpy as np
 import pytest
 
-from planner.io import load_scene
-from planner.scene import Pose
+from planner import DronePicture, Pose, load_scene
 from planner.shots import video
-from planner.shots.picture import DronePicture
 from planner.shots.video import Timeline, paint_frames, render_video
 
 REPO = Path(__file__).resolve().parents[1]

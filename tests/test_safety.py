@@ -19,8 +19,7 @@ from hypothesis import strategies as st
 from shapely import affinity
 from shapely.geometry import box
 
-from planner.safety import Safety
-from planner.scene import GeoOrigin, Role, Scene, Settings, Structure
+from planner import GeoOrigin, Role, Safety, Scene, Settings, Structure
 
 EPS = 1e-6
 GROW = 1.02  # zones may exceed the exact dilation by this factor of r_s, not more

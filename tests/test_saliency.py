@@ -7,9 +7,8 @@ import pytest
 import shapely
 from shapely.geometry import Point, box
 
-from planner.errors import RequestError
+from planner import GeoOrigin, RequestError, Role, Scene, Structure
 from planner.field.saliency import landmark_saliency
-from planner.scene import GeoOrigin, Role, Scene, Structure
 
 
 def scene_of(*structures: Structure) -> Scene:

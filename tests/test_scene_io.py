@@ -14,9 +14,7 @@ import numpy as np
 import pytest
 import shapely
 
-from planner.errors import SceneError
-from planner.io import load_scene, save_scene
-from planner.safety import Safety
+from planner import Safety, SceneError, load_scene, save_scene
 from planner.scene import (
     CameraSpec,
     KeyView,

@@ -9,13 +9,12 @@ import math
 import numpy as np
 import pytest
 
+from planner import ShotMeter, compute_flight, measure_flight
 from planner.field.camera import Camera
 from planner.field.saliency import landmark_saliency
-from planner.shots import ShotMeter, measure_flight
 from planner.shots.frames import SURFACE_SAMPLES
-from planner.flight.timelaw import compute_flight
-from planner.terrain import Terrain
 from planner.shots.report import Bar, camera_rates, frame_samples, runs, shortfalls, shots_table
+from planner.terrain import Terrain
 from tests.planning_fixtures import block, constructed_scene, sample_scene
 
 CAM = (0.0, -100.0, 20.0)  # 90 m from the box's south wall, level with its middle

@@ -6,9 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.scene import Pose
-from planner.shots import ShotMeter
-from planner.shots.picture import DronePicture
+from planner import DronePicture, Pose, ShotMeter
 from planner.shots.storyboard import CAPTION_PX, PER_MOVE, panels, render_storyboard
 from tests.planning_fixtures import block, constructed_scene
 from tests.test_shots import CAM, orbit_flight

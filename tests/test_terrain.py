@@ -20,14 +20,22 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from planner.errors import SceneError
-from planner.export import UnsafeMissionError, export_mission
-from planner.geodesy import to_local
+from planner import (
+    FlightRequest,
+    GeoOrigin,
+    Pose,
+    Safety,
+    Scene,
+    SceneError,
+    Structure,
+    UnsafeMissionError,
+    export_mission,
+    fly,
+    mission_files,
+    to_local,
+)
 from planner.io import load_scene, load_terrain, save_scene
-from planner.missions import fly, mission_files
 from planner.pipeline import Planner, without_landmarks
-from planner.safety import Safety
-from planner.scene import FlightRequest, GeoOrigin, Pose, Scene, Structure
 from planner.terrain import Terrain, TerrainError
 
 REPO = Path(__file__).resolve().parents[1]

@@ -11,12 +11,16 @@ import numpy as np
 import pytest
 import shapely
 
+from planner import Safety, compute_field, plan_moves
 from planner.chain.routes import Route, RoutePlanner, ZoneGraphs
-from planner.chain.transitions import (TransitionCamera, Node, e_turn, edge_pairs, reveal_switch,
-                                      transition_table)
-from planner.field.quality import compute_field
-from planner.moves.local import plan_moves
-from planner.safety import Safety
+from planner.chain.transitions import (
+    Node,
+    TransitionCamera,
+    e_turn,
+    edge_pairs,
+    reveal_switch,
+    transition_table,
+)
 from tests.planning_fixtures import block, constructed_scene, ring_of_blocks, steps_m, walled_end_scene
 
 REGION = shapely.box(-800, -800, 800, 800)

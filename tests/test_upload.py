@@ -17,12 +17,8 @@ from app.cli.main import build_parser
 from app.upload import UploadError, upload_plan
 from app.upload.link import Wire
 from app.upload.storage import difference, kept
-from planner.export import export_mission
+from planner import Safety, compute_flight, export_mission, sample_waypoints, to_geographic
 from planner.export.qgc_plan import read_items
-from planner.flight.timelaw import compute_flight
-from planner.flight.waypoints import sample_waypoints
-from planner.geodesy import to_geographic
-from planner.safety import Safety
 from tests.fake_vehicle import FakeVehicle, free_port
 from tests.flight_fixtures import ORIGIN, box_scene, helix
 

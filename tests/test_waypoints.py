@@ -7,10 +7,8 @@ import pytest
 from scipy.spatial import cKDTree
 from shapely.geometry import box
 
-from planner.errors import PlanningError, RequestError
+from planner import PlanningError, RequestError, Safety, Trajectory, compute_flight, to_local
 from planner.export.gate import FlownPath, UnsafeMissionError, check_flown_path
-from planner.flight.timelaw import compute_flight
-from planner.flight.trajectory import Trajectory
 from planner.flight.waypoints import (
     FENCE_VERTEX_BUDGET,
     MIN_SPACING_M,
@@ -18,8 +16,6 @@ from planner.flight.waypoints import (
     Mission,
     sample_waypoints,
 )
-from planner.geodesy import to_local
-from planner.safety import Safety
 from planner.scene import Role, Scene, Settings, Structure, wrap_heading
 from tests.flight_fixtures import ORIGIN, box_scene, helix, look_at, threading_path, two_towers_scene
 

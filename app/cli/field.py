@@ -14,10 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from planner.errors import RequestError
-from planner.field.quality import ViewQualityField, compute_field
+from planner import RequestError, Role, Scene, ViewQualityField, compute_field
 from planner.field.saliency import polygons
-from planner.scene import Role, Scene
 
 PANEL_PX = 300
 SLICES = 4

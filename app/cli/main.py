@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from planner.errors import FlybyError
+from planner import FlybyError
 
 # Modules that each add one subcommand; order is the order in ``flyby --help``.
 COMMAND_MODULES = ("app.cli.studio", "app.cli.scene", "app.cli.field", "app.cli.plan", "app.cli.review",

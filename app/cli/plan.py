@@ -14,16 +14,14 @@ import numpy as np
 
 from app.cli.scene import terrain_summary
 from app.overview import render_overview
-from planner.errors import RequestError
+from planner import RequestError, film, to_local
 from planner.export import write_atomic
-from planner.geodesy import to_local
 from planner.io import load_scene, load_terrain, validate_request
 from planner.io.names import mark_landmarks
 from planner.missions import ALL_FORMATS, ALTITUDE_FRAMES, fly, mission_files
 from planner.pipeline import Planner, PlanResult, with_default_views, without_landmarks
 from planner.scene import SHOTS, KeyView, Pose, Scene
 from planner.shots import shots_table
-from planner.shots.storyboard import film
 
 STAGES = ("field", "moves", "transitions", "chain", "clearance")
 

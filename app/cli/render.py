@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from app.cli.review import planned_scene, read_plan, scene_path
-from planner.io import load_scene
+from planner import load_scene
 from planner.shots.video import Timeline, render_video
 
 

@@ -10,11 +10,9 @@ import argparse
 import json
 from pathlib import Path
 
-from planner.errors import RequestError
-from planner.io import load_scene
+from planner import RequestError, Scene, load_scene
 from planner.io.names import mark_landmarks
 from planner.pipeline import without_landmarks
-from planner.scene import Scene
 from planner.shots import measure_flight, shots_table
 from planner.shots.video import Timeline
 

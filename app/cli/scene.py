@@ -9,10 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from planner.errors import RequestError
-from planner.io import load_scene, save_scene
+from planner import Pose, RequestError, Role, Scene, load_scene, save_scene
 from planner.io.names import named_structures
-from planner.scene import Pose, Role, Scene
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import platformdirs
 
+from planner import Scene
 from planner.export import write_atomic
-from planner.scene import Scene
 
 SaveFn = Callable[[Scene, Path], None]
 

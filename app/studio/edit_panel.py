@@ -18,8 +18,8 @@ import viser
 from app.studio.notify import errors_to, notify
 from app.studio.scene import aim, scene_size
 from app.studio.state import Project
+from planner import Scene
 from planner.io.names import search
-from planner.scene import Scene
 
 NO_LANDMARK = "(a new landmark)"
 FOUND_RGB = (255, 200, 0)

@@ -22,7 +22,7 @@ from viser._messages import RunJavascriptMessage
 from app.studio.geometry import Picker
 from app.studio.notify import errors_to
 from app.studio.state import structure_name
-from planner.scene import Scene
+from planner import Scene
 
 OFF = (-1.0, -1.0)  # the pointer is not over the 3D view
 REST_MS = 120  # the pointer must rest this long before the studio is asked

@@ -8,7 +8,7 @@ from collections.abc import Iterable, Iterator
 
 import viser
 
-from planner.errors import FlybyError
+from planner import FlybyError
 
 log = logging.getLogger("flyby.studio")
 

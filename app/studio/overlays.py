@@ -14,8 +14,7 @@ import cv2
 import numpy as np
 import viser
 
-from planner.field.quality import ViewQualityField
-from planner.pipeline import PlanResult
+from planner import PlanResult, ViewQualityField
 
 TRAJECTORY_RGB = (40, 200, 70)
 CANDIDATE_RGB = (245, 200, 0)

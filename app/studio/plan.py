@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from planner.scene import Scene
+from planner import Scene
 
 R = TypeVar("R")
 Progress = Callable[[str, float], None]

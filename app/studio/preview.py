@@ -16,11 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from planner.shots.picture import DronePicture
 from app.studio.geometry import camera_wxyz, vertical_fov_rad
 from app.studio.notify import errors_to
-from planner.flight.timelaw import Flight
-from planner.scene import CameraSpec, Pose
+from planner import CameraSpec, DronePicture, Flight, Pose
 
 SPEEDS = {"0.5×": 0.5, "1×": 1.0, "2×": 2.0, "4×": 4.0, "8×": 8.0}
 DRONE_RGB = (30, 30, 30)

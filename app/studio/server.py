@@ -37,15 +37,21 @@ from app.studio.state import Change, Project
 from app.studio.storyboard import WIDTH as STORYBOARD_WIDTH
 from app.studio.storyboard import StoryboardView, shots_markdown
 from app.studio.views import ViewsView, gizmo_scale
-from planner.errors import FlybyError, SceneError
+from planner import (
+    DronePicture,
+    Flight,
+    FlybyError,
+    Planner,
+    PlanResult,
+    Role,
+    Safety,
+    Scene,
+    SceneError,
+    compute_flight,
+)
 from planner.export import FORMATS, write_atomic
-from planner.flight.timelaw import Flight, compute_flight
 from planner.io import load_scene, load_terrain, save_scene
 from planner.missions import mission_files as export_flight
-from planner.pipeline import Planner, PlanResult
-from planner.safety import Safety
-from planner.scene import Role, Scene
-from planner.shots.picture import DronePicture
 from planner.shots.storyboard import Filmed, film
 from planner.shots.video import Timeline, render_video
 

@@ -17,8 +17,7 @@ import numpy as np
 
 from app.studio.geometry import forward
 from app.studio.history import EditState, History
-from planner.errors import RequestError
-from planner.scene import FlightRequest, KeyView, Pose, Role, Scene
+from planner import FlightRequest, KeyView, Pose, RequestError, Role, Scene
 
 
 class Change(str, Enum):

@@ -21,7 +21,7 @@ from app.studio.geometry import (
 )
 from app.studio.notify import errors_to
 from app.studio.scene import scene_size
-from planner.scene import Pose, Scene
+from planner import Pose, Scene
 
 START_END_RGB = (139, 90, 43)
 KEYVIEW_RGB = (240, 105, 180)

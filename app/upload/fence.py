@@ -18,9 +18,8 @@ import shapely
 from shapely.geometry import LineString, Point, Polygon
 
 from app.upload.link import FENCE, Link, Progress, Refused, UploadError, Wire
+from planner import GeoOrigin, to_local
 from planner.export.qgc_plan import Zone
-from planner.geodesy import to_local
-from planner.scene import GeoOrigin
 
 POLYGON_INCLUSION, POLYGON_EXCLUSION = 5001, 5002
 CIRCLE_INCLUSION, CIRCLE_EXCLUSION = 5003, 5004

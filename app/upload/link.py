@@ -24,7 +24,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as MAV
 
-from planner.errors import FlybyError
+from planner import FlybyError
 from planner.export.mavlink_items import Item
 
 MISSION, FENCE, RALLY = (MAV.MAV_MISSION_TYPE_MISSION, MAV.MAV_MISSION_TYPE_FENCE,

@@ -29,7 +29,7 @@ import numpy as np
 if __package__ in (None, ""):  # run as a file: make the repo importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from planner.chain.set_tsp import solve_set_tsp
+from planner import solve_set_tsp
 
 # Exact optimum of drone_instance(20, seed=0), by the Held-Karp DP without its memory cap
 # (planner.chain.set_tsp._held_karp: 1.7 GB, 358 s on the loaded 2-core dev machine).

@@ -29,8 +29,7 @@ import cv2
 import numpy as np
 import shapely
 
-from planner.shots.report import shortfalls
-
+from planner import shortfalls
 from tests.shared import REAL
 
 SCENES = Path(__file__).resolve().parents[2] / "scenes"

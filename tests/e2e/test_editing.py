@@ -11,8 +11,7 @@ import pytest
 
 from app.studio.history import EditState
 from app.studio.scene import overview_camera
-from planner.io import load_scene, save_scene
-from planner.scene import Role
+from planner import Role, load_scene, save_scene
 from tests.e2e.conftest import SCENES
 from tests.e2e.harness import TIMINGS, Session, has_node, label_text, wait_for
 

@@ -17,8 +17,7 @@ from lxml import etree
 from pymavlink import mavwp
 
 from app.studio.geometry import body_wxyz
-from planner.io import load_scene, save_scene
-from planner.scene import Role
+from planner import Role, load_scene, save_scene
 from tests.e2e.conftest import SCENES
 from tests.e2e.harness import TIMINGS, Session, has_node, wait_for
 

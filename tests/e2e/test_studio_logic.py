@@ -24,10 +24,8 @@ from app.studio.geometry import (
 from app.studio.plan import PlanRunner
 from app.studio.preview import slider_end
 from app.studio.state import Change, Project
-from planner.errors import RequestError
-from planner.io import load_scene, save_scene
+from planner import DronePicture, RequestError, load_scene, save_scene
 from planner.scene import GeoOrigin, Pose, Role, Scene, Structure, Surface
-from planner.shots.picture import DronePicture
 
 
 @pytest.fixture
