@@ -49,10 +49,10 @@ def digest(parts: Iterable[bytes | str]) -> str:
     return h.hexdigest()
 
 
-def _path(key: str) -> Path:
+def _path(key: str, directory: Path | None = None) -> Path:
     if not key or any(c in key for c in "/\\") or key.startswith("."):
         raise ValueError(f"bad cache key {key!r}")
-    return cache_dir() / f"{key}.npz"
+    return (directory or cache_dir()) / f"{key}.npz"
 
 
 def load(key: str) -> dict[str, np.ndarray] | None:
@@ -64,9 +64,9 @@ def load(key: str) -> dict[str, np.ndarray] | None:
         return None
 
 
-def save(key: str, arrays: Mapping[str, np.ndarray]) -> Path:
-    """Store ``arrays`` under ``key`` atomically and return the entry's path."""
-    path = _path(key)
+def save(key: str, arrays: Mapping[str, np.ndarray], directory: Path | None = None) -> Path:
+    """Store ``arrays`` under ``key`` atomically (in ``directory``, else :func:`cache_dir`)."""
+    path = _path(key, directory)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -105,7 +105,7 @@ def source_version(*modules: str) -> str:
 # ---- objects on disk -------------------------------------------------------------------------
 
 
-def save_object(key: str, obj: object) -> Path:
+def save_object(key: str, obj: object, directory: Path | None = None) -> Path:
     """Store a tree of frozen dataclasses, tuples, dicts, arrays and scalars under ``key``.
 
     Arrays go into the npz as they are; the structure is a JSON document beside them. Only
@@ -115,7 +115,7 @@ def save_object(key: str, obj: object) -> Path:
     arrays: dict[str, np.ndarray] = {}
     tree = _encode(obj, arrays)
     arrays["__tree__"] = np.array(json.dumps(tree, allow_nan=True))
-    return save(key, arrays)
+    return save(key, arrays, directory)
 
 
 _PENDING: dict[str, object] = {}  # key -> object queued for the writer thread
@@ -129,9 +129,11 @@ def save_object_later(key: str, obj: object) -> None:
     Until it is written, :func:`load_object` in this process returns the object itself. A failed
     write (disk full) only loses the entry.
     """
+    directory = cache_dir()  # where the cache is now, not when the writer gets to it
+
     def write() -> None:
         try:
-            save_object(key, obj)
+            save_object(key, obj, directory)
         except OSError:
             pass
         finally:

@@ -101,6 +101,16 @@ def test_objects_written_in_the_background_are_found_before_and_after():
     assert (back.length_m, back.level_m, back.climbs) == (1.7, 20.0, False)
 
 
+def test_a_background_write_goes_to_the_folder_of_when_it_was_queued(tmp_path, monkeypatch):
+    first, second = tmp_path / "first", tmp_path / "second"
+    monkeypatch.setenv(cache.ENV_VAR, str(first))
+    cache.save_object_later("test-queued-here", Route(np.zeros((2, 3)), 1.0, 20.0, False))
+    monkeypatch.setenv(cache.ENV_VAR, str(second))  # a bench's next temporary cache
+    cache.flush_writes()
+    assert (first / "test-queued-here.npz").exists()
+    assert not (second / "test-queued-here.npz").exists()
+
+
 def test_disk_cache_refuses_classes_from_elsewhere():
     cache.save_object("test-foreign", np.arange(3))
     arrays = cache.load("test-foreign")

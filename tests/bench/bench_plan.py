@@ -43,6 +43,7 @@ def _timed(fn):
 
 def _row(label: str, scene) -> float:
     """Plan ``scene`` cold, restarted and after a key view moved; print its row; return the cold CPU time."""
+    from planner.cache import flush_writes
     from planner.pipeline import Planner
 
     with tempfile.TemporaryDirectory() as cache:
@@ -57,6 +58,7 @@ def _row(label: str, scene) -> float:
         except Exception as exc:  # a moved view may land somewhere unflyable: say so
             keyview = f"{'n/a':>11}"
             print(f"  ({label}: key view replan failed: {exc})", file=sys.stderr)
+        flush_writes()  # the background writer still fills the folder about to go
     ts = result.timings_s
     print(f"{label:22} {len(result.landmarks):3d} {len(scene.structures):5d} {ts['field']:6.2f} "
           f"{ts['moves']:6.2f} {ts['transitions']:6.2f} {ts['chain']:6.2f} {cold:5.2f}/{cold_cpu:5.2f} "
