@@ -27,7 +27,7 @@ from planner.chain.routes import LevelClearance, Route, RoutePlanner, ZoneGraphs
 from planner.chain.set_tsp import ChainSolution, solve_set_tsp
 from planner.chain.transitions import Node, edge_pairs, transition_camera, transition_table
 from planner.errors import PlanningError, RequestError
-from planner.field.quality import ViewQualityField, compute_field
+from planner.field.quality import FIELD_CODE, ViewQualityField, compute_field
 from planner.flight.smoothing import SmoothingError, assemble
 from planner.flight.trajectory import Trajectory
 from planner.moves.local import LocalMove, MoveSet, plan_moves
@@ -39,7 +39,7 @@ _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safel
 MOVE_THREADS = min(2, os.cpu_count() or 1)
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
 # code that moves and transitions depend on: an edit to any of it invalidates their disk entries
-_MOVES_CODE = ("planner.moves", "planner.field", "planner.safety", "planner.scene", "planner.terrain")
+_MOVES_CODE = ("planner.moves", *FIELD_CODE)
 _EDGES_CODE = _MOVES_CODE + ("planner.chain.routes", "planner.chain.transitions")
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -14,6 +16,7 @@ import pytest
 from shapely.geometry import box
 
 from app.cli import main as flyby
+from planner import cache as disk_cache
 from planner import GeoOrigin, RequestError, Role, Safety, Scene, Settings, Structure
 from planner.field import quality
 from planner.field.camera import Camera, look_at, view_direction
@@ -222,6 +225,27 @@ def test_cache_misses_when_an_input_changes(change, monkeypatch) -> None:
     monkeypatch.setattr(quality, "_compute", lambda *a: (_ for _ in ()).throw(LookupError("miss")))
     with pytest.raises(LookupError, match="miss"):
         compute_field(scene, "Tower", voxel_m=voxel)
+
+
+@pytest.mark.parametrize("source", ["planner/field/render.py", "planner/field/occlusion.py", "planner/terrain.py"])
+def test_cache_misses_when_the_code_of_the_field_changes(source, monkeypatch) -> None:
+    scene = scene_of(TOWER, BLOCK)
+    compute_field(scene, "Tower", voxel_m=8.0)
+    read_bytes = Path.read_bytes
+    edited = lambda path: read_bytes(path) + (b"# edited" if path.as_posix().endswith(source) else b"")
+    monkeypatch.setattr(Path, "read_bytes", edited)
+    monkeypatch.setattr(disk_cache, "_SOURCE_DIGESTS", {})  # as a new process after the edit
+    monkeypatch.setattr(quality, "_compute", lambda *a: (_ for _ in ()).throw(LookupError("miss")))
+    with pytest.raises(LookupError, match="miss"):
+        compute_field(scene, "Tower", voxel_m=8.0)
+
+
+def test_the_same_code_gives_the_same_field_key_in_another_process() -> None:
+    probe = ("from tests.test_quality import TOWER, BLOCK, scene_of; from planner.field import quality; "
+             "print(quality._Setup.of(scene_of(TOWER, BLOCK), 'Tower', 8.0).key)")
+    other = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                           cwd=Path(__file__).parents[1])
+    assert other.stdout.strip() == quality._Setup.of(scene_of(TOWER, BLOCK), "Tower", 8.0).key
 
 
 def test_bad_requests_are_request_errors(tower) -> None:

@@ -25,7 +25,7 @@ Quality: each voxel's default view (at C_m when above it, else level towards it)
 :mod:`planner.field.render` and scored by eq. 1 as the share of the landmark's salient surface
 the frame composes, times a size term around the target fill (the departure from the paper is
 explained there); the field is normalised by its best voxel. Fields are cached on disk
-(:mod:`planner.cache`) under a hash of everything they depend on.
+(:mod:`planner.cache`) under a hash of everything they depend on, their code (``FIELD_CODE``) included.
 """
 
 from __future__ import annotations
@@ -49,7 +49,8 @@ from planner.field.saliency import landmark_centre, landmark_saliency, landmark_
 from planner.safety import Safety
 from planner.scene import Role, Scene, Structure
 
-CODE_VERSION = "view-quality-4"  # bump whenever the field's values change for the same inputs
+# code the field's values depend on: an edit to any of it changes the disk key (DESIGN §1)
+FIELD_CODE = ("planner.field", "planner.safety", "planner.scene", "planner.terrain")
 SHOT_FILL = {"wide": 0.45, "medium": 0.75, "close": 0.95}  # target share of the frame, by shot
 FAR_RATIO = 1.6  # S(m) reaches where the landmark fills the target / FAR_RATIO
 TARGET_VOXELS = 12_000
@@ -162,7 +163,8 @@ class _Setup:
     @cached_property
     def key(self) -> str:
         st = self.scene.settings
-        parts = [CODE_VERSION, self.landmark, repr((st.safety_radius_m, st.floor_m, st.ceiling_m, st.shot)),
+        parts = [disk_cache.source_version(*FIELD_CODE), self.landmark,
+                 repr((st.safety_radius_m, st.floor_m, st.ceiling_m, st.shot)),
                  repr((st.camera.fov_diag_deg, st.camera.aspect, RENDER_SIZE)), repr(self.voxel)]
         if self.scene.terrain is not None:
             parts.append(self.scene.terrain.digest)
