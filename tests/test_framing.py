@@ -22,10 +22,7 @@ from tests.shared import REAL, needs
 
 TOWER = block(-15, -15, 15, 15, 60.0, "Tower", landmark=True)
 
-# One London Wall is left out: OSM tags the livery hall inside it (27-36 m) as another building and
-# attached neighbours hide its podium: 5 % of it is hidden from the best flyable view, a fifth
-# from a typical one, so no move keeps the mean under 10 % (its plan gets 12 %)
-REAL_LANDMARKS = {"london_city_thames__london.osm.pbf": ("St Paul's Cathedral", "Cromwell Tower"),
+REAL_LANDMARKS = {"london_city_thames__london.osm.pbf": ("St Paul's Cathedral", "One London Wall", "Cromwell Tower"),
                   "nyc_west_village__nyc.osm.pbf": ("Superior Ink", "St. Veronica's Church")}
 
 

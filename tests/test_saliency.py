@@ -85,6 +85,19 @@ def test_buried_surfaces_of_a_tower_on_its_podium_are_dropped() -> None:
     assert s.area_m2.sum() == pytest.approx(80 * 80 + 4 * 80 * 15 + 4 * 20 * 55, rel=0.05)
 
 
+def test_surfaces_buried_in_a_neighbour_are_dropped() -> None:
+    """A party wall against an attached neighbour, and the roof under a hall the map draws as a
+    separate building, are not surface anyone can film (One London Wall in the real London file)."""
+    neighbour = Structure(box(15, -15, 35, 15), 30.0, name="Next door")
+    hall = Structure(box(-15, -15, -5, 15), 65.0, name="Hall")
+    s = landmark_saliency(scene_of(part(box(-15, -15, 15, 15), 60.0), neighbour, hall), "Tower")
+    party = (np.abs(s.points[:, 0] - 15) < 1e-6) & (s.normals[:, 0] > 0.5)
+    assert s.points[party, 2].min() > 30  # the east wall only above the neighbour's roof
+    roof = s.normals[:, 2] > 0.5
+    assert s.points[roof, 0].min() > -5  # no roof under the hall
+    assert s.area_m2.sum() == pytest.approx(20 * 30 + 30 * 30 + 3 * 30 * 60, rel=0.05)  # roof, east, W+N+S
+
+
 def test_unknown_landmark_is_a_request_error() -> None:
     with pytest.raises(RequestError, match="Tower"):
         landmark_saliency(TOWER, "Nope")

@@ -11,8 +11,10 @@ feature. The features are
 - the skeletal region of each roof: the roof polygon eroded by ``SKELETON_EROSION`` times its
   inradius (the paper erodes instead of taking the noise-prone medial axis).
 
-Surfaces and features buried inside another structure of the same landmark (a tower's walls
-inside its podium, the podium roof under the tower) are dropped.
+Surfaces buried inside another structure (a tower's walls inside its podium, the podium roof
+under the tower, a party wall against the neighbour it touches, a roof under a hall that the
+map draws as a separate building) are dropped: nobody can see them, so neither the field nor
+the shot metrics may ask for them. Features are taken from the landmark's own structures.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ SHARP_TURN_DEG = 30.0  # a tessellated curve turns less per vertex; a building c
 SKELETON_EROSION = 0.75  # fraction of the roof's inradius eroded away to leave its medial region
 SIGMA_FRACTION = 0.08  # Gaussian decay width, as a fraction of the landmark's size
 _BURIED_EPS_M = 0.05  # probe offset along the normal when testing whether a sample is buried
+_TOUCH_M = 0.5  # a neighbour this close to the footprint may bury part of the landmark's surface
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,7 @@ def landmark_saliency(scene: Scene, landmark: str, *, samples: int = SAMPLES_PER
     """Surface samples of ``landmark`` with saliency 1 on its features and Gaussian decay elsewhere."""
     structures = landmark_structures(scene, landmark)
     prisms = _Prisms(structures)
-    surface, spacing = _sample_about(prisms, samples)
+    surface, spacing = _sample_about(prisms, samples, _neighbours(scene, landmark))
     diameter, height = landmark_size_m(structures)
     sigma = max(SIGMA_FRACTION * max(diameter, height), spacing)
     dist, _ = cKDTree(_feature_points(prisms, spacing / 3.0)).query(surface.points)
@@ -130,11 +133,20 @@ class _Prisms:
         return out
 
 
-def _sample_about(prisms: _Prisms, samples: int) -> tuple[Surface, float]:
+def _neighbours(scene: Scene, landmark: str) -> _Prisms | None:
+    """The other structures that touch or overlap the landmark's footprint (None if none does)."""
+    members = set(scene.landmark(landmark).members)
+    union = shapely.union_all([scene.structures[i].footprint for i in members]).buffer(_TOUCH_M)
+    touching = np.nonzero(shapely.intersects(union, [s.footprint for s in scene.structures]))[0]
+    others = [scene.structures[i] for i in touching if i not in members]
+    return _Prisms(others) if others else None
+
+
+def _sample_about(prisms: _Prisms, samples: int, neighbours: _Prisms | None = None) -> tuple[Surface, float]:
     """Samples at the spacing that gives about ``samples`` of them once buried ones are dropped."""
     spacing = math.sqrt(prisms.area / samples)
     for _ in range(3):
-        surface = _sample(prisms, spacing)
+        surface = _sample(prisms, spacing, neighbours)
         ratio = len(surface.points) / samples
         if 0.8 <= ratio <= 1.25:
             break
@@ -142,8 +154,9 @@ def _sample_about(prisms: _Prisms, samples: int) -> tuple[Surface, float]:
     return surface, spacing
 
 
-def _sample(prisms: _Prisms, spacing: float) -> Surface:
-    """Walls and roofs sampled about every ``spacing``, samples buried in other prisms dropped."""
+def _sample(prisms: _Prisms, spacing: float, neighbours: _Prisms | None = None) -> Surface:
+    """Walls and roofs sampled about every ``spacing``, samples buried in other prisms (the
+    landmark's own or its ``neighbours``) dropped."""
     walls = [_walls(r, b, t, spacing) + (o,) for r, b, t, o in zip(prisms.rings, prisms.base, prisms.top, prisms.owner)]
     walls = [w for w in walls if len(w[0])]
     roof_pts, roof_area, roof_owner = _roofs(prisms, spacing)
@@ -151,7 +164,10 @@ def _sample(prisms: _Prisms, spacing: float) -> Surface:
     nrm = np.concatenate([w[1] for w in walls] + [np.tile([0.0, 0.0, 1.0], (len(roof_pts), 1))])
     area = np.concatenate([w[2] for w in walls] + [roof_area])
     owner = np.concatenate([np.full(len(w[0]), w[3]) for w in walls] + [roof_owner])
-    keep = ~prisms.buried(pts + _BURIED_EPS_M * nrm, owner)
+    probe = pts + _BURIED_EPS_M * nrm
+    keep = ~prisms.buried(probe, owner)
+    if neighbours is not None:
+        keep &= ~neighbours.buried(probe, np.full(len(pts), -1))
     return Surface(pts[keep], nrm[keep], area[keep])
 
 

@@ -43,7 +43,7 @@ NEAR_M = 0.5  # near plane of the silhouette clip
 CENTRE_MARGIN = 0.05  # of the frame's width and height, on each side
 IN_SHOT_SHARE = 0.25  # of the camera-facing surface area, visible in the frame
 SURFACE_SAMPLES = 200  # per landmark: ray count per frame, enough to resolve a 25 % share
-_PULL_M = 0.1  # ray targets sit this far out of the wall: a wall shared with a neighbour is hidden
+_PULL_M = 0.1  # ray targets sit this far out of the wall, so the wall itself does not hide them
 
 
 @dataclass(frozen=True)
