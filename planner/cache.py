@@ -3,6 +3,10 @@
 Disk entries are ``<key>.npz`` files in :func:`cache_dir` (the user cache directory, or
 ``$FLYBY_CACHE_DIR`` when set, as tests do). Writes are atomic (temporary file + rename), so a
 crash or a concurrent writer never leaves a half-written entry; an unreadable entry is a miss.
+The folder is kept within :func:`size_limit` by the background writer, least recently used
+entries first (a read touches its file), never removing what the current request used: see
+:func:`begin_request`. Several processes may share the folder: an entry another one removed is a
+miss.
 :func:`save_object` stores the planner's result dataclasses there too; :func:`source_version`
 makes keys change with the code that computed an entry. :class:`MemoryCache` keeps a planning
 session's results within a memory budget.
@@ -19,6 +23,8 @@ import json
 import os
 import tempfile
 import threading
+import time
+import warnings
 import zipfile
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
@@ -30,6 +36,11 @@ import platformdirs
 import shapely
 
 ENV_VAR = "FLYBY_CACHE_DIR"
+LIMIT_VAR = "FLYBY_CACHE_MAX_MB"
+DEFAULT_LIMIT_MB = 300.0  # about 2,500 studio edits of a sample scene
+RESCAN_SHARE = 0.1  # the folder is listed again after this share of the limit was written here
+PRUNE_TO = 0.9  # a prune goes down to this share of the limit, so a full folder is not listed per write
+STALE_TMP_S = 3600.0  # a temporary file this old was left by a killed writer
 
 
 def cache_dir() -> Path:
@@ -56,12 +67,24 @@ def _path(key: str, directory: Path | None = None) -> Path:
 
 
 def load(key: str) -> dict[str, np.ndarray] | None:
-    """The arrays saved under ``key``, or None when there is no readable entry."""
+    """The arrays saved under ``key``, or None when there is no readable entry.
+
+    A hit touches the file (its modification time is the last use the pruning goes by) and
+    keeps the entry for the current request.
+    """
+    path = _path(key)
     try:
-        with np.load(_path(key), allow_pickle=False) as data:
-            return {name: data[name] for name in data.files}
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError):
         return None
+    with _USAGE_LOCK:
+        _USED.add(path.name)
+    try:
+        os.utime(path)
+    except OSError:
+        pass  # removed meanwhile by another process: the arrays are read already
+    return arrays
 
 
 def save(key: str, arrays: Mapping[str, np.ndarray], directory: Path | None = None) -> Path:
@@ -75,7 +98,122 @@ def save(key: str, arrays: Mapping[str, np.ndarray], directory: Path | None = No
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _written(path)
     return path
+
+
+# ---- size bound ------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Usage:
+    """What this process knows of one cache folder's size."""
+
+    total: int | None = None  # bytes at the last listing plus what this process wrote since
+    since_listing: int = 0  # bytes this process wrote since the last listing
+    queued: bool = False  # a prune is waiting for the writer thread
+
+
+_USAGE: dict[Path, _Usage] = {}
+_USED: set[str] = set()  # file names the current request read or wrote: never pruned
+_USAGE_LOCK = threading.Lock()
+
+
+def size_limit() -> int:
+    """The cache folder's bound in bytes: ``$FLYBY_CACHE_MAX_MB`` megabytes, else 300 MB."""
+    text = os.environ.get(LIMIT_VAR, "").strip()
+    if text:
+        try:
+            mb = float(text)
+            if 0.0 <= mb < float("inf"):
+                return int(mb * 2**20)
+        except ValueError:
+            pass
+        warnings.warn(f"{LIMIT_VAR}={text!r} is not a number of megabytes: the cache keeps "
+                      f"{DEFAULT_LIMIT_MB:g} MB", stacklevel=2)
+    return int(DEFAULT_LIMIT_MB * 2**20)
+
+
+def begin_request() -> None:
+    """A new request: the entries the last one read or wrote may now be pruned.
+
+    Until this is called again, what is read or written is kept even above the limit, so a
+    request always finds what it stored (as :meth:`MemoryCache.begin` in memory).
+    """
+    with _USAGE_LOCK:
+        _USED.clear()
+
+
+def _written(path: Path) -> None:
+    """Count a new entry, and queue a prune when the folder may be over its limit."""
+    try:
+        size = path.stat().st_size
+    except OSError:
+        size = 0  # pruned meanwhile by another process
+    limit = size_limit()
+    with _USAGE_LOCK:
+        _USED.add(path.name)
+        usage = _USAGE.setdefault(path.parent, _Usage())
+        usage.since_listing += size
+        if usage.total is not None:
+            usage.total += size
+            if usage.total <= limit and usage.since_listing <= RESCAN_SHARE * limit:
+                return
+        if usage.queued:
+            return
+        usage.queued = True
+    try:
+        _WRITER.submit(prune, path.parent)
+    except RuntimeError:  # the interpreter is exiting: the next process prunes
+        pass
+
+
+def prune(directory: Path) -> int:
+    """Remove the least recently used entries of ``directory`` down to ``PRUNE_TO`` of the limit.
+
+    Runs on the writer thread, off the request path. Files another process removes meanwhile
+    are skipped; temporary files of killed writers go too. Returns the bytes left.
+    """
+    limit = size_limit()
+    with _USAGE_LOCK:
+        usage = _USAGE.setdefault(directory, _Usage())
+        usage.queued = False  # a write from now on may need another prune
+        written_before = usage.since_listing
+        used = set(_USED)
+    entries: list[tuple[float, str, int]] = []  # (last use, name, bytes)
+    now = time.time()
+    try:
+        with os.scandir(directory) as listing:
+            for entry in listing:
+                try:
+                    stat = entry.stat()
+                    if entry.name.endswith(".npz"):
+                        entries.append((stat.st_mtime, entry.name, stat.st_size))
+                    elif entry.name.endswith(".tmp") and now - stat.st_mtime > STALE_TMP_S:
+                        os.unlink(entry.path)
+                except OSError:
+                    continue  # gone between the listing and now
+    except OSError:
+        entries = []  # the folder itself is gone
+    total = sum(size for _, _, size in entries)
+    if total <= limit:
+        entries = []
+    for _, name, size in sorted(entries):
+        if total <= PRUNE_TO * limit:
+            break
+        if name in used:
+            continue
+        try:
+            os.unlink(directory / name)
+        except FileNotFoundError:
+            pass  # another process pruned it first
+        except OSError:
+            continue
+        total -= size
+    with _USAGE_LOCK:
+        usage.since_listing -= written_before
+        usage.total = total + usage.since_listing
+    return total
 
 
 # ---- code versions -------------------------------------------------------------------------
@@ -147,8 +285,9 @@ def save_object_later(key: str, obj: object) -> None:
 
 
 def flush_writes() -> None:
-    """Wait until every :func:`save_object_later` so far is on disk."""
-    _WRITER.submit(lambda: None).result()
+    """Wait until every :func:`save_object_later` so far is on disk, and pruned to the limit."""
+    for _ in range(2):  # the second wait covers the prunes that the writes queued
+        _WRITER.submit(lambda: None).result()
 
 
 def load_object(key: str) -> object | None:

@@ -115,6 +115,7 @@ class Planner:
     def plan(self, scene: Scene, progress: Progress | None = None) -> PlanResult:
         """Plan the scene's flight request; raises RequestError / PlanningError with a reason."""
         self.memory.begin()
+        cache.begin_request()
         try:
             return self._plan(scene, progress or (lambda stage, fraction: None))
         finally:

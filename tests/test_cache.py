@@ -1,4 +1,5 @@
-"""The planner's caches: the byte-bounded memory LRU, objects on disk, and code-versioned keys.
+"""The planner's caches: the byte-bounded memory LRU, objects on disk, the disk folder's bound
+and code-versioned keys.
 
 The 500-edit memory figure and the timings are benchmarks (tests/bench/bench_memory.py,
 bench_plan.py); here the bound's bookkeeping and the disk round trips are checked, fast.
@@ -7,6 +8,11 @@ bench_plan.py); here the bound's bookkeeping and the disk round trips are checke
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -178,3 +184,126 @@ def test_disk_entries_of_other_code_are_not_used(plans, monkeypatch):
     monkeypatch.setattr(pipeline, "plan_moves", lambda *a: calls.append("moves") or real_moves(*a))
     pipeline.Planner().plan(scene)
     assert calls == ["moves"], "a code change invalidates the stored moves"
+
+
+# ---- the disk cache's size bound -------------------------------------------------------------
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    """A private cache folder of this test, with the limit set through the environment."""
+    monkeypatch.setenv(cache.ENV_VAR, str(tmp_path / "cache"))
+    monkeypatch.setattr(cache, "_USED", set())
+    return cache.cache_dir()
+
+
+def _entry(i: int) -> dict[str, np.ndarray]:
+    return {"a": np.full(5000, float(i))}  # 40 KB
+
+
+def _sizes(folder) -> dict[str, int]:
+    return {p.stem: p.stat().st_size for p in folder.glob("*.npz")}
+
+
+def test_the_disk_cache_stays_within_its_limit_and_removes_the_least_recently_used(folder, monkeypatch):
+    monkeypatch.setenv(cache.LIMIT_VAR, "4")
+    now = time.time()
+    for i in range(30):
+        path = cache.save(f"e{i:02d}", _entry(i))
+        os.utime(path, (now - 1000 + i, now - 1000 + i))  # e00 is the oldest
+    cache.flush_writes()
+    assert len(_sizes(folder)) == 30, "within the limit nothing goes"
+    cache.begin_request()
+    assert cache.load("e00")["a"][0] == 0.0 and cache.load_object("e01") is None  # both read: touched
+    monkeypatch.setenv(cache.LIMIT_VAR, "0.5")
+    cache.begin_request()
+    cache.save("new", _entry(99))
+    cache.flush_writes()
+    left = _sizes(folder)
+    assert sum(left.values()) <= 0.5 * MB
+    assert {"new", "e00", "e01"} <= set(left), "the most recently used entries stay"
+    kept = sorted(int(k[1:]) for k in left if k.startswith("e") and k not in ("e00", "e01"))
+    assert kept and kept == list(range(30 - len(kept), 30)), "the older entries went first"
+
+
+def test_many_writes_stay_within_the_limit_but_never_lose_what_the_request_wrote(folder, monkeypatch):
+    monkeypatch.setenv(cache.LIMIT_VAR, "0.25")
+    cache.begin_request()
+    for i in range(10):  # one request writing 400 KB: all of it stays for now
+        cache.save_object_later(f"req-{i}", Route(np.full((1600, 3), float(i)), 1.0, 20.0, False))
+    cache.flush_writes()
+    assert len(_sizes(folder)) == 10
+    for r in range(60):  # then many requests of one entry each
+        cache.begin_request()
+        cache.save(f"later-{r:02d}", _entry(r))
+    cache.flush_writes()
+    left = _sizes(folder)
+    assert sum(left.values()) <= 0.25 * MB
+    assert "later-59" in left and not any(k.startswith("req-") for k in left)
+
+
+def test_a_file_removed_by_another_process_is_a_miss_not_an_error(folder, monkeypatch):
+    for i in range(8):
+        cache.save(f"f{i}", _entry(i))
+    cache.flush_writes()
+    real_scandir = os.scandir
+
+    class StaleListing:  # what a listing says after another process removed half of it
+        def __init__(self, path):
+            with real_scandir(path) as it:
+                self.entries = list(it)
+            for entry in self.entries[::2]:
+                os.unlink(entry.path)
+
+        def __enter__(self):
+            return iter(self.entries)
+
+        def __exit__(self, *exc):
+            return False
+
+    monkeypatch.setattr(os, "scandir", StaleListing)
+    monkeypatch.setenv(cache.LIMIT_VAR, "0")
+    cache.begin_request()
+    assert cache.prune(folder) == 0
+    monkeypatch.setattr(os, "scandir", real_scandir)
+    assert all(cache.load(f"f{i}") is None and cache.load_object(f"f{i}") is None for i in range(8))
+
+
+_HAMMER = """
+import random, sys
+import numpy as np
+from planner import cache
+me, other = sys.argv[1], sys.argv[2]
+for i in range(250):
+    cache.begin_request()
+    cache.save(f"p{me}-{i}", {"a": np.full(2500, float(i))})
+    j = random.randrange(i + 1)
+    for key in (f"p{me}-{j}", f"p{other}-{j}"):
+        got = cache.load(key)
+        assert got is None or got["a"][0] == j, key
+    if i % 10 == 0:
+        cache.prune(cache.cache_dir())
+cache.flush_writes()
+print("ok")
+"""
+
+
+def test_two_processes_share_a_small_cache_folder(folder, monkeypatch):
+    monkeypatch.setenv(cache.LIMIT_VAR, "0.2")
+    root = Path(__file__).parents[1]
+    runs = [subprocess.Popen([sys.executable, "-c", _HAMMER, a, b], cwd=root, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE) for a, b in ("ab", "ba")]
+    for run in runs:
+        out, err = run.communicate(timeout=120)
+        assert run.returncode == 0 and out.strip() == "ok", err
+    assert sum(_sizes(folder).values()) <= (1 + 2 * cache.RESCAN_SHARE) * 0.2 * MB
+    assert not list(folder.glob(".*.tmp"))
+
+
+def test_a_bad_cache_limit_is_named_and_the_default_used(monkeypatch):
+    for bad in ("lots", "-1", "inf"):
+        monkeypatch.setenv(cache.LIMIT_VAR, bad)
+        with pytest.warns(UserWarning, match=f"FLYBY_CACHE_MAX_MB='{bad}' is not a number of megabytes"):
+            assert cache.size_limit() == cache.DEFAULT_LIMIT_MB * MB
+    monkeypatch.setenv(cache.LIMIT_VAR, "12.5")
+    assert cache.size_limit() == 12.5 * MB
