@@ -154,8 +154,10 @@ def test_unreachable_and_unsafe_requests():
 
 
 def test_no_way_home_ends_hovering_with_a_warning():
-    """The flight ends between the towers; the way home crosses West, taller than the ceiling."""
+    """The flight ends between the towers; the way home crosses West, taller than the ceiling, and
+    a shed, which the warning does not blame."""
     towers = two_towers_scene()
+    towers = towers.with_structures(towers.structures + (Structure(box(-125, -5, -115, 5), 8.0, name="Shed"),))
     safety = Safety.of(towers)
     east = np.column_stack([np.linspace(-150, 0, 300), np.full(300, -60.0), np.full(300, 40.0)])
     north = np.column_stack([np.zeros(200), np.linspace(-59.5, 0, 200), np.full(200, 40.0)])
@@ -165,7 +167,8 @@ def test_no_way_home_ends_hovering_with_a_warning():
     (m,) = sample_waypoints(compute_flight(traj, towers.settings), safety, ORIGIN,
                             home_xy=(-150.0, 0.0))
     assert not m.returns_home and m.shot[-1]
-    assert any("fly home by hand" in w and "West" in w for w in m.warnings)
+    (warning,) = [w for w in m.warnings if "fly home by hand" in w]
+    assert "West" in warning and "Shed" not in warning, warning
     assert_flyable(m, safety)
     path = FlownPath((m.home_lon, m.home_lat), np.column_stack([m.lon, m.lat, m.z]), True)
     with pytest.raises(UnsafeMissionError, match="return home crosses the no-fly zone of West"):

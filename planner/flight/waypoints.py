@@ -302,8 +302,9 @@ def _transfer(safety: Safety, home: np.ndarray, view: np.ndarray) -> tuple[np.nd
     top = float(safety.tops[under].max()) + TRANSFER_MARGIN_M if len(under) else -np.inf
     level = max(float(view[2]), safety.floor_m, top)
     if safety.terrain is None and level > safety.ceiling_m:
-        names = ", ".join(sorted({safety.structures[i].label for i in under}))
-        return None, f"it would have to fly over {names} above the {safety.ceiling_m:g} m ceiling"
+        tall = under[safety.tops[under] + TRANSFER_MARGIN_M > safety.ceiling_m]
+        names = ", ".join(sorted({safety.structures[i].label for i in tall}))
+        return None, f"it would have to fly over {names}, whose no-fly zones reach above the {safety.ceiling_m:g} m ceiling"
     if safety.terrain is not None:
         low, high = _slab_along(safety, home[:2], view[:2])
         level = max(level, low + TRANSFER_MARGIN_M)
