@@ -26,10 +26,9 @@ _CUT = (90, 90, 90)  # structures taller than the slice
 _LOWER = (150, 150, 150)  # structures below the slice, outline only
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("field", help="compute a landmark's view quality field",
-                              description="Compute the view quality field of one landmark and write "
-                              "DIR/field.npz (points_m, quality) and DIR/field.png (slices).")
+def register(p: argparse.ArgumentParser) -> None:
+    p.description = ("Compute the view quality field of one landmark and write "
+                     "DIR/field.npz (points_m, quality) and DIR/field.png (slices).")
     p.add_argument("scene", metavar="SCENE", help="a .geojson, .city.json, .osm or .osm.pbf file")
     p.add_argument("--landmark", required=True, metavar="NAME", help="the landmark's name")
     p.add_argument("--out", default=".", metavar="DIR", help="output folder (default: current folder)")

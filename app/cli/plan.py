@@ -26,12 +26,10 @@ from planner.shots import shots_table
 STAGES = ("field", "moves", "transitions", "chain", "clearance")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "plan", help="plan a flight and write plan.json, overview.png, storyboard.png and mission files",
-        description="Plan one smooth, collision-free flight through the scene's landmarks. Options "
-        "override the scene file's own flight request. Positions are LAT,LON,ALT_M with the "
-        "altitude above the ground; headings are compass degrees, tilts gimbal pitch in [-90, 0].")
+def register(p: argparse.ArgumentParser) -> None:
+    p.description = ("Plan one smooth, collision-free flight through the scene's landmarks. Options "
+                     "override the scene file's own flight request. Positions are LAT,LON,ALT_M with the "
+                     "altitude above the ground; headings are compass degrees, tilts gimbal pitch in [-90, 0].")
     p.add_argument("scene", metavar="SCENE", help="a .geojson, .city.json, .osm or .osm.pbf file")
     p.add_argument("--landmarks", metavar="A,B,...", help="plan only these landmarks")
     p.add_argument("--order", metavar="A,B,...", help="visit the landmarks in this order")

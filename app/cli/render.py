@@ -12,12 +12,10 @@ from planner import load_scene
 from planner.shots.video import Timeline, render_video
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "render", help="render the planned flight through the drone camera as an .mp4 video",
-        description="Render a plan folder written by `flyby plan` as a preview video: the drone "
-        "camera's picture (as in the studio) at every frame of the timed flight, with the landmark "
-        "filmed and the time written in. H.264 when PyAV is installed, else MPEG-4 part 2.")
+def register(p: argparse.ArgumentParser) -> None:
+    p.description = ("Render a plan folder written by `flyby plan` as a preview video: the drone "
+                     "camera's picture (as in the studio) at every frame of the timed flight, with the landmark "
+                     "filmed and the time written in. H.264 when PyAV is installed, else MPEG-4 part 2.")
     p.add_argument("plan_dir", metavar="PLAN_DIR", help="a folder holding plan.json")
     p.add_argument("--out", metavar="FILE.mp4", help="the video to write (default: PLAN_DIR/preview.mp4)")
     p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")

@@ -19,11 +19,9 @@ from planner.shots.video import Timeline
 TRAJECTORY_KEYS = ("positions_m", "heading_deg", "tilt_deg", "segment", "t_s")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "review", help="measure the shots of a plan (crop, coverage, centred, in shot, occlusion)",
-        description="Recompute the shot metrics of a plan folder written by `flyby plan` and print "
-        "them as a table. The scene is the one plan.json names, unless --scene gives another.")
+def register(p: argparse.ArgumentParser) -> None:
+    p.description = ("Recompute the shot metrics of a plan folder written by `flyby plan` and print "
+                     "them as a table. The scene is the one plan.json names, unless --scene gives another.")
     p.add_argument("plan_dir", metavar="PLAN_DIR", help="a folder holding plan.json")
     p.add_argument("--scene", metavar="SCENE", help="the scene file (default: plan.json's scene_file)")
     p.add_argument("--json", action="store_true", help="print the shots as JSON instead of a table")

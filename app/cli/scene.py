@@ -13,9 +13,8 @@ from planner import Pose, RequestError, Role, Scene, load_scene, save_scene
 from planner.io.names import named_structures
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    scene = subparsers.add_parser("scene", help="inspect or convert a scene file",
-                                  description="Inspect a scene file, or convert it to GeoJSON.")
+def register(scene: argparse.ArgumentParser) -> None:
+    scene.description = "Inspect a scene file, or convert it to GeoJSON."
     actions = scene.add_subparsers(dest="action", metavar="ACTION", required=True)
     info = actions.add_parser("info", help="structures, landmarks, extent, heights and warnings")
     info.add_argument("scene", metavar="SCENE",

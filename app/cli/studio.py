@@ -5,11 +5,9 @@ from __future__ import annotations
 import argparse
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "studio", help="open the studio in your browser (the default command)",
-        description="Start Flyby Studio: open the printed URL in a browser. Without SCENE, the last "
-        "project is restored, or the default sample scene opens.")
+def register(p: argparse.ArgumentParser) -> None:
+    p.description = ("Start Flyby Studio: open the printed URL in a browser. Without SCENE, the last "
+                     "project is restored, or the default sample scene opens.")
     p.add_argument("scene", nargs="?", metavar="SCENE",
                    help="scene file to open (GeoJSON, .osm/.osm.pbf or CityJSON)")
     p.add_argument("--host", default="127.0.0.1",

@@ -9,12 +9,10 @@ from pathlib import Path
 from app.upload import upload_plan
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "upload", help="upload a .plan mission to a vehicle over MAVLink and read it back",
-        description="Upload the mission items, geofence and rally points of a QGroundControl .plan "
-        "with the MAVLink mission protocol, read them back from the vehicle and compare them with "
-        "what was sent, at the precision the autopilot stores them.")
+def register(p: argparse.ArgumentParser) -> None:
+    p.description = ("Upload the mission items, geofence and rally points of a QGroundControl .plan "
+                     "with the MAVLink mission protocol, read them back from the vehicle and compare them with "
+                     "what was sent, at the precision the autopilot stores them.")
     p.add_argument("plan", type=Path, metavar="MISSION.plan")
     p.add_argument("--connect", required=True, metavar="URL",
                    help="MAVLink connection, e.g. tcp:127.0.0.1:5760 (SITL) or udpin:0.0.0.0:14550")
