@@ -28,10 +28,10 @@ its L radial layers fitted into [h_min, ceiling].
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +56,8 @@ INTERMEDIATE = 4  # poses between two key views (Fig. 7a)
 DEGREE = 5  # B-spline degree
 MAX_STEP_M = 1.0  # sample spacing of the moves we keep, for the collision check
 COARSE_STEP_M = 4.0  # sample spacing when scoring every candidate, at least half a field voxel
+FROM_POLAR_TOL_M = 1e-4  # bracket width at which a control pose is placed
+FROM_POLAR_BISECTIONS = 6  # halvings of the ray before regula falsi takes over
 HEADING_SMOOTH_M = 6.0  # path length over which the camera heading is averaged
 SCORE_THREADS = min(2, os.cpu_count() or 1)  # candidate batches are costed on this many threads
 PARALLEL_SAMPLES = 300_000  # coordinates in a batch worth splitting
@@ -209,18 +211,47 @@ class LandmarkFrame:
         """Points on the ray from the centroid along (ψ, φ) at distance ``dist`` from the surface.
 
         The surface distance grows along such a ray once it leaves the no-fly zone, so a
-        bisection on the ray parameter finds the point (Fig. 7a).
+        bisection on the ray parameter finds the point (Fig. 7a). After FROM_POLAR_BISECTIONS
+        halvings the bracket is a few metres wide and the distance nearly linear in it: regula
+        falsi (Illinois: the end kept twice has its value halved) closes it to the same
+        tolerance in a few queries where bisection needs another eighteen.
         """
         psi_r, phi_r = np.radians(psi), np.radians(phi)
         u = np.stack([np.sin(psi_r) * np.cos(phi_r), np.cos(psi_r) * np.cos(phi_r), np.sin(phi_r)], -1)
         bounds = shapely.bounds(np.array(self.zones, dtype=object))
         reach = float(np.max(bounds[:, 2:] - bounds[:, :2]))
+
+        def excess(t: np.ndarray, rays: np.ndarray | slice = slice(None)) -> np.ndarray:
+            """Surface distance minus ``dist`` at ray parameter t: negative below the point."""
+            return self.surface_distance(self.centroid + t[:, None] * u[rays]) - dist[rays]
+
         lo = np.zeros(len(psi))
         hi = np.full(len(psi), reach + self.tops.max()) + dist
-        for _ in range(24):  # to reach / 2^24: well under a millimetre
+        g_lo, g_hi = np.full(len(psi), -np.inf), np.full(len(psi), np.inf)  # unknown at the start
+        for _ in range(FROM_POLAR_BISECTIONS):
             mid = 0.5 * (lo + hi)
-            below = self.surface_distance(self.centroid + mid[:, None] * u) < dist
-            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+            g = excess(mid)
+            below = g < 0
+            lo, g_lo = np.where(below, mid, lo), np.where(below, g, g_lo)
+            hi, g_hi = np.where(below, hi, mid), np.where(below, g_hi, g)
+        side = np.zeros(len(psi), np.int8)  # the end that moved last: -1 lo, 1 hi
+        for _ in range(4 * FROM_POLAR_BISECTIONS):
+            live = np.flatnonzero(hi - lo > FROM_POLAR_TOL_M)
+            if not len(live):
+                break
+            a, b, ga, gb = lo[live], hi[live], g_lo[live], g_hi[live]
+            with np.errstate(invalid="ignore"):  # an end never evaluated: bisect
+                share = np.where(np.isfinite(ga) & np.isfinite(gb) & (gb > ga), -ga / (gb - ga), 0.5)
+            t = np.clip(a + (b - a) * share, a + 1e-9, b - 1e-9)
+            g = excess(t, live)
+            below = g < 0
+            kept = side[live]
+            g_hi[live] = np.where(below & (kept == -1), 0.5 * gb, gb)  # Illinois
+            g_lo[live] = np.where(~below & (kept == 1), 0.5 * ga, ga)
+            lo[live], hi[live] = np.where(below, t, a), np.where(below, b, t)
+            g_lo[live] = np.where(below, g, g_lo[live])
+            g_hi[live] = np.where(below, g_hi[live], g)
+            side[live] = np.where(below, -1, 1)
         return self.centroid + (0.5 * (lo + hi))[:, None] * u
 
 
@@ -321,12 +352,22 @@ def _sample_splines(controls: np.ndarray, n_samples: int) -> tuple[np.ndarray, n
 
     Returns samples (C, n, 3) and the parameter of every control point (P,) on [0, 1].
     """
-    n_cand, n_ctrl, _ = controls.shape
-    knots_u = np.linspace(0.0, 1.0, n_ctrl)
-    spline = make_interp_spline(knots_u, controls.transpose(1, 0, 2).reshape(n_ctrl, -1),
-                                k=min(DEGREE, n_ctrl - 1))
-    u = np.linspace(0.0, 1.0, n_samples)
-    return spline(u).reshape(n_samples, n_cand, 3).transpose(1, 0, 2), knots_u
+    n_ctrl = controls.shape[1]
+    return _spline_basis(n_ctrl, n_samples) @ controls, np.linspace(0.0, 1.0, n_ctrl)
+
+
+@functools.lru_cache(maxsize=64)
+def _spline_basis(n_ctrl: int, n_samples: int) -> np.ndarray:
+    """(n_samples, n_ctrl): the samples of the interpolating spline through unit control points.
+
+    The spline is linear in its control points and every candidate of a batch has the same
+    knots, so one matrix product samples them all (what scipy's solve-then-evaluate gives,
+    to rounding, at a fraction of the cost).
+    """
+    spline = make_interp_spline(np.linspace(0.0, 1.0, n_ctrl), np.eye(n_ctrl), k=min(DEGREE, n_ctrl - 1))
+    basis = spline(np.linspace(0.0, 1.0, n_samples))
+    basis.flags.writeable = False  # shared by every thread
+    return basis
 
 
 def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
@@ -448,29 +489,44 @@ def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
 
     def chunk(r: slice) -> dict[str, np.ndarray]:
         return _costs(frame, field, safety, _Candidates(cand.controls[r], cand.anchors[r], cand.views[r]),
-                      samples[r], steps[r], ctrl_u, step)
+                      samples[r], steps[r])
 
     if len(rows) == 1:
-        return chunk(rows[0])
-    with ThreadPoolExecutor(len(rows)) as pool:
-        parts = list(pool.map(chunk, rows))
-    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        out = chunk(rows[0])
+    else:
+        with ThreadPoolExecutor(len(rows)) as pool:
+            parts = list(pool.map(chunk, rows))
+        out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    return out | dict(ctrl_u=ctrl_u, step=step)
+
+
+def _angles(frame: LandmarkFrame, cand: _Candidates, scored: dict[str, np.ndarray],
+            i: int) -> tuple[np.ndarray, np.ndarray]:
+    """Heading and tilt along the samples of scored candidate ``i`` (:func:`_view_offsets`): only
+    the candidates measured or kept need them, so they are not computed for the thousands costed."""
+    heading, tilt = _view_offsets(frame, cand.anchors[i:i + 1], cand.views[i:i + 1],
+                                  scored["ctrl_u"][:: INTERMEDIATE + 1], scored["positions"][i:i + 1],
+                                  float(scored["step"]))
+    return heading[0], tilt[0]
 
 
 def _costs(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
-           samples: np.ndarray, steps: np.ndarray, ctrl_u: np.ndarray, step: float) -> dict[str, np.ndarray]:
-    """Safety, view cells, camera angles and E_local of sampled candidates (``step``: mean spacing)."""
+           samples: np.ndarray, steps: np.ndarray) -> dict[str, np.ndarray]:
+    """Safety, view cells and E_local of sampled candidates.
+
+    E_rot needs the camera only at the ends, where :func:`_view_offsets` puts it exactly at the
+    anchors' views, so the angles along the samples are left to :func:`_angles`.
+    """
     flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
     cells = frame.cells(samples)
-    heading, tilt = _view_offsets(frame, cand.anchors, cand.views, ctrl_u[:: INTERMEDIATE + 1], samples, step)
     quality = field.sample(samples.reshape(-1, 3)).reshape(samples.shape[:2])
     weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
                                         axis=1) / 2.0, 1e-9)
     eq = e_quality(quality, weights)
     ea = e_axis(samples[:, 0], samples[:, -1], frame.axis)
-    er = e_rot(view_direction(heading[:, 0], tilt[:, 0]), view_direction(heading[:, -1], tilt[:, -1]),
-               steps.sum(axis=1))
-    return dict(positions=samples, heading=heading, tilt=tilt, quality=quality, flyable=flyable,
+    first, last = cand.views[:, 0], cand.views[:, -1]
+    er = e_rot(view_direction(first[:, 0], first[:, 1]), view_direction(last[:, 0], last[:, 1]), steps.sum(axis=1))
+    return dict(positions=samples, quality=quality, flyable=flyable,
                 cells=_count_distinct(cells), regions=_count_distinct(frame.region_of(cells)),
                 e_quality=eq, e_axis=ea, e_rot=er, cost=eq + ea + er)  # eq. (2)
 
@@ -499,17 +555,19 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
 
     def shortfall(gi: int, i: int) -> float:
         c = coarse[gi]
-        return 0.0 if check is None else check.shortfall(c["positions"][i], c["heading"][i], c["tilt"][i])
+        return 0.0 if check is None else check.shortfall(c["positions"][i], *_angles(frame, groups[gi], c, i))
 
     def fine(regions: int, gi: int, i: int, short: float) -> LocalMove | None:
         nonlocal collided
-        f = _score(frame, field, safety, groups[gi].take(np.array([i])), MAX_STEP_M)
+        one = groups[gi].take(np.array([i]))
+        f = _score(frame, field, safety, one, MAX_STEP_M)
         if not f["flyable"][0]:
             collided += 1
             return None
+        heading, tilt = _angles(frame, one, f, 0)
         return LocalMove(
-            landmark=field.landmark, positions_m=f["positions"][0], heading_deg=f["heading"][0],
-            tilt_deg=f["tilt"][0], cost=float(f["cost"][0]) + short, e_quality=float(f["e_quality"][0]),
+            landmark=field.landmark, positions_m=f["positions"][0], heading_deg=heading,
+            tilt_deg=tilt, cost=float(f["cost"][0]) + short, e_quality=float(f["e_quality"][0]),
             e_axis=float(f["e_axis"][0]), e_rot=float(f["e_rot"][0]), regions=regions,
             cells=int(f["cells"][0]), quality=f["quality"][0], e_shot=short)
 
