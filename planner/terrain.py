@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 import shapely
-from scipy import ndimage
 from shapely.geometry.base import BaseGeometry
 
 from planner.errors import RequestError
@@ -153,6 +152,8 @@ class TerrainLimits:
     """
 
     def __init__(self, terrain: Terrain, radius_m: float, floor_m: float, ceiling_m: float):
+        from scipy import ndimage  # 0.3 s to load: a scene without terrain never needs it
+
         self.terrain = terrain
         ground = terrain.amsl - terrain.datum_amsl_m
         missing = np.isnan(ground)

@@ -12,25 +12,36 @@ import pytest
 from app.cli.main import COMMANDS, build_parser, main
 
 REPO = Path(__file__).resolve().parents[1]
-HEAVY = ("numpy", "scipy", "shapely", "cv2", "trimesh", "planner.scene", "viser", "pymavlink")
+LIBRARIES = ("numpy", "scipy", "shapely", "cv2", "trimesh", "planner.scene", "viser", "pymavlink")
+STAGES = ("planner.pipeline", "planner.shots", "trimesh", "scipy.ndimage", "cv2", "pymavlink")
 
 
-def _run_in_a_process(*argv: str) -> tuple[int, str, list[str]]:
-    """Exit status, stderr and the heavy modules loaded by ``flyby ARGV`` in a fresh process."""
+def _run_in_a_process(argv: list[str], watched: tuple[str, ...]) -> tuple[int, str, list[str]]:
+    """Exit status, stderr and which of ``watched`` were imported, of ``flyby ARGV`` in a fresh process."""
     probe = ("import json, sys\nfrom app.cli.main import main\n"
-             f"try:\n    code = main({list(argv)!r})\nexcept SystemExit as exc:\n    code = exc.code\n"
-             f"print(json.dumps([code, [m for m in {HEAVY!r} if m in sys.modules]]))")
+             f"try:\n    code = main({argv!r})\nexcept SystemExit as exc:\n    code = exc.code\n"
+             f"print(json.dumps([code, [m for m in {watched!r} if m in sys.modules]]))")
     done = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=60)
     code, loaded = json.loads(done.stdout.strip().splitlines()[-1])
     return code, done.stderr, loaded
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["studio", "--help"], ["nonsense"]])
-def test_help_and_a_mistyped_command_load_no_planner(argv):
-    code, err, loaded = _run_in_a_process(*argv)
+def test_help_and_a_mistyped_command_load_no_library(argv):
+    code, err, loaded = _run_in_a_process(argv, LIBRARIES)
     assert loaded == [], f"flyby {' '.join(argv)} imported {loaded}"
     assert code == (2 if argv == ["nonsense"] else 0)
     assert argv != ["nonsense"] or "invalid choice: 'nonsense'" in err
+
+
+@pytest.mark.parametrize("argv", [["plan", "--help"], ["plan", "missing.geojson"], ["review", "--help"],
+                                  ["render", "--help"], ["upload", "--help"]])
+def test_a_commands_help_and_an_unreadable_scene_load_no_planning_stage(argv, tmp_path):
+    argv = [str(tmp_path / a) if a.endswith(".geojson") else a for a in argv]
+    code, err, loaded = _run_in_a_process(argv, STAGES)
+    assert loaded == [], f"flyby {' '.join(argv)} imported {loaded}"
+    assert code == (2 if "--help" not in argv else 0)
+    assert "--help" in argv or err.startswith("error: ") and "missing.geojson" in err
 
 
 def test_the_help_lists_every_command(capsys):

@@ -2,9 +2,9 @@
 
 Each subcommand lives in its own module under ``app/cli/`` and exposes ``register(parser)``,
 which adds its arguments and handler to the parser :data:`COMMANDS` made for it; the handler
-returns an exit status. Only the module of the command being run is imported (the planner and
-its libraries take a second or more to load), so ``flyby --help`` and a mistyped command answer
-at once. Errors meant for the user (:class:`FlybyError`) become one ``error:`` line on stderr
+returns an exit status. Only the module of the command being run is imported, and it imports
+the planner's stages in the functions that run them (they take a second or more to load), so
+``flyby --help``, a command's help and a mistyped command answer at once. Errors meant for the user (:class:`FlybyError`) become one ``error:`` line on stderr
 and exit status 2, never a traceback.
 """
 

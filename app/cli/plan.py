@@ -1,4 +1,8 @@
-"""``flyby plan``: plan a flight headless and write plan.json, overview.png, storyboard.png and the missions."""
+"""``flyby plan``: plan a flight headless and write plan.json, overview.png, storyboard.png and the missions.
+
+The planner's stages are imported by the functions that run them, so that ``flyby plan --help``
+and a scene file that cannot be read answer without loading them (a second).
+"""
 
 from __future__ import annotations
 
@@ -8,20 +12,20 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from app.cli.scene import terrain_summary
-from app.overview import render_overview
-from planner import RequestError, film, to_local
+from planner import RequestError, to_local
 from planner.export import write_atomic
 from planner.io import load_scene, load_terrain, validate_request
 from planner.io.names import mark_landmarks
 from planner.missions import ALL_FORMATS, ALTITUDE_FRAMES, fly, mission_files
-from planner.pipeline import Planner, PlanResult, with_default_views, without_landmarks
 from planner.scene import SHOTS, KeyView, Pose, Scene
-from planner.shots import shots_table
+
+if TYPE_CHECKING:
+    from planner.pipeline import PlanResult
 
 STAGES = ("field", "moves", "transitions", "chain", "clearance")
 
@@ -53,14 +57,22 @@ def register(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    scene = load_scene(args.scene)
-    if args.terrain:
-        scene = load_terrain(args.terrain, scene)
-    scene = apply_options(scene, args)
     formats = tuple(f for f in args.format.split(",") if f)
     unknown = [f for f in formats if f not in ALL_FORMATS]
     if unknown or not formats:
         raise RequestError(f'--format "{args.format}": known formats are {", ".join(ALL_FORMATS)}')
+    scene = load_scene(args.scene)
+    if args.terrain:
+        scene = load_terrain(args.terrain, scene)
+    return plan_and_write(apply_options(scene, args), args, formats)
+
+
+def plan_and_write(scene: Scene, args: argparse.Namespace, formats: tuple[str, ...]) -> int:
+    """Plan the flight, write the plan folder and print what was planned."""
+    from app.overview import render_overview
+    from planner import Planner, film
+    from planner.shots import shots_table
+
     out = Path(args.out or f"{Path(args.scene).name.split('.')[0]}-plan")
     progress = None if args.quiet else _Progress()
     planner = Planner()
@@ -95,6 +107,8 @@ def apply_options(scene: Scene, args: argparse.Namespace) -> Scene:
     Landmarks are named as the file names them, or by the names of its structures (a raw OSM or
     CityJSON file tags no landmarks): see :func:`planner.io.names.mark_landmarks`.
     """
+    from planner.pipeline import with_default_views, without_landmarks
+
     chosen = None
     if args.shot:
         scene = dataclasses.replace(scene, settings=dataclasses.replace(scene.settings, shot=args.shot))
@@ -195,6 +209,8 @@ def write_all(out: Path, files: dict[str, bytes]) -> None:
 
 
 def _png(bgr: np.ndarray) -> bytes:
+    import cv2
+
     return cv2.imencode(".png", bgr)[1].tobytes()
 
 

@@ -9,7 +9,6 @@ from pathlib import Path
 
 from app.cli.review import planned_scene, read_plan, scene_path
 from planner import load_scene
-from planner.shots.video import Timeline, render_video
 
 
 def register(p: argparse.ArgumentParser) -> None:
@@ -28,6 +27,8 @@ def register(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner.shots.video import Timeline, render_video
+
     folder = Path(args.plan_dir)
     doc = read_plan(folder)
     timeline = Timeline.from_plan(doc["trajectory"])

@@ -12,9 +12,6 @@ from pathlib import Path
 
 from planner import RequestError, Scene, load_scene
 from planner.io.names import mark_landmarks
-from planner.pipeline import without_landmarks
-from planner.shots import measure_flight, shots_table
-from planner.shots.video import Timeline
 
 TRAJECTORY_KEYS = ("positions_m", "heading_deg", "tilt_deg", "segment", "t_s")
 
@@ -29,6 +26,8 @@ def register(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner.shots import shots_table
+
     doc = read_plan(Path(args.plan_dir))
     scene = planned_scene(load_scene(scene_path(doc, args.scene, Path(args.plan_dir))), doc)
     shots = review(scene, doc)
@@ -63,6 +62,8 @@ def scene_path(doc: dict, given: str | None, folder: Path) -> Path:
 
 def planned_scene(scene: Scene, doc: dict) -> Scene:
     """The scene with plan.json's landmarks as landmarks, as ``flyby plan`` marked them by name."""
+    from planner.pipeline import without_landmarks
+
     names = doc.get("landmarks")
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise RequestError("plan.json: landmarks must be a list of names")
@@ -72,6 +73,9 @@ def planned_scene(scene: Scene, doc: dict) -> Scene:
 
 def review(scene: Scene, doc: dict) -> dict:
     """The ``shots`` section for plan.json's trajectory in ``scene``."""
+    from planner.shots import measure_flight
+    from planner.shots.video import Timeline
+
     flight = Timeline.from_plan(doc["trajectory"])
     for name in {s.removeprefix("move:") for s in flight.segment if s.startswith("move:")}:
         scene.landmark(name)

@@ -6,8 +6,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from app.upload import upload_plan
-
 
 def register(p: argparse.ArgumentParser) -> None:
     p.description = ("Upload the mission items, geofence and rally points of a QGroundControl .plan "
@@ -26,6 +24,8 @@ def register(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.upload import upload_plan  # pymavlink loads only when a mission is sent
+
     progress = TerminalProgress() if sys.stderr.isatty() else None
     try:
         report = upload_plan(args.plan, args.connect, timeout_s=args.timeout,
