@@ -376,10 +376,12 @@ class MemoryCache:
         return key in self._entries
 
     def begin(self) -> None:
-        """A new request: entries the last one pinned may now be evicted."""
+        """A new request: entries the last one pinned may now be evicted, by the next :meth:`put`
+        or :meth:`settle`; not here, before this request has touched (pinned) what it reuses:
+        over the budget that evicted a scene's safety zones and clearance just before the replan
+        of a moved key view needed them (London: 3 s to rebuild)."""
         with self._lock:
             self._request += 1
-            self._evict()
 
     def get(self, key: Hashable, default: object = None) -> object:
         with self._lock:

@@ -52,8 +52,21 @@ def test_memory_cache_keeps_what_the_current_request_uses_even_over_budget():
     assert "old" not in memo, "an entry of an earlier request goes first"
     assert memo.get("x") is not None and memo.get("y") is not None, "this request's entries stay"
     assert memo.nbytes > memo.budget_bytes
-    memo.begin()  # the next request may evict them
-    assert len(memo) == 0 and memo.nbytes == 0
+    memo.begin()  # the next request may evict them, once it has taken what it reuses
+    assert memo.get("y") is not None
+    memo.settle()
+    assert set(memo._entries) == {"y"}
+
+
+def test_memory_cache_keeps_what_the_next_request_reuses_even_over_budget():
+    memo = cache.MemoryCache(1 * MB)
+    memo.begin()
+    memo.put("scene", _array(2))
+    memo.put("edit", _array(0.5))
+    memo.begin()  # a replan of the same scene: reuses "scene", not "edit"
+    assert memo.get("scene") is not None, "not evicted before the request could reuse it"
+    memo.put("new edit", _array(0.5))
+    assert set(memo._entries) == {"scene", "new edit"} and memo.evictions == 1
 
 
 def test_memory_cache_measures_growing_values_again():
