@@ -117,6 +117,7 @@ class _Usage:
 _USAGE: dict[Path, _Usage] = {}
 _USED: set[str] = set()  # file names the current request read or wrote: never pruned
 _USAGE_LOCK = threading.Lock()
+_PRUNE_LOCK = threading.Lock()
 
 
 def size_limit() -> int:
@@ -132,6 +133,17 @@ def size_limit() -> int:
         warnings.warn(f"{LIMIT_VAR}={text!r} is not a number of megabytes: the cache keeps "
                       f"{DEFAULT_LIMIT_MB:g} MB", stacklevel=2)
     return int(DEFAULT_LIMIT_MB * 2**20)
+
+
+def touch(key: str) -> None:
+    """Mark the disk entry ``key`` used now (its value was used from memory), if it is there."""
+    path = _path(key)
+    with _USAGE_LOCK:
+        _USED.add(path.name)
+    try:
+        os.utime(path)
+    except OSError:
+        pass  # not written yet, or pruned: nothing to keep
 
 
 def begin_request() -> None:
@@ -174,13 +186,29 @@ def prune(directory: Path) -> int:
     Runs on the writer thread, off the request path. Files another process removes meanwhile
     are skipped; temporary files of killed writers go too. Returns the bytes left.
     """
-    limit = size_limit()
-    with _USAGE_LOCK:
-        usage = _USAGE.setdefault(directory, _Usage())
-        usage.queued = False  # a write from now on may need another prune
-        written_before = usage.since_listing
-        used = set(_USED)
-    entries: list[tuple[float, str, int]] = []  # (last use, name, bytes)
+    with _PRUNE_LOCK:  # one at a time in this process, so that each listing settles the count
+        limit = size_limit()
+        with _USAGE_LOCK:
+            usage = _USAGE.setdefault(directory, _Usage())
+            usage.queued = False  # a write from now on may need another prune
+            written_before = usage.since_listing
+            used = set(_USED)
+        entries = _listing(directory)
+        total = sum(size for _, _, size in entries)
+        for _, name, size in sorted(entries) if total > limit else ():
+            if total <= PRUNE_TO * limit:
+                break
+            if name not in used and _remove(directory / name):
+                total -= size
+        with _USAGE_LOCK:
+            usage.since_listing -= written_before
+            usage.total = total + usage.since_listing
+        return total
+
+
+def _listing(directory: Path) -> list[tuple[float, str, int]]:
+    """(last use, file name, bytes) of each entry in ``directory``; stale temporary files go."""
+    entries = []
     now = time.time()
     try:
         with os.scandir(directory) as listing:
@@ -194,26 +222,19 @@ def prune(directory: Path) -> int:
                 except OSError:
                     continue  # gone between the listing and now
     except OSError:
-        entries = []  # the folder itself is gone
-    total = sum(size for _, _, size in entries)
-    if total <= limit:
-        entries = []
-    for _, name, size in sorted(entries):
-        if total <= PRUNE_TO * limit:
-            break
-        if name in used:
-            continue
-        try:
-            os.unlink(directory / name)
-        except FileNotFoundError:
-            pass  # another process pruned it first
-        except OSError:
-            continue
-        total -= size
-    with _USAGE_LOCK:
-        usage.since_listing -= written_before
-        usage.total = total + usage.since_listing
-    return total
+        return []  # the folder itself is gone
+    return entries
+
+
+def _remove(path: Path) -> bool:
+    """Delete an entry; False when it cannot be (another process holds it open on Windows)."""
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass  # another process pruned it first
+    except OSError:
+        return False
+    return True
 
 
 # ---- code versions -------------------------------------------------------------------------
@@ -358,14 +379,16 @@ class MemoryCache:
     :meth:`begin` starts a request; every entry it reads or writes is pinned until the next
     one, so a request always finds the results it produced and reused, even above the budget.
     Values that grow after they are stored (lazily built graphs) are measured again by
-    :meth:`settle`. Thread-safe: the studio plans in a worker while the UI reads results.
+    :meth:`settle`. An entry also kept on disk (``disk_key``) has its file touched when it is
+    read here, so that the disk's pruning, which sees only file times, keeps what is in use.
+    Thread-safe: the studio plans in a worker while the UI reads results.
     """
 
     def __init__(self, budget_bytes: int):
         self.budget_bytes = int(budget_bytes)
         self.nbytes = 0
         self.evictions = 0
-        self._entries: OrderedDict[Hashable, list] = OrderedDict()  # key -> [value, bytes, request, grows]
+        self._entries: OrderedDict[Hashable, list] = OrderedDict()  # key -> [value, bytes, request, grows, disk_key]
         self._request = 0
         self._lock = threading.RLock()
 
@@ -390,16 +413,18 @@ class MemoryCache:
                 return default
             self._entries.move_to_end(key)
             entry[2] = self._request
-            return entry[0]
+        if entry[4] is not None:
+            touch(entry[4])
+        return entry[0]
 
-    def put(self, key: Hashable, value: object, *, grows: bool = False) -> object:
-        """Store ``value`` (pinned for this request) and return it."""
+    def put(self, key: Hashable, value: object, *, grows: bool = False, disk_key: str | None = None) -> object:
+        """Store ``value`` (pinned for this request) and return it; ``disk_key``: where it is on disk."""
         size = nbytes_of(value)
         with self._lock:
             old = self._entries.pop(key, None)
             if old is not None:
                 self.nbytes -= old[1]
-            self._entries[key] = [value, size, self._request, grows]
+            self._entries[key] = [value, size, self._request, grows, disk_key]
             self.nbytes += size
             self._evict()
         return value

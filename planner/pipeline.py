@@ -27,7 +27,7 @@ from planner.chain.routes import LevelClearance, Route, RoutePlanner, ZoneGraphs
 from planner.chain.set_tsp import ChainSolution, solve_set_tsp
 from planner.chain.transitions import Node, edge_pairs, transition_camera, transition_table
 from planner.errors import PlanningError, RequestError
-from planner.field.quality import FIELD_CODE, ViewQualityField, compute_field
+from planner.field.quality import FIELD_CODE, ViewQualityField, compute_field, field_key
 from planner.flight.smoothing import SmoothingError, assemble
 from planner.flight.trajectory import Trajectory
 from planner.moves.local import LocalMove, MoveSet, plan_moves
@@ -155,7 +155,8 @@ class Planner:
             key = ("field", skey, name)
             found = self.memory.get(key)
             fields[name] = found if found is not None else self.memory.put(
-                key, compute_field(scene, name, safety, cache=self.disk_cache))
+                key, compute_field(scene, name, safety, cache=self.disk_cache),
+                disk_key=field_key(scene, name) if self.disk_cache else None)
         timings["field"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -253,15 +254,18 @@ class Planner:
         """The result stored under ``key`` in memory, else on disk (then kept in memory), else None."""
         found = self.memory.get(key)
         if found is None and self.disk_cache:
-            found = cache.load_object(self._disk_key(key, code))
+            disk_key = self._disk_key(key, code)
+            found = cache.load_object(disk_key)
             if found is not None:
-                self.memory.put(key, found)
+                self.memory.put(key, found, disk_key=disk_key)
         return found
 
     def _keep(self, key: tuple, value: object, code: tuple[str, ...]) -> object:
-        if self.disk_cache:
-            cache.save_object_later(self._disk_key(key, code), value)
-        return self.memory.put(key, value)
+        if not self.disk_cache:
+            return self.memory.put(key, value)
+        disk_key = self._disk_key(key, code)
+        cache.save_object_later(disk_key, value)
+        return self.memory.put(key, value, disk_key=disk_key)
 
     @staticmethod
     def _disk_key(key: tuple, code: tuple[str, ...]) -> str:

@@ -187,6 +187,23 @@ def test_a_restarted_planner_plans_from_disk(plans, monkeypatch):
     assert again.landmarks == first.landmarks and again.chosen == first.chosen
 
 
+def test_what_a_planner_uses_from_memory_stays_fresh_on_disk(plans):
+    scene = sample_scene("single_tower")
+    planner = plans.planner("single_tower")
+    planner.plan(scene)
+    cache.flush_writes()
+    memo = planner.memory
+    kept = {entry[4] for entry in memo._entries.values() if entry[4] is not None and entry[2] == memo._request}
+    assert {k.split("-")[0] for k in kept} >= {"field", "moves", "edges"}
+    files = [cache.cache_dir() / f"{k}.npz" for k in kept]
+    long_ago = time.time() - 10_000
+    for path in files:
+        os.utime(path, (long_ago, long_ago))
+    planner.plan(scene)  # all from memory: no file is read
+    stale = [p.name for p in files if p.stat().st_mtime < long_ago + 1]
+    assert not stale, "entries used from memory are touched on disk, so pruning keeps them"
+
+
 def test_disk_entries_of_other_code_are_not_used(plans, monkeypatch):
     scene = sample_scene("single_tower")
     plans.result("single_tower")

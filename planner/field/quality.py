@@ -270,6 +270,11 @@ def compute_field(scene: Scene, landmark: str, safety: Safety | None = None, *, 
     return field
 
 
+def field_key(scene: Scene, landmark: str, voxel_m: float | None = None) -> str:
+    """The disk cache key :func:`compute_field` stores the landmark's field under."""
+    return _Setup.of(scene, landmark, voxel_m).key
+
+
 def view_quality(scene: Scene, landmark: str, positions: np.ndarray, heading_deg: np.ndarray,
                  tilt_deg: np.ndarray, safety: Safety | None = None) -> np.ndarray:
     """Q_m (N,) of arbitrary poses, normalised like the landmark's field (may exceed 1 for a pose
