@@ -1,9 +1,11 @@
 """Benchmark of a long editing session: one Planner, the start view moved EDITS times.
 
 Run: ``python -m tests.bench.bench_memory [SCENE] [EDITS]`` (default sea_world, 500). Prints the
-process's resident memory and the replan times as the edits go on, and the cache's own byte
-count. The planner's caches are LRU by bytes (planner.cache.MemoryCache): the process should
-grow by less than 150 MB over 500 edits, with replans as fast at the end as at the start.
+process's resident memory and the replan times as the edits go on, the memory cache's own byte
+count and the disk cache folder's size. The planner's caches are LRU by bytes
+(planner.cache.MemoryCache): the process should grow by less than 150 MB over 500 edits, with
+replans as fast at the end as at the start. The folder stays within ``$FLYBY_CACHE_MAX_MB``
+(300 MB by default; set it to a few MB to see it pruned within a short run).
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ def rss_mb() -> float:
     return float("nan")
 
 
+def folder_mb(folder: str) -> float:
+    return sum(p.stat().st_size for p in Path(folder).glob("*.npz")) / MB
+
+
 def moved_start(scene, k: int):
     """The start view moved around where it was, to a new place each edit (a gizmo drag)."""
     from planner.scene import Pose
@@ -42,6 +48,7 @@ def moved_start(scene, k: int):
 
 
 def run(name: str, edits: int) -> None:
+    from planner import cache as cache_module
     from planner.errors import FlybyError
     from planner.io import load_scene
     from planner.pipeline import Planner
@@ -54,7 +61,8 @@ def run(name: str, edits: int) -> None:
         base = rss_mb()
         print(f"{name}: after the first plan {base:.0f} MB resident, cache {planner.memory.nbytes / MB:.0f} MB "
               f"(budget {planner.memory.budget_bytes / MB:.0f} MB); load {os.getloadavg()[0]:.1f}")
-        header = f"{'edits':>6} {'rss MB':>7} {'growth':>7} {'cache MB':>9} {'evicted':>8} {'wall s':>7} {'cpu s':>6}"
+        header = (f"{'edits':>6} {'rss MB':>7} {'growth':>7} {'cache MB':>9} {'evicted':>8} {'disk MB':>8} "
+                  f"{'wall s':>7} {'cpu s':>6}")
         print(header)
         print("-" * len(header))
         walls, cpus, failed = [], [], 0
@@ -69,10 +77,13 @@ def run(name: str, edits: int) -> None:
             if k % max(1, edits // 10) == 0 or k == edits:
                 now = rss_mb()
                 print(f"{k:6d} {now:7.0f} {now - base:7.0f} {planner.memory.nbytes / MB:9.0f} "
-                      f"{planner.memory.evictions:8d} {np.median(walls[-20:]):7.2f} {np.median(cpus[-20:]):6.2f}")
+                      f"{planner.memory.evictions:8d} {folder_mb(cache):8.1f} {np.median(walls[-20:]):7.2f} "
+                      f"{np.median(cpus[-20:]):6.2f}")
         print(f"\nreplan median wall / cpu: first 20 edits {np.median(walls[:20]):.2f} / {np.median(cpus[:20]):.2f} s,"
               f" last 20 {np.median(walls[-20:]):.2f} / {np.median(cpus[-20:]):.2f} s; {failed} edits refused; "
               f"load {os.getloadavg()[0]:.1f}")
+        cache_module.flush_writes()  # before the folder goes
+        print(f"disk cache {folder_mb(cache):.1f} MB, limit {cache_module.size_limit() / MB:g} MB")
 
 
 if __name__ == "__main__":
