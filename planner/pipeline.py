@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -40,7 +41,7 @@ MOVE_THREADS = min(2, os.cpu_count() or 1)
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
 # code that moves and transitions depend on: an edit to any of it invalidates their disk entries
 _MOVES_CODE = ("planner.moves", *FIELD_CODE)
-_EDGES_CODE = _MOVES_CODE + ("planner.chain.routes", "planner.chain.transitions")
+_EDGES_CODE = _MOVES_CODE + ("planner.chain.polylines", "planner.chain.routes", "planner.chain.transitions")
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,7 @@ class EdgeBlock:
 
     cost: np.ndarray  # (n_from, n_to), inf where there is no edge or no route
     routes: tuple[Route | None, ...]  # row-major over (from, to)
+    switch_m: np.ndarray  # (n_from, n_to), where along each route the camera pans
 
 
 class Planner:
@@ -185,7 +187,7 @@ class Planner:
                     ids.append(len(nodes))
                     nodes.append(Node.of_move(mv, j, rev))
             clusters.append(ids)
-        costs, routes = self._transitions(scene, skey, safety, nodes, fields, names)
+        costs, routes, switch_m = self._transitions(scene, skey, safety, nodes, fields, names)
         timings["transitions"] = time.perf_counter() - t
 
         report("chain", 0.0)
@@ -196,8 +198,9 @@ class Planner:
             solution = self._solve(costs, clusters, cluster_order, node_costs, names, nodes)
             chain_nodes = [nodes[i] for i in solution.path]
             chain_routes = [routes[(a, b)] for a, b in zip(solution.path[:-1], solution.path[1:])]
-            cameras = [transition_camera(a, b, r, fields, scene.settings.transition_speed_m_s)
-                       for a, b, r in zip(chain_nodes[:-1], chain_nodes[1:], chain_routes)]
+            cameras = [transition_camera(nodes[a], nodes[b], switch_m[a, b], fields,
+                                         scene.settings.transition_speed_m_s)
+                       for a, b in zip(solution.path[:-1], solution.path[1:])]
             try:
                 trajectory = assemble(chain_nodes, chain_routes, cameras, safety)
                 break
@@ -281,7 +284,8 @@ class Planner:
 
     def _transitions(self, scene: Scene, skey: str, safety: Safety, nodes: list[Node],
                      fields: dict[str, ViewQualityField], names: list[str]):
-        """Cost matrix and routes of every chain edge, reusing blocks whose node groups did not change.
+        """Cost matrix, routes and camera pans of every chain edge, reusing blocks whose node groups
+        did not change.
 
         A group is the start view, the end view or one landmark's moves; the edges between two
         groups are cached (in memory and on disk) as one :class:`EdgeBlock`. The missing blocks'
@@ -307,20 +311,19 @@ class Planner:
             for b in missing:
                 rows, cols = groups[b[0]], groups[b[1]]
                 block = EdgeBlock(table.cost[np.ix_(rows, cols)].copy(),
-                                  tuple(table.routes.get((u, v)) for u in rows for v in cols))
+                                  tuple(table.routes.get((u, v)) for u in rows for v in cols),
+                                  table.switch_m[np.ix_(rows, cols)].copy())
                 blocks[b] = self._keep(block_key[b], block, _EDGES_CODE)
         n = len(nodes)
-        costs = np.full((n, n), np.inf)
+        costs, switch_m = np.full((n, n), np.inf), np.full((n, n), np.nan)
         routes = {}
-        for u, v in pairs:
-            gu, gv = group_of[u], group_of[v]
-            i, j = groups[gu].index(u), groups[gv].index(v)
-            block = blocks[(gu, gv)]
-            route = block.routes[i * len(groups[gv]) + j]
-            if route is not None:
-                costs[u, v] = block.cost[i, j]
-                routes[(u, v)] = route
-        return costs, routes
+        for (gu, gv), block in blocks.items():  # a block holds every pair between its two groups
+            rows, cols = groups[gu], groups[gv]
+            costs[np.ix_(rows, cols)] = block.cost
+            switch_m[np.ix_(rows, cols)] = block.switch_m
+            routes.update((pair, r) for pair, r in zip(itertools.product(rows, cols), block.routes)
+                          if r is not None)
+        return costs, routes, switch_m
 
     def _zone_graphs(self, scene: Scene, skey: str, safety: Safety, fields: dict[str, ViewQualityField],
                      build: bool = True) -> ZoneGraphs | None:

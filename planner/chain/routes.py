@@ -23,6 +23,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Polygon
 
+from planner.chain.polylines import arc_lengths, resample, split, stack
 from planner.safety import Safety
 from planner.terrain import TerrainLimits
 
@@ -197,17 +198,30 @@ class LevelClearance:
         self.corner_graphs: OrderedDict[tuple, _Sights] = OrderedDict()
 
     def free_m(self, level_m: float) -> np.ndarray:
-        if level_m not in self._free:
-            raster = self.safety.raster
-            blocked = (raster.touched >= level_m).astype(np.uint8)
-            # two cells of dilation cover sight lines that clip a cell between two samples taken
-            # up to MIN_STEP_CELLS apart
-            blocked = cv2.dilate(blocked, np.ones((5, 5), np.uint8))
-            # distance from a free cell to the nearest blocked one, less a cell's half-diagonal
-            # (the 5x5 mask overestimates true distances by under 2 %, hence the 0.97)
-            free = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5)
-            self._free[level_m] = np.where(blocked == 1, 0.0, np.maximum(0.97 * free - 0.75, 1e-3) * raster.cell)
-        return self._free[level_m]
+        # a cell's touched height is a zone top, so the levels between two tops block the same
+        # cells and share one map (over terrain the levels reach far above every building)
+        tops = self.safety.tops[self.safety.tops >= level_m]
+        key = float(tops.min()) if len(tops) else np.inf
+        if key not in self._free:
+            self._free[key] = self._distances(level_m) if len(tops) else \
+                np.full(self.safety.raster.touched.shape, np.inf, dtype=np.float32)
+        return self._free[key]
+
+    def _distances(self, level_m: float) -> np.ndarray:
+        raster = self.safety.raster
+        blocked = (raster.touched >= level_m).astype(np.uint8)
+        # two cells of dilation cover sight lines that clip a cell between two samples taken
+        # up to MIN_STEP_CELLS apart
+        blocked = cv2.dilate(blocked, np.ones((5, 5), np.uint8))
+        # distance from a free cell to the nearest blocked one, less a cell's half-diagonal
+        # (the 5x5 mask overestimates true distances by under 2 %, hence the 0.97)
+        free = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5)
+        free *= 0.97
+        free -= 0.75
+        np.maximum(free, 1e-3, out=free)
+        free *= raster.cell
+        free[blocked == 1] = 0.0
+        return free
 
 
 class _TerrainSight:
@@ -316,87 +330,108 @@ class RoutePlanner:
 
         First every pair tries the level of its lower endpoint, keeping between the two
         altitudes; pairs with no such route, or one much longer than the straight line, also
-        try climbing to successive cruise levels. Candidates are verified in one batch.
+        try climbing to successive cruise levels, until a climb is safe or one could no longer
+        be shorter than the route it would replace. Candidates are verified in one batch.
         """
         best: list[Route | None] = [None] * len(pairs)
-        flat = []
-        lows = [float(np.floor(min(self.endpoints[a, 2], self.endpoints[b, 2]) / LEVEL_STEP_M) * LEVEL_STEP_M)
-                for a, b in pairs]
-        for low in sorted(set(lows)):
-            self._search(low, True, [a for (a, _), at in zip(pairs, lows) if at == low])
-        for k, (a, b) in enumerate(pairs):
-            pa, pb = self.endpoints[a], self.endpoints[b]
-            low = lows[k]
-            path = self._path(low, a, b)
-            if path is not None:
-                flat.append((k, _ramp(path, pa[2], pb[2]), low, False))
-        self._keep_best(best, flat)
-        pending = [k for k, (a, b) in enumerate(pairs)
-                   if best[k] is None
-                   or best[k].length_m > 1.05 * np.linalg.norm(self.endpoints[b] - self.endpoints[a])]
+        a, b = (np.array([p[i] for p in pairs], dtype=np.int64).reshape(-1) for i in (0, 1))
+        za, zb = self.endpoints[a, 2], self.endpoints[b, 2]
+        lows = np.floor(np.minimum(za, zb) / LEVEL_STEP_M) * LEVEL_STEP_M
+        for low in np.unique(lows):
+            self._search(float(low), True, a[lows == low])
+        found = [(k, path) for k in range(len(pairs))
+                 for path in [self._path(float(lows[k]), a[k], b[k])] if path is not None]
+        if found:
+            ks = np.array([k for k, _ in found])
+            ramps = split(*_ramps([path for _, path in found], za[ks], zb[ks]))
+            self._keep_best(best, [(k, pts, float(lows[k]), False) for k, pts in zip(ks, ramps)])
+        straight = np.linalg.norm(self.endpoints[b] - self.endpoints[a], axis=1)
+        plan_2d = np.linalg.norm(self.endpoints[b, :2] - self.endpoints[a, :2], axis=1)
+        pending = np.array([k for k in range(len(pairs))
+                            if best[k] is None or best[k].length_m > 1.05 * straight[k]], dtype=np.int64)
+        if self.safety.terrain is not None:  # first, so that fewer pairs need to climb below
+            self._over_terrain(best, a, b, straight)
         for level in self._climb_levels:
-            todo = [k for k in pending if level > self.endpoints[list(pairs[k])][:, 2].max()]
-            if not todo:
+            # a climb to this level is at least as long as its plan length and its climbs, so a
+            # pair whose route is already shorter gains nothing here or higher up
+            known = np.array([best[k].length_m if best[k] is not None else np.inf for k in pending])
+            climb = np.maximum(level - za[pending], 0.0) + np.maximum(level - zb[pending], 0.0)
+            pending = pending[np.hypot(plan_2d[pending], climb) < known]
+            todo = pending[level > np.maximum(za[pending], zb[pending])]
+            if not len(todo):
+                if not len(pending):
+                    break
                 continue
-            self._search(float(level), True, [pairs[k][0] for k in todo])
+            self._search(float(level), True, a[todo])
             climbs = []
             for k in todo:
-                a, b = pairs[k]
-                path = self._path(float(level), a, b)
+                path = self._path(float(level), a[k], b[k])
                 if path is not None:
-                    pts = np.vstack([self.endpoints[a], np.c_[path, np.full(len(path), level)],
-                                     self.endpoints[b]])
-                    climbs.append((k, pts, float(level), True))
+                    pts = np.vstack([self.endpoints[a[k]], np.c_[path, np.full(len(path), level)],
+                                     self.endpoints[b[k]]])
+                    climbs.append((int(k), pts, float(level), True))
             done = self._keep_best(best, climbs)
-            pending = [k for k in pending if k not in done]  # higher levels only add climbing
-            if not pending:
+            pending = pending[~np.isin(pending, list(done))]  # higher levels only add climbing
+            if not len(pending):
                 break
-        if self.safety.terrain is not None:
-            self._over_terrain(best, pairs)
         return best
 
-    def _over_terrain(self, best: list[Route | None], pairs: list[tuple[int, int]]) -> None:
+    def _over_terrain(self, best: list[Route | None], a: np.ndarray, b: np.ndarray,
+                      straight: np.ndarray) -> None:
         """Routes that climb over the terrain: around the zones taller than a level in plan, with
         the lowest straight climbs and descents (the upper hull of the terrain and lower zones
-        under the path) in height. Tried at the lower endpoint's level and the next cruise level."""
-        pending = [k for k, r in enumerate(best) if r is None or r.length_m > 1.05 * np.linalg.norm(
-            np.subtract(*self.endpoints[list(pairs[k])]))]
+        under the path) in height. Tried at the lower endpoint's level and the next cruise level,
+        where the plan length alone does not already exceed the best route found."""
+        known = np.array([r.length_m if r is not None else np.inf for r in best])
+        pending = np.flatnonzero(known > 1.05 * straight)
+        za, zb = self.endpoints[a, 2], self.endpoints[b, 2]
         tries = []
         for k in pending:
-            za, zb = self.endpoints[list(pairs[k]), 2]
-            low = float(np.floor(min(za, zb) / LEVEL_STEP_M) * LEVEL_STEP_M)
-            tries += [(k, level) for level in [low, *[float(v) for v in self._climb_levels if v > max(za, zb)][:1]]]
+            low = float(np.floor(min(za[k], zb[k]) / LEVEL_STEP_M) * LEVEL_STEP_M)
+            tries += [(k, level) for level in [low, *[float(v) for v in self._climb_levels
+                                                      if v > max(za[k], zb[k])][:1]]]
         for level in sorted({level for _, level in tries}):
-            self._search(level, False, [pairs[k][0] for k, at in tries if at == level])
-        candidates, seen = [], set()
+            self._search(level, False, [a[k] for k, at in tries if at == level])
+        paths, owners, seen = [], [], set()
         for k, level in tries:
-            a, b = pairs[k]
-            path = self._path(level, a, b, terrain=False)
-            if path is not None and (k, path.tobytes()) not in seen:  # levels often share a path
+            dist = self._from[(level, False)][a[k]][0][b[k]]
+            if not dist < known[k]:  # unreachable there, or already longer in plan
+                continue
+            path = self._path(level, a[k], b[k], terrain=False)
+            if (k, path.tobytes()) not in seen:  # levels often share a path
                 seen.add((k, path.tobytes()))
-                candidates.append((k, self._hull(path, self.endpoints[a, 2], self.endpoints[b, 2]), np.nan, True))
-        self._keep_best(best, candidates)
+                paths.append(path)
+                owners.append(k)
+        if paths:
+            hulls = self._hulls(paths, za[owners], zb[owners])
+            self._keep_best(best, [(int(k), h, np.nan, True) for k, h in zip(owners, hulls)])
 
-    def _hull(self, path2d: np.ndarray, za: float, zb: float) -> np.ndarray:
-        """The 2D path given the lowest piecewise-straight height profile over what is under it."""
+    def _hulls(self, paths: list[np.ndarray], za: np.ndarray, zb: np.ndarray) -> list[np.ndarray]:
+        """Each 2D path given the lowest piecewise-straight height profile over what is under it,
+        from ``za`` to ``zb``; all paths sampled and bounded together."""
         limits, raster = self.safety.limits, self.safety.raster
-        step = 0.5 * min(limits.terrain.cell, raster.cell * 4)
-        seg = np.linalg.norm(np.diff(path2d, axis=0), axis=1)
-        s_corner = np.r_[0.0, np.cumsum(seg)]
-        total = s_corner[-1]
-        s = np.linspace(0.0, total, max(int(np.ceil(total / step)), 1) + 1)
-        xy = np.column_stack([np.interp(s, s_corner, path2d[:, 0]), np.interp(s, s_corner, path2d[:, 1])])
+        xy, owner, counts, s = resample(paths, 0.5 * min(limits.terrain.cell, raster.cell * 4))
+        first = np.r_[0, np.cumsum(counts)[:-1]]
+        total = s[first + counts - 1]
         need = limits.bounds_at(xy)[0]
         ci, cj, on = raster.cells_of(xy)
         tops = np.full(len(xy), -np.inf)
         tops[on] = raster.touched[cj[on], ci[on]]
-        stub = (s > GRAPH_MARGIN_M) & (s < total - GRAPH_MARGIN_M)  # endpoints may hug a zone
+        stub = (s > GRAPH_MARGIN_M) & (s < total[owner] - GRAPH_MARGIN_M)  # endpoints may hug a zone
         need = np.maximum(need, np.where(stub, tops, -np.inf)) + 1.0
-        hull_s, hull_z = _upper_hull(*_above_chord(s[1:-1], need[1:-1], total, za, zb))
-        keep = np.union1d(hull_s, s_corner)
-        z = np.interp(keep, hull_s, hull_z)
-        return np.column_stack([np.interp(keep, s_corner, path2d[:, 0]),
-                                np.interp(keep, s_corner, path2d[:, 1]), z])
+        block_s, block_z, block_owner = _blocks_above_chord(s, need, first, counts, total, za, zb)
+        cut = np.searchsorted(block_owner, np.arange(len(paths) + 1))
+        out = []
+        for p, path2d in enumerate(paths):
+            seg = np.linalg.norm(np.diff(path2d, axis=0), axis=1)
+            s_corner = np.r_[0.0, np.cumsum(seg)]
+            hull_s, hull_z = _upper_hull(np.r_[0.0, block_s[cut[p]:cut[p + 1]], total[p]],
+                                         np.r_[za[p], block_z[cut[p]:cut[p + 1]], zb[p]])
+            keep = np.union1d(hull_s, s_corner)
+            out.append(np.column_stack([np.interp(keep, s_corner, path2d[:, 0]),
+                                        np.interp(keep, s_corner, path2d[:, 1]),
+                                        np.interp(keep, hull_s, hull_z)]))
+        return out
 
     def _keep_best(self, best: list[Route | None], candidates: list) -> set[int]:
         """Verify candidate polylines in one batch; keep each safe one if shorter.
@@ -407,38 +442,37 @@ class RoutePlanner:
         """
         if not candidates:
             return set()
-        polys = [_dedupe(c[1]) for c in candidates]
-        vertex_owner = np.repeat(np.arange(len(polys)), [len(p) for p in polys])
-        bad = np.zeros(len(polys), dtype=bool)
-        bad[vertex_owner[self.safety.out_of_altitude(np.concatenate(polys))]] = True
+        pts, offsets = stack([c[1] for c in candidates])
+        step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        keep = np.r_[True, step > 1e-6]  # repeated vertices go
+        keep[offsets[:-1]] = True
+        n = len(candidates)
+        offsets = np.r_[0, np.cumsum(np.add.reduceat(keep, offsets[:-1]))]
+        pts = pts[keep]
+        vertex_owner = np.repeat(np.arange(n), np.diff(offsets))
+        inner = np.ones(len(pts) - 1, dtype=bool)  # legs within one polyline
+        inner[offsets[1:-1] - 1] = False
+        legs_a, legs_b, leg_owner = pts[:-1][inner], pts[1:][inner], vertex_owner[:-1][inner]
+        levels = np.array([c[2] for c in candidates], dtype=float)
+        bad = np.zeros(n, dtype=bool)
+        bad[vertex_owner[self.safety.out_of_altitude(pts)]] = True
         if self.safety.terrain is not None:  # every leg, exactly, against the terrain
-            leg_owner = np.repeat(np.arange(len(polys)), [len(p) - 1 for p in polys])
-            a = np.concatenate([p[:-1] for p in polys])
-            b = np.concatenate([p[1:] for p in polys])
-            bad[leg_owner[self.safety.segment_out_of_altitude(a, b)]] = True
-        by_level: dict[float, list[int]] = {}
-        exact = [i for i, c in enumerate(candidates) if np.isnan(c[2])]  # no level: all legs exact
-        if exact:
-            owner = np.repeat(exact, [len(polys[i]) - 1 for i in exact])
-            hit = self.safety.segment_zone_index(np.concatenate([polys[i][:-1] for i in exact]),
-                                                 np.concatenate([polys[i][1:] for i in exact]))
-            bad[owner[hit >= 0]] = True
-        for i, (_, _, level, _) in enumerate(candidates):
-            if not np.isnan(level):
-                by_level.setdefault(level, []).append(i)
-        for level, ids in by_level.items():
-            legs = [(i, p[:-1], p[1:]) for i in ids for p in [polys[i]]]
-            owner = np.concatenate([np.full(len(a), i) for i, a, _ in legs])
-            a = np.concatenate([a for _, a, _ in legs])
-            b = np.concatenate([b for _, _, b in legs])
-            graph = self.graphs.level(level)
+            bad[leg_owner[self.safety.segment_out_of_altitude(legs_a, legs_b)]] = True
+        exact = np.isnan(levels)[leg_owner]  # no level: all legs exact
+        if exact.any():
+            hit = self.safety.segment_zone_index(legs_a[exact], legs_b[exact])
+            bad[leg_owner[exact][hit >= 0]] = True
+        for level in np.unique(levels[~np.isnan(levels)]):
+            sel = levels[leg_owner] == level
+            a, b, owner = legs_a[sel], legs_b[sel], leg_owner[sel]
+            graph = self.graphs.level(float(level))
             vertical = np.all(np.isclose(a[:, :2], b[:, :2]), axis=1)
             # the first and last level legs of each route leave and reach its endpoints
             idx = np.arange(len(a))
             level_idx = np.where(vertical, len(a), idx)
-            first = np.full(len(polys), len(a))
+            first = np.full(n, len(a))
             np.minimum.at(first, owner, level_idx)
-            last = np.full(len(polys), -1)
+            last = np.full(n, -1)
             np.maximum.at(last, owner, np.where(vertical, -1, idx))
             at_a = np.zeros(len(a), dtype=bool)
             at_b = np.zeros(len(a), dtype=bool)
@@ -455,17 +489,16 @@ class RoutePlanner:
             ex_a = [vertical, at_a, at_b]
             ex_from = [a, a, b - direction * stub[:, None]]
             ex_to = [b, a + direction * stub[:, None], b]
-            for sel, p0, p1 in zip(ex_a, ex_from, ex_to):
-                if sel.any():
-                    clear[sel] &= self.safety.segment_zone_index(p0[sel], p1[sel]) < 0
+            for ex, p0, p1 in zip(ex_a, ex_from, ex_to):
+                if ex.any():
+                    clear[ex] &= self.safety.segment_zone_index(p0[ex], p1[ex]) < 0
             bad[owner[~clear]] = True
+        lengths = np.bincount(leg_owner, weights=np.linalg.norm(legs_b - legs_a, axis=1), minlength=n)
         done = set()
-        for (k, _, level, climbs), pts, is_bad in zip(candidates, polys, bad):
-            if is_bad:
-                continue
-            length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
-            if best[k] is None or length < best[k].length_m:
-                best[k] = Route(pts, length, level, climbs)
+        for i in np.flatnonzero(~bad):
+            k, _, level, climbs = candidates[i]
+            if best[k] is None or lengths[i] < best[k].length_m:
+                best[k] = Route(pts[offsets[i]:offsets[i + 1]].copy(), float(lengths[i]), level, climbs)
             done.add(k)
         return done
 
@@ -493,24 +526,30 @@ def _sphere_trace(a: np.ndarray, b: np.ndarray, start: np.ndarray, end: np.ndarr
     return visible
 
 
-def _above_chord(s: np.ndarray, z: np.ndarray, total: float, za: float, zb: float,
-                 block: int = HULL_BLOCK) -> tuple[np.ndarray, np.ndarray]:
-    """The points the upper hull of (0, za), (s, z), (total, zb) depends on, fewer of them.
+def _blocks_above_chord(s: np.ndarray, z: np.ndarray, first: np.ndarray, counts: np.ndarray,
+                        total: np.ndarray, za: np.ndarray, zb: np.ndarray,
+                        block: int = HULL_BLOCK) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points each profile's upper hull depends on, fewer of them, for many profiles at once.
 
-    Runs of ``block`` samples become their highest z at both ends of the run (the hull over
+    Profile p is (0, za[p]), its samples (s, z) between its first and last, (total[p], zb[p]).
+    Runs of ``block`` inner samples become their highest z at both ends of the run (the hull over
     those is at least as high at every sample), and points under the chord from end to end
-    cannot be hull vertices.
+    cannot be hull vertices. Returns their s, z and profile, in profile and s order.
     """
-    n = len(s)
-    if n:
-        start = np.arange(0, n, block)
-        top = np.maximum.reduceat(z, start)
-        end = np.minimum(start + block - 1, n - 1)
-        s = np.column_stack([s[start], s[end]]).ravel()
-        z = np.repeat(top, 2)
-        above = z > za + (zb - za) * s / max(total, 1e-9)
-        s, z = s[above], z[above]
-    return np.r_[0.0, s, total], np.r_[za, z, zb]
+    inner = np.maximum(counts - 2, 0)
+    n_blocks = -(-inner // block)
+    owner = np.repeat(np.arange(len(counts)), n_blocks)
+    k = np.arange(n_blocks.sum()) - np.repeat(np.cumsum(n_blocks) - n_blocks, n_blocks)
+    start = first[owner] + 1 + k * block
+    end = np.minimum(start + block, (first + counts - 1)[owner])  # exclusive, never past the last
+    if not len(start):
+        return np.empty(0), np.empty(0), np.empty(0, np.int64)
+    top = np.maximum.reduceat(z, np.column_stack([start, end]).ravel())[::2]
+    bs = np.column_stack([s[start], s[end - 1]]).ravel()
+    bz = np.repeat(top, 2)
+    bo = np.repeat(owner, 2)
+    above = bz > za[bo] + (zb[bo] - za[bo]) * bs / np.maximum(total[bo], 1e-9)
+    return bs[above], bz[above], bo[above]
 
 
 def _upper_hull(s: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -537,16 +576,13 @@ def _ground_in(terrain, region: Polygon) -> np.ndarray:
     return ground if len(ground) else np.zeros(1)
 
 
-def _ramp(path2d: np.ndarray, za: float, zb: float) -> np.ndarray:
-    """Give a 2D polyline an altitude changing linearly with distance from za to zb."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path2d, axis=0), axis=1))])
-    f = s / s[-1] if s[-1] > 0 else np.zeros_like(s)
-    return np.c_[path2d, za + f * (zb - za)]
-
-
-def _dedupe(pts: np.ndarray) -> np.ndarray:
-    keep = np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6]
-    return pts[keep]
+def _ramps(paths2d: list[np.ndarray], za: np.ndarray, zb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """2D polylines given an altitude changing linearly with distance from za to zb, as a batch."""
+    pts, offsets = stack(paths2d)
+    s = arc_lengths(pts, offsets)
+    n = np.diff(offsets)
+    f = s / np.repeat(np.where(s[offsets[1:] - 1] > 0, s[offsets[1:] - 1], np.inf), n)
+    return np.c_[pts, np.repeat(za, n) + f * np.repeat(zb - za, n)], offsets
 
 
 def _convex_corners(geom) -> np.ndarray:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.chain.polylines import arc_lengths, resample
 from planner.chain.routes import Route, RoutePlanner
 from planner.field.camera import look_at, view_direction
 from planner.field.quality import ViewQualityField
@@ -89,6 +90,7 @@ class TransitionTable:
     e_quality: np.ndarray
     e_rot: np.ndarray
     e_turn: np.ndarray
+    switch_m: np.ndarray  # (n, n) where along the route the camera pans (eq. 8's switch); NaN: no edge
 
 
 def e_turn(d_m: np.ndarray, d_mt: np.ndarray, d_tm: np.ndarray, d_m2: np.ndarray) -> np.ndarray:
@@ -124,11 +126,11 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
     """
     n = len(nodes)
     cost = np.full((n, n), np.inf)
-    eq_m, er_m, et_m = (np.full((n, n), np.nan) for _ in range(3))
+    eq_m, er_m, et_m, sw_m = (np.full((n, n), np.nan) for _ in range(4))
     routes = planner.routes([(endpoint_of[(u, "exit")], endpoint_of[(v, "entry")]) for u, v in pairs])
     found = {pair: r for pair, r in zip(pairs, routes) if r is not None}
     if not found:
-        return TransitionTable(found, cost, eq_m, er_m, et_m)
+        return TransitionTable(found, cost, eq_m, er_m, et_m, sw_m)
     names = sorted(fields)
     lm_index = np.array([names.index(nd.landmark) if nd.landmark else -1 for nd in nodes])
     exit_pt = np.array([nd.exit for nd in nodes])
@@ -141,16 +143,17 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
                              np.array([nd.tilt_deg[0] for nd in nodes]))
 
     u, v = (np.array(x) for x in zip(*found))
-    pts, owner, counts = _resample_all([r.points for r in found.values()], SAMPLE_STEP_M)
-    _, mean_q = _switches(pts, owner, counts, lm_index[u], lm_index[v], fields)
+    pts, owner, counts, _ = resample([r.points for r in found.values()], SAMPLE_STEP_M)
+    k, mean_q = _switches(pts, owner, counts, lm_index[u], lm_index[v], fields)
     length = np.array([r.length_m for r in found.values()])
     mid = pts[np.r_[0, np.cumsum(counts)[:-1]] + counts // 2]
     eq = 1.0 - np.minimum(mean_q, 1.0)  # eq. (8), the flown camera's quality
     er = e_rot(q_exit[u], q_entry[v], np.maximum(length, 1.0))  # eq. (5)
     et = e_turn(d_out[u], _units(mid - exit_pt[u]), _units(entry_pt[v] - mid), d_in[v])  # eq. (9)
     eq_m[u, v], er_m[u, v], et_m[u, v] = eq, er, et
+    sw_m[u, v] = _switch_m(pts, counts, k)
     cost[u, v] = eq + er + et  # eq. (6)
-    return TransitionTable(found, cost, eq_m, er_m, et_m)
+    return TransitionTable(found, cost, eq_m, er_m, et_m, sw_m)
 
 
 def reveal_switch(q_src: np.ndarray, q_dst: np.ndarray, tie: np.ndarray,
@@ -189,6 +192,15 @@ def _at_switch(tie: np.ndarray, first: np.ndarray, k: np.ndarray, counts: np.nda
     return out
 
 
+def _switch_m(pts: np.ndarray, counts: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Metres along each resampled route of switch k: halfway between samples k - 1 and k."""
+    offsets = np.r_[0, np.cumsum(counts)]
+    s = arc_lengths(pts, offsets)
+    first, last = offsets[:-1], offsets[1:] - 1
+    inside = np.clip(first + k, first + 1, last)
+    return np.where(k <= 0, 0.0, np.where(k >= counts, s[last], 0.5 * (s[inside - 1] + s[inside])))
+
+
 def _switches(pts: np.ndarray, owner: np.ndarray, counts: np.ndarray, src: np.ndarray, dst: np.ndarray,
               fields: dict[str, ViewQualityField]) -> tuple[np.ndarray, np.ndarray]:
     """:func:`reveal_switch` for resampled routes whose ends look at landmarks ``src``/``dst``.
@@ -197,21 +209,24 @@ def _switches(pts: np.ndarray, owner: np.ndarray, counts: np.ndarray, src: np.nd
     """
     names = sorted(fields)
     centroids = np.array([fields[name].centroid_m for name in names])
-    q_src, q_dst = _looked_at(pts, src[owner], names, fields), _looked_at(pts, dst[owner], names, fields)
+    q_src, q_dst = _looked_at(pts, src[owner], dst[owner], names, fields)
     return reveal_switch(q_src, q_dst, _tie_break(pts, owner, src, dst, centroids), counts)
 
 
-def _looked_at(pts: np.ndarray, which: np.ndarray, names: list[str],
-               fields: dict[str, ViewQualityField]) -> np.ndarray:
-    """Q of landmark ``which[i]`` (index into names, -1 for none) at each sample, 0 where none."""
-    q = np.zeros(len(pts))
+def _looked_at(pts: np.ndarray, src: np.ndarray, dst: np.ndarray, names: list[str],
+               fields: dict[str, ViewQualityField]) -> tuple[np.ndarray, np.ndarray]:
+    """Q of landmarks ``src[i]`` and ``dst[i]`` (indices into names, -1 for none) at each
+    sample, 0 where none; each field is sampled once, for both."""
+    q = np.zeros((2, len(pts)))
     for i, name in enumerate(names):
         f = fields[name]
-        sel = np.flatnonzero(which == i)
+        sel = np.flatnonzero((src == i) | (dst == i))
         near = np.linalg.norm(pts[sel] - f.centroid_m, axis=1) <= f.max_distance_m + 2.0 * f.voxel_m
         sel = sel[near]  # the field is 0 beyond its viewing space
-        q[sel] = f.sample(pts[sel])
-    return q
+        value = f.sample(pts[sel])
+        q[0, sel[src[sel] == i]] = value[src[sel] == i]
+        q[1, sel[dst[sel] == i]] = value[dst[sel] == i]
+    return q[0], q[1]
 
 
 def _tie_break(pts: np.ndarray, owner: np.ndarray, src: np.ndarray, dst: np.ndarray,
@@ -280,16 +295,10 @@ class TransitionCamera:
         return _smoothstep((s - (centre - width / 2.0)) / width)
 
 
-def transition_camera(u: Node, v: Node, route: Route, fields: dict[str, ViewQualityField],
+def transition_camera(u: Node, v: Node, switch_m: float, fields: dict[str, ViewQualityField],
                       speed_m_s: float) -> TransitionCamera:
-    """The camera of the chosen transition u -> v, with the same switch eq. (8) scored."""
-    pts, owner, counts = _resample_all([route.points], SAMPLE_STEP_M)
-    names = sorted(fields)
-    index = [np.array([names.index(n.landmark) if n.landmark else -1]) for n in (u, v)]
-    k, _ = _switches(pts, owner, counts, index[0], index[1], fields)
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
-    k0 = int(k[0])
-    switch_m = 0.0 if k0 == 0 else s[-1] if k0 >= len(s) else 0.5 * (s[k0 - 1] + s[k0])
+    """The camera of the chosen transition u -> v, panning where eq. (8) scored it
+    (:attr:`TransitionTable.switch_m`)."""
     return TransitionCamera(
         source=fields[u.landmark].centroid_m if u.landmark else None,
         target=fields[v.landmark].centroid_m if v.landmark else None,
@@ -323,32 +332,6 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
 def _wrap(deg: np.ndarray | float) -> np.ndarray:
     """Angles wrapped into [-180, 180)."""
     return (np.asarray(deg, dtype=float) + 180.0) % 360.0 - 180.0
-
-
-def _resample_all(polylines: list[np.ndarray], step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every polyline resampled about every ``step`` m, ends included, as one array.
-
-    Returns the samples, the polyline of each sample and the sample count per polyline.
-    """
-    seg_a = np.concatenate([p[:-1] for p in polylines])
-    seg_b = np.concatenate([p[1:] for p in polylines])
-    seg_owner = np.repeat(np.arange(len(polylines)), [len(p) - 1 for p in polylines])
-    seg_len = np.linalg.norm(seg_b - seg_a, axis=1)
-    total = np.bincount(seg_owner, weights=seg_len, minlength=len(polylines))
-    counts = np.maximum(np.ceil(total / step).astype(np.int64) + 1, 2)
-    owner = np.repeat(np.arange(len(polylines)), counts)
-    first = np.repeat(np.r_[0, np.cumsum(counts)[:-1]], counts)
-    s = (np.arange(counts.sum()) - first) / np.repeat(counts - 1, counts) * total[owner]
-    # locate each sample's segment: offsets of the segments along their own polyline
-    seg_start = np.cumsum(seg_len) - seg_len
-    seg_start -= np.repeat(np.r_[0, np.cumsum(total)[:-1]], [len(p) - 1 for p in polylines])
-    seg_start[np.r_[0, np.cumsum([len(p) - 1 for p in polylines])[:-1]]] = 0.0  # no round-off
-    seg_start = np.maximum(seg_start, 0.0)
-    key_seg = seg_owner * (total.max() + 1) + seg_start
-    key = owner * (total.max() + 1) + s
-    k = np.clip(np.searchsorted(key_seg, key, side="right") - 1, 0, len(seg_a) - 1)
-    f = np.clip((s - seg_start[k]) / np.maximum(seg_len[k], 1e-12), 0.0, 1.0)
-    return seg_a[k] + f[:, None] * (seg_b[k] - seg_a[k]), owner, counts
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

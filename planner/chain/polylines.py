@@ -1,0 +1,55 @@
+"""Many polylines as one array, for the route and transition stages that handle thousands at once.
+
+A batch is the polylines' vertices stacked, with ``offsets`` (len + 1) marking where each starts;
+arc lengths, resampling and splitting then cost a few numpy calls instead of one loop per route.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def stack(polylines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices of every polyline in one array, and the offsets where each one starts."""
+    offsets = np.r_[0, np.cumsum([len(p) for p in polylines])].astype(np.int64)
+    return np.concatenate(polylines), offsets
+
+
+def split(points: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
+    """The polylines of a batch again (views into ``points``)."""
+    return np.split(points, offsets[1:-1])
+
+
+def arc_lengths(points: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Distance along its own polyline to every vertex of a batch (0 at each first vertex)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    seg[offsets[1:-1] - 1] = 0.0  # no segment from one polyline's last vertex to the next's first
+    run = np.r_[0.0, np.cumsum(seg)]
+    return run - np.repeat(run[offsets[:-1]], np.diff(offsets))
+
+
+def resample(polylines: list[np.ndarray], step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every polyline resampled about every ``step`` m, ends included, as one array.
+
+    Returns the samples, the polyline of each sample, the sample count per polyline (at least
+    2) and each sample's distance along its polyline.
+    """
+    seg_a = np.concatenate([p[:-1] for p in polylines])
+    seg_b = np.concatenate([p[1:] for p in polylines])
+    seg_owner = np.repeat(np.arange(len(polylines)), [len(p) - 1 for p in polylines])
+    seg_len = np.linalg.norm(seg_b - seg_a, axis=1)
+    total = np.bincount(seg_owner, weights=seg_len, minlength=len(polylines))
+    counts = np.maximum(np.ceil(total / step).astype(np.int64) + 1, 2)
+    owner = np.repeat(np.arange(len(polylines)), counts)
+    first = np.repeat(np.r_[0, np.cumsum(counts)[:-1]], counts)
+    s = (np.arange(counts.sum()) - first) / np.repeat(counts - 1, counts) * total[owner]
+    # locate each sample's segment: offsets of the segments along their own polyline
+    seg_start = np.cumsum(seg_len) - seg_len
+    seg_start -= np.repeat(np.r_[0, np.cumsum(total)[:-1]], [len(p) - 1 for p in polylines])
+    seg_start[np.r_[0, np.cumsum([len(p) - 1 for p in polylines])[:-1]]] = 0.0  # no round-off
+    seg_start = np.maximum(seg_start, 0.0)
+    key_seg = seg_owner * (total.max() + 1) + seg_start
+    key = owner * (total.max() + 1) + s
+    k = np.clip(np.searchsorted(key_seg, key, side="right") - 1, 0, len(seg_a) - 1)
+    f = np.clip((s - seg_start[k]) / np.maximum(seg_len[k], 1e-12), 0.0, 1.0)
+    return seg_a[k] + f[:, None] * (seg_b[k] - seg_a[k]), owner, counts, s
