@@ -14,6 +14,7 @@ session's results within a memory budget.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import enum
 import hashlib
@@ -21,6 +22,7 @@ import importlib
 import importlib.util
 import json
 import os
+import re
 import tempfile
 import threading
 import time
@@ -240,25 +242,88 @@ def _remove(path: Path) -> bool:
 # ---- code versions -------------------------------------------------------------------------
 
 _SOURCE_DIGESTS: dict[tuple[str, ...], str] = {}
+_IMPORTS: dict[Path, list[Path]] = {}  # file -> the files of its package's modules it imports
 
 
 def source_version(*modules: str) -> str:
-    """A digest of the named modules' source files (packages: every ``.py`` file in them).
+    """A digest of the named modules' source files (packages: every ``.py`` file in them) and of
+    every module of their top package that these import, directly or not.
 
     Part of the keys of cached stage results, so that any edit to the code that computes them
-    invalidates the entries: nobody has to remember to bump a version constant.
+    invalidates the entries: nobody has to remember to bump a version constant, nor to list
+    what a stage calls.
     """
     names = tuple(sorted(modules))
     if names not in _SOURCE_DIGESTS:
-        files: list[Path] = []
-        for name in names:
-            spec = importlib.util.find_spec(name)
-            if spec is None or spec.origin is None:
-                raise ValueError(f"no source for module {name!r}")
-            origin = Path(spec.origin)
-            files += sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
-        _SOURCE_DIGESTS[names] = digest([p.read_bytes() for p in files])[:16]
+        _SOURCE_DIGESTS[names] = digest([p.read_bytes() for p in _source_files(names)])[:16]
     return _SOURCE_DIGESTS[names]
+
+
+def _source_files(modules: Iterable[str]) -> list[Path]:
+    """The files of ``modules`` and of every module of their top package that they import."""
+    todo: list[tuple[Path, Path]] = []  # (file, the directory its top package lives in)
+    for name in modules:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ValueError(f"no source for module {name!r}")
+        origin = Path(spec.origin)
+        home = origin.parents[name.count(".") + (origin.name == "__init__.py")]
+        todo += [(f, home) for f in (sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py"
+                                     else [origin])]
+    files: set[Path] = set()
+    while todo:
+        file, home = todo.pop()
+        if file not in files:
+            files.add(file)
+            todo += [(f, home) for f in _imported_files(file, home)]
+    return sorted(files)
+
+
+def _imported_files(file: Path, home: Path) -> list[Path]:
+    """The files under ``home`` of the modules ``file`` imports (``from P import m``: module m if
+    there is one, else P), absolute or relative imports alike."""
+    if file not in _IMPORTS:
+        top = home / file.relative_to(home).parts[0]
+        found = []
+        for node in _import_statements(file.read_text()):
+            if isinstance(node, ast.Import):
+                candidates = [[home, *a.name.split(".")] for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = [home] if not node.level else [file.parents[node.level - 1]]
+                base += node.module.split(".") if node.module else []
+                candidates = [[*base, a.name] for a in node.names]
+                candidates = [c if _module_file(c) else base for c in candidates]
+            else:
+                continue
+            found += [f for c in candidates if (f := _module_file(c)) and f.is_relative_to(top)]
+        _IMPORTS[file] = found
+    return _IMPORTS[file]
+
+
+# an import statement at the start of a line (a parenthesised one over several lines)
+_IMPORT_LINE = re.compile(r"^[ \t]*(?:from[ \t]+[\w.]+[ \t]+import[ \t]*\([^)]*\)|(?:from|import)[ \t][^\n]*)",
+                          re.M)
+
+
+def _import_statements(source: str) -> list[ast.stmt]:
+    """The import statements of a module's source, parsed one by one (parsing whole files is ten
+    times slower). A docstring line that only looks like one does not parse, or at worst adds a
+    file to the digest: a key that changes more often than needed, never a stale one."""
+    found = []
+    for match in _IMPORT_LINE.finditer(source):
+        try:
+            found += ast.parse(match.group(0).strip()).body
+        except SyntaxError:
+            continue
+    return found
+
+
+def _module_file(parts: list) -> Path | None:
+    path = Path(*parts)
+    for candidate in (path.with_name(path.name + ".py"), path / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
 
 
 # ---- objects on disk -------------------------------------------------------------------------

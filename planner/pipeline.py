@@ -39,7 +39,8 @@ Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
 MOVE_THREADS = min(2, os.cpu_count() or 1)
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
-# code that moves and transitions depend on: an edit to any of it invalidates their disk entries
+# code that moves and transitions depend on (and what it imports, which source_version follows):
+# an edit to any of it invalidates their disk entries
 _MOVES_CODE = ("planner.moves", *FIELD_CODE)
 _EDGES_CODE = _MOVES_CODE + ("planner.chain.polylines", "planner.chain.routes", "planner.chain.transitions")
 

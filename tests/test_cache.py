@@ -143,11 +143,29 @@ def test_disk_cache_refuses_classes_from_elsewhere():
 def test_source_version_follows_the_code(tmp_path, monkeypatch):
     (tmp_path / "probe_mod.py").write_text("X = 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(cache, "_SOURCE_DIGESTS", {})
     before = cache.source_version("probe_mod")
     cache._SOURCE_DIGESTS.clear()
     (tmp_path / "probe_mod.py").write_text("X = 2\n")
     assert cache.source_version("probe_mod") != before
     assert cache.source_version("planner.moves") != cache.source_version("planner.chain.routes")
+
+
+def test_source_version_follows_what_the_code_imports(tmp_path, monkeypatch):
+    pkg = tmp_path / "probe_pkg"
+    (pkg / "sub").mkdir(parents=True)
+    files = {"__init__.py": "", "a.py": "import numpy\nfrom probe_pkg import b\nfrom .sub.c import (\n    X,\n)\n",
+             "b.py": '"""from probe_pkg import d (only a docstring)"""\n', "sub/__init__.py": "",
+             "sub/c.py": "import probe_pkg.sub.e as e\nX = 1\n", "sub/e.py": "", "d.py": ""}
+    for name, text in files.items():
+        (pkg / name).write_text(text)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(cache, "_IMPORTS", {})
+    found = {p.relative_to(pkg).as_posix() for p in cache._source_files(["probe_pkg.a"])}
+    assert found == {"a.py", "b.py", "sub/c.py", "sub/e.py"}, "imports are followed, absolute and relative"
+    moves = {p.relative_to(Path(__file__).parents[1]).as_posix()
+             for p in cache._source_files(pipeline._MOVES_CODE)}
+    assert {"planner/shots/frames.py", "planner/field/render.py", "planner/terrain.py"} <= moves
 
 
 def _start_moved(scene, k: int):
