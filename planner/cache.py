@@ -39,7 +39,7 @@ import shapely
 
 ENV_VAR = "FLYBY_CACHE_DIR"
 LIMIT_VAR = "FLYBY_CACHE_MAX_MB"
-DEFAULT_LIMIT_MB = 300.0  # about 2,500 studio edits of a sample scene
+DEFAULT_LIMIT_MB = 300.0  # thousands of studio edits (sea_world: 56 KB each, bench_memory)
 RESCAN_SHARE = 0.1  # the folder is listed again after this share of the limit was written here
 PRUNE_TO = 0.9  # a prune goes down to this share of the limit, so a full folder is not listed per write
 STALE_TMP_S = 3600.0  # a temporary file this old was left by a killed writer
