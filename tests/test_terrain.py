@@ -520,15 +520,16 @@ def test_saved_scene_points_at_its_dem_from_anywhere(tmp_path):
 def test_studio_draws_the_terrain_under_the_buildings():
     import trimesh
 
-    from app.studio.scene import SUN, TERRAIN_DROP_M, terrain_colours, terrain_mesh
+    from app.studio.glb import SUN
+    from app.studio.scene import TERRAIN_DROP_M, terrain_colours, terrain_mesh
 
     scene = load_scene(HILL)
     verts, faces = terrain_mesh(scene)
     normals = trimesh.Trimesh(verts, faces, process=False).vertex_normals
-    rgba = terrain_colours(verts, normals)
-    assert rgba.shape == (len(verts), 4) and rgba.dtype == np.uint8
+    rgb = terrain_colours(verts, normals)
+    assert rgb.shape == (len(verts), 3) and rgb.dtype == np.uint8
     lit = normals @ SUN
-    assert rgba[lit > np.quantile(lit, 0.9), :3].mean() > rgba[lit < np.quantile(lit, 0.1), :3].mean()
+    assert rgb[lit > np.quantile(lit, 0.9)].mean() > rgb[lit < np.quantile(lit, 0.1)].mean()
     assert len(faces) > 10000 and faces.max() < len(verts)
     np.testing.assert_allclose(verts[:, 2] + TERRAIN_DROP_M, scene.ground(verts[:, :2]), atol=1e-3)
     x0, y0, x1, y1 = scene.extent

@@ -14,6 +14,7 @@ import shapely
 import trimesh
 import viser.transforms as tf
 from shapely.geometry import LineString, Polygon
+from shapely.geometry.polygon import orient
 from shapely.strtree import STRtree
 
 from planner.scene import CameraSpec, Pose, Structure, Surface
@@ -28,55 +29,86 @@ def polygons(geom) -> list[Polygon]:
     return [g for g in getattr(geom, "geoms", ()) if isinstance(g, Polygon)]
 
 
-def structure_mesh(s: Structure) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V,3) and faces (F,3) of a structure's footprint extruded from base to height."""
-    verts, faces, offset = [], [], 0
+Mesh = tuple[np.ndarray, np.ndarray, np.ndarray]  # vertices (V,3), faces (F,3), vertex normals (V,3)
+DRAWN_TOLERANCE_M = 0.25  # footprints are drawn simplified by this much: the eye cannot tell at city
+# scale, but software WebGL pays for every wall (London: 94k -> 50k triangles with the floors gone)
+
+
+def _empty() -> Mesh:
+    return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3))
+
+
+def _sheet(poly: Polygon, z: float) -> Mesh:
+    """A polygon (holes kept) triangulated at height ``z``, every triangle facing up."""
+    xy, tris = trimesh.creation.triangulate_polygon(poly)
+    (ux, uy), (vx, vy) = (xy[tris[:, 1]] - xy[tris[:, 0]]).T, (xy[tris[:, 2]] - xy[tris[:, 0]]).T
+    down = ux * vy - uy * vx < 0  # clockwise triangles would face the ground
+    tris[down] = tris[down][:, ::-1]
+    normals = np.tile([0.0, 0.0, 1.0], (len(xy), 1))
+    return np.column_stack([xy, np.full(len(xy), z)]), tris, normals
+
+
+def _walls(poly: Polygon, base: float, top: float) -> Mesh:
+    """One outward-facing quad per footprint edge (outer ring and holes), with its own vertices."""
+    verts, faces, normals = [], [], []
+    for ring in [poly.exterior, *poly.interiors]:  # oriented: outer ring anticlockwise, holes clockwise
+        xy = np.asarray(ring.coords)[:, :2]
+        a, b = xy[:-1], xy[1:]
+        d = b - a
+        length = np.hypot(d[:, 0], d[:, 1])
+        keep = length > 1e-9
+        a, b, d, length = a[keep], b[keep], d[keep], length[keep]
+        n = len(a)
+        quad = np.stack([np.column_stack([a, np.full(n, base)]), np.column_stack([b, np.full(n, base)]),
+                         np.column_stack([b, np.full(n, top)]), np.column_stack([a, np.full(n, top)])], axis=1)
+        out = np.column_stack([d[:, 1] / length, -d[:, 0] / length, np.zeros(n)])  # right of the edge
+        first = sum(len(v) for v in verts) + 4 * np.arange(n)[:, None]
+        verts.append(quad.reshape(-1, 3))
+        faces.append(np.vstack([first + [0, 1, 2], first + [0, 2, 3]]))
+        normals.append(np.repeat(out, 4, axis=0))
+    return np.concatenate(verts), np.concatenate(faces), np.concatenate(normals)
+
+
+def structure_mesh(s: Structure) -> Mesh:
+    """Walls and roof of a structure's footprint extruded from base to height.
+
+    Every flat face has vertices of its own, so one colour per vertex shades it flat; there is
+    no floor, which stands on the ground where nobody sees it."""
+    parts = []
+    top = s.base_m + max(s.height_m - s.base_m, 0.1)
     for poly in polygons(s.footprint):
         if poly.is_empty or poly.area <= 0:
             continue
-        mesh = trimesh.creation.extrude_polygon(poly, max(s.height_m - s.base_m, 0.1), process=False)
-        verts.append(np.asarray(mesh.vertices) + [0.0, 0.0, s.base_m])
-        faces.append(np.asarray(mesh.faces) + offset)
-        offset += len(mesh.vertices)
-    if not verts:
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    return np.concatenate(verts), np.concatenate(faces)
+        drawn = poly.simplify(DRAWN_TOLERANCE_M, preserve_topology=True)
+        drawn = orient(drawn if isinstance(drawn, Polygon) and drawn.area > 0 else poly, 1.0)
+        parts += [_walls(drawn, s.base_m, top), _sheet(drawn, top)]
+    return merge_meshes(parts) if parts else _empty()
 
 
 # Height of each kind of context sheet above the ground (m): overlapping sheets never flicker.
 SURFACE_Z = {Surface.UNKNOWN: 0.02, Surface.WATER: 0.04, Surface.GREEN: 0.06, Surface.PAVED: 0.08}
 
 
-def flat_mesh(s: Structure) -> tuple[np.ndarray, np.ndarray]:
+def flat_mesh(s: Structure) -> Mesh:
     """A context area (water, park, pier) as a flat sheet on the ground, facing up.
 
     On terrain the sheet lies at the highest ground under it (a context area's ``height_m``), the
     level a lake or a quay has."""
-    verts, faces, offset = [], [], 0
-    for poly in polygons(s.footprint):
-        if poly.is_empty or poly.area <= 0:
-            continue
-        xy, tris = trimesh.creation.triangulate_polygon(poly)
-        (ux, uy), (vx, vy) = (xy[tris[:, 1]] - xy[tris[:, 0]]).T, (xy[tris[:, 2]] - xy[tris[:, 0]]).T
-        down = ux * vy - uy * vx < 0  # clockwise triangles would face the ground
-        tris[down] = tris[down][:, ::-1]
-        verts.append(np.column_stack([xy, np.full(len(xy), s.height_m + SURFACE_Z[s.surface])]))
-        faces.append(tris + offset)
-        offset += len(xy)
-    if not verts:
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    return np.concatenate(verts), np.concatenate(faces)
+    parts = [_sheet(poly, s.height_m + SURFACE_Z[s.surface])
+             for poly in polygons(s.footprint) if not poly.is_empty and poly.area > 0]
+    return merge_meshes(parts) if parts else _empty()
 
 
-def merge_meshes(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """One (vertices, faces) mesh from many, for a single batched scene node."""
+def merge_meshes(meshes: list[Mesh]) -> Mesh:
+    """One mesh from many, for a single batched scene node."""
     meshes = [m for m in meshes if len(m[1])]
     if not meshes:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
-    offsets = np.cumsum([0] + [len(v) for v, _ in meshes[:-1]])
-    verts = np.concatenate([v for v, _ in meshes]).astype(np.float32)
-    faces = np.concatenate([f + o for (_, f), o in zip(meshes, offsets)]).astype(np.uint32)
-    return verts, faces
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32), np.zeros((0, 3), np.float32)
+    offsets = np.cumsum([0] + [len(v) for v, _, _ in meshes[:-1]])
+    verts = np.concatenate([v for v, _, _ in meshes]).astype(np.float32)
+    faces = np.concatenate([f + o for (_, f, _), o in zip(meshes, offsets)]).astype(np.uint32)
+    normals = np.concatenate([n for _, _, n in meshes]).astype(np.float32)
+    return verts, faces, normals
 
 
 class Picker:

@@ -6,6 +6,8 @@ The ground is a flat plate, or over an elevation model a smoothly shaded terrain
 Obstacles are merged into chunks of :data:`CHUNK` structures, landmarks into one red mesh, so a
 city of thousands of buildings is a dozen scene nodes. Toggling a landmark redraws only the
 chunks whose membership changed. Which building a click hit is found in Python (:class:`Picker`).
+Every mesh is an unlit glTF with the light baked in (:mod:`app.studio.glb`): the scene has no
+lights, so software WebGL draws plain colours and opens a city in a fraction of the time.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import numpy as np
 import trimesh
 import viser
 
-from app.studio.geometry import Picker, flat_mesh, merge_meshes, structure_mesh
+from app.studio.geometry import Mesh, Picker, flat_mesh, merge_meshes, structure_mesh
+from app.studio.glb import lit_colours, unlit_glb
 from app.studio.notify import errors_to
 from planner.scene import Role, Scene, Surface
 from planner.shots.picture import LANDMARK_RGB, OBSTACLE_RGB, SURFACE_RGB  # the drone picture's colours
@@ -27,7 +30,6 @@ GROUND_RGB = (222, 226, 214)
 TERRAIN_NODES = 180
 TERRAIN_DROP_M = 0.3  # below the true ground, so building bases do not flicker into it
 LOW_GROUND_RGB, HIGH_GROUND_RGB = (236, 242, 226), (236, 214, 170)  # terrain tint by height
-SUN = np.array([-0.5, -0.7, 1.0]) / np.linalg.norm([-0.5, -0.7, 1.0])  # as the studio's sun light
 
 PickHandler = Callable[[int], object]  # gets the index of the clicked structure
 
@@ -71,32 +73,26 @@ def terrain_mesh(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 
 def terrain_colours(verts: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """RGBA per vertex: tinted by height and hill-shaded by the sun, so slopes read at a glance."""
+    """Lit vertex colours (:func:`~app.studio.glb.lit_colours`): tinted by height and shaded by
+    the sun through smooth normals, so slopes read at a glance."""
     z = verts[:, 2]
     f = ((z - z.min()) / max(float(np.ptp(z)), 1e-9))[:, None]
     tint = (1.0 - f) * np.array(LOW_GROUND_RGB) + f * np.array(HIGH_GROUND_RGB)
-    # glTF vertex colours are lit again by the studio's lights: brighten, and shade the slopes
-    shade = 0.9 + 0.6 * np.clip(normals @ SUN - SUN[2], -1.0, 1.0)[:, None]
-    rgb = np.clip(tint * shade, 0, 255).astype(np.uint8)
-    return np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
+    return lit_colours(tint, normals)
 
 
 class SceneView:
     """The building and ground nodes of the shared scene, and building picking."""
 
     def __init__(self, server: viser.ViserServer, on_pick: PickHandler, on_shift_pick: PickHandler):
-        # Two plain lights, no shadows and no environment map: a city stays cheap to draw, even in
-        # software WebGL; the sun from the south-west makes walls facing different ways distinct.
+        # No lights, no shadows, no environment map: the meshes carry their light (module docstring)
         server.scene.configure_default_lights(enabled=False)
         server.scene.configure_environment_map(hdri=None)
-        server.scene.add_light_hemisphere("/lights/sky", sky_color=(255, 255, 255),
-                                          ground_color=(150, 150, 140), intensity=1.6, position=(0, 0, 1))
-        server.scene.add_light_directional("/lights/sun", intensity=1.4, position=(-0.5, -0.7, 1.0))
         self.server = server
         self.on_pick = on_pick
         self.on_shift_pick = on_shift_pick  # shift-click: add to the selected landmark
         self.scene: Scene | None = None
-        self.meshes: list[tuple[np.ndarray, np.ndarray]] = []
+        self.meshes: list[Mesh] = []
         self.picker: Picker | None = None
         self.nodes: dict[str, viser.SceneNodeHandle] = {}
 
@@ -136,16 +132,19 @@ class SceneView:
     def _draw_ground(self, scene: Scene) -> None:
         if scene.terrain is not None:
             verts, faces = terrain_mesh(scene)
-            mesh = trimesh.Trimesh(verts, faces, process=False)
-            mesh.visual.vertex_colors = terrain_colours(verts, mesh.vertex_normals)
-            self.nodes["/ground"] = self.server.scene.add_mesh_trimesh("/ground", mesh,
-                                                                       cast_shadow=False,
-                                                                       receive_shadow=False)
-            return
-        size = 1.6 * scene_size(scene)
-        self.nodes["/ground"] = self.server.scene.add_box(
-            "/ground", color=GROUND_RGB, dimensions=(size, size, 0.2),
-            position=tuple(scene_centre(scene) - [0.0, 0.0, 0.15]), cast_shadow=False, receive_shadow=False)
+            colours = terrain_colours(verts, trimesh.Trimesh(verts, faces, process=False).vertex_normals)
+        else:  # a plate just below the context sheets, seen only from above
+            half = 0.8 * scene_size(scene)
+            x, y, _ = scene_centre(scene)
+            verts = np.array([[x - half, y - half, -0.05], [x + half, y - half, -0.05],
+                              [x + half, y + half, -0.05], [x - half, y + half, -0.05]])
+            faces = np.array([[0, 1, 2], [0, 2, 3]])
+            colours = lit_colours(GROUND_RGB, np.tile([0.0, 0.0, 1.0], (4, 1)))
+        self.nodes["/ground"] = self._add_glb("/ground", verts, faces, colours)
+
+    def _add_glb(self, name: str, verts: np.ndarray, faces: np.ndarray, colours: np.ndarray) -> viser.GlbHandle:
+        return self.server.scene.add_glb(name, unlit_glb(verts, faces, colours), cast_shadow=False,
+                                         receive_shadow=False)
 
     def _draw_chunk(self, scene: Scene, k: int) -> None:
         block = range(k * CHUNK, min((k + 1) * CHUNK, len(scene.structures)))
@@ -168,11 +167,10 @@ class SceneView:
                    *, clickable: bool) -> None:
         if name in self.nodes:
             self.nodes.pop(name).remove()
-        verts, faces = merge_meshes([self.meshes[i] for i in members])
+        verts, faces, normals = merge_meshes([self.meshes[i] for i in members])
         if len(faces) == 0:
             return
-        handle = self.server.scene.add_mesh_simple(name, verts, faces, color=color, flat_shading=True,
-                                                   cast_shadow=False, receive_shadow=False)
+        handle = self._add_glb(name, verts, faces, lit_colours(color, normals))
         if clickable:
             handle.on_click(lambda event: self._clicked(event, self.on_pick))
             handle.on_click(modifier="shift")(lambda event: self._clicked(event, self.on_shift_pick))

@@ -28,6 +28,43 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
 VIEWPORT = {"width": 1280, "height": 720}
 TIMINGS: dict[str, float] = {}  # name -> seconds, reported at the end of an e2e run
 
+# Runs in every page before viser's client: notes when the scene is on screen, that is the
+# animation frame after the first frame in which three.js drew every building node and the
+# start view (each mesh's onAfterRender says it was drawn, not merely in the scene tree).
+_DRAWN_SCRIPT = """(() => {
+  const seen = window.__flybyScene = {shownAt: null};
+  const wanted = (m) => Object.keys(m.nodeRefFromName || {})
+    .filter((n) => n.startsWith("/buildings/") || n === "/views/start");
+  const install = () => {
+    const m = window.__viserMutable;
+    if (!m || !m.scene) { setTimeout(install, 10); return; }
+    let drawn = new Set();
+    const before = m.scene.onBeforeRender, after = m.scene.onAfterRender;
+    m.scene.onBeforeRender = function (...args) {
+      drawn = new Set();
+      for (const name of wanted(m)) {
+        const ref = m.nodeRefFromName[name], node = ref && (ref.current ?? ref);
+        if (!node || !node.traverse) continue;
+        node.traverse((o) => {
+          if (!o.isMesh || o.__flybyNode !== undefined) return;
+          o.__flybyNode = name;
+          const prev = o.onAfterRender;
+          o.onAfterRender = function (...a) { drawn.add(this.__flybyNode); return prev.apply(this, a); };
+        });
+      }
+      return before.apply(this, args);
+    };
+    m.scene.onAfterRender = function (...args) {
+      const names = wanted(m);
+      if (seen.shownAt === null && names.includes("/views/start") && names.length > 1 &&
+          names.every((n) => drawn.has(n)))
+        requestAnimationFrame(() => { if (seen.shownAt === null) seen.shownAt = performance.now(); });
+      return after.apply(this, args);
+    };
+  };
+  install();
+})();"""
+
 
 def launch(pw: Playwright) -> Browser:
     return pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
@@ -65,8 +102,9 @@ class Session:
         known = set(studio.server.get_clients())
         self.studio = studio
         self.context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+        self.context.add_init_script(script=_DRAWN_SCRIPT)
         self.page = self.context.new_page()
-        t0 = time.perf_counter()
+        t0 = time.time()
         self.page.goto(f"http://127.0.0.1:{studio.port}/", wait_until="domcontentloaded")
         self.client: viser.ClientHandle = wait_for(
             lambda: next((c for i, c in studio.server.get_clients().items() if i not in known), None),
@@ -74,11 +112,11 @@ class Session:
         wait_for(lambda: self.client.camera.update_timestamp, timeout_s, "the first camera report")
         self.page.wait_for_function("() => !document.body.innerText.includes('Connecting')",
                                     timeout=timeout_s * 1000)
-        self.page.wait_for_function(
-            "() => { const m = window.__viserMutable; return !!(m && m.nodeRefFromName && "
-            "Object.keys(m.nodeRefFromName).some(n => n.startsWith('/buildings/')) && "
-            "m.nodeRefFromName['/views/start']); }", timeout=timeout_s * 1000)
-        self.scene_visible_s = time.perf_counter() - t0
+        shown = self.page.wait_for_function(
+            "() => window.__flybyScene.shownAt !== null && performance.timeOrigin + window.__flybyScene.shownAt",
+            timeout=timeout_s * 1000).json_value()
+        # by the page's clock (the same wall clock): Playwright's own polling is not counted
+        self.scene_visible_s = shown / 1000 - t0
         self.dismiss_notifications()
 
     def close(self) -> None:

@@ -200,7 +200,9 @@ class TestSeaWorld:
         studio.stop()
         restarted = start_module_studio()  # no scene given: the autosaved project
         assert restarted.project.scene.structures[i].role is Role.LANDMARK
-        Session(restarted, browser, timeout_s=120).wait_text(f"• {name}")
+        again = Session(restarted, browser, timeout_s=120)
+        again.wait_text(f"• {name}")
+        again.close()  # an open page keeps software WebGL busy through the tests after it
 
 
 def test_restarted_studio_plans_from_disk_and_stays_responsive(start_studio, browser, tmp_path, monkeypatch):
@@ -233,6 +235,7 @@ def test_restarted_studio_plans_from_disk_and_stays_responsive(start_studio, bro
     monkeypatch.setattr(pipeline, "transition_table", lambda *a: computed.append("routes") or real_table(*a))
     again = Session(start_studio(SEA_WORLD), browser)  # a new Planner: its memory is empty
     TIMINGS["restart -> Plan flight -> summary, Sea World"] = plan_and_wait(again)
+    again.close()
     assert computed == [], "the restarted studio recomputed moves or transitions"
     replanned = again.studio.planned.result
     assert replanned.landmarks == planned.landmarks

@@ -4,11 +4,13 @@ worker's stale-result rule, the drone-camera picture and autosave (fast; not mar
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import threading
 
 import numpy as np
 import pytest
+import shapely
 from shapely.geometry import box
 
 from app.studio.autosave import Autosave, history_path, read_history
@@ -20,7 +22,9 @@ from app.studio.geometry import (
     flat_mesh,
     pose_from_body,
     pose_from_camera,
+    structure_mesh,
 )
+from app.studio.glb import SUN, lit_colours, unlit_glb
 from app.studio.plan import PlanRunner
 from app.studio.preview import slider_end
 from app.studio.state import Change, Project
@@ -203,12 +207,47 @@ def test_autosave_keeps_the_undo_history_beside_the_project(scene, tmp_path):
 def test_context_areas_are_flat_sheets_on_the_ground():
     lake = Structure(box(0, 0, 80, 40).difference(box(30, 10, 50, 30)), 0.0, role=Role.IGNORED,
                      surface=Surface.WATER)
-    verts, faces = flat_mesh(lake)
+    verts, faces, normals = flat_mesh(lake)
     assert np.ptp(verts[:, 2]) == 0 and 0 < verts[0, 2] < 0.1  # flat, just above the ground
+    assert (normals == [0.0, 0.0, 1.0]).all()  # lit as ground, facing the sky
     a, b, c = (verts[faces[:, k]] for k in range(3))
     up = np.cross(b - a, c - a)[:, 2]
     assert (up > 0).all()  # every triangle faces up
     assert np.isclose(up.sum() / 2, lake.footprint.area)  # the hole is kept
+
+
+def test_buildings_are_walls_and_a_roof_facing_out():
+    court = Structure(box(0, 0, 40, 30).difference(box(10, 10, 30, 20)), 25.0, base_m=5.0)
+    verts, faces, normals = structure_mesh(court)
+    a, b, c = (verts[faces[:, k]] for k in range(3))
+    cross = np.cross(b - a, c - a)
+    facing = cross / np.linalg.norm(cross, axis=1, keepdims=True)
+    np.testing.assert_allclose(facing, normals[faces[:, 0]], atol=1e-6)  # drawn side = shaded side
+    centre = (a + b + c) / 3
+    roof = np.isclose(facing[:, 2], 1.0)
+    assert np.allclose(centre[roof, 2], 25.0) and not (facing[:, 2] < -0.5).any()  # a roof, no floor
+    assert np.isclose(np.linalg.norm(cross[roof], axis=1).sum() / 2, court.footprint.area)
+    walls = ~roof
+    # each wall faces away from the solid: a step along its normal leaves the footprint
+    out = shapely.points(centre[walls, :2] + 0.5 * facing[walls, :2])
+    assert not shapely.contains(court.footprint, out).any()
+    assert np.isclose(np.linalg.norm(cross[walls], axis=1).sum() / 2, court.footprint.length * 20.0)
+
+
+def test_unlit_glb_reads_back_with_its_colours():
+    import trimesh
+
+    verts, faces, normals = structure_mesh(Structure(box(0, 0, 10, 10), 12.0))
+    colours = lit_colours((215, 45, 40), normals)
+    glb = unlit_glb(verts, faces, colours)
+    assert b'"KHR_materials_unlit"' in glb  # three.js draws it with a MeshBasicMaterial
+    mesh = trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh", process=False, skip_materials=True)
+    np.testing.assert_allclose(mesh.vertices, verts, atol=1e-5)
+    np.testing.assert_array_equal(mesh.faces, faces)
+    np.testing.assert_array_equal(mesh.visual.vertex_colors[:, :3], colours)
+    sunny = colours[np.argmax(normals @ SUN)].astype(int)
+    shaded = colours[np.argmin(normals @ SUN)].astype(int)
+    assert sunny[0] > shaded[0] and sunny[0] > 2 * sunny[1]  # the sun side is lighter, still red
 
 
 @pytest.mark.parametrize("duration, shown", [(487.975895, 488.0), (12.0, 12.0), (12.01, 12.1), (0.0, 0.1)])

@@ -1,0 +1,90 @@
+"""Benchmark of the studio in headless Chromium (software WebGL): page open -> scene visible.
+
+Run: ``python -m tests.bench.bench_studio [--repeat N] [SCENE ...]``. Targets (issue 11), on a
+quiet machine: Sea World visible in <= 1.5 s, London in <= 3 s. Each row opens a fresh Chromium,
+as each e2e module does, so shaders and the client script start cold. "Visible" is the e2e
+harness's own measure (the frame after every building node and the start view were drawn).
+On a shared machine the wall time says little, so the row adds the CPU seconds Chromium's page
+(renderer) and GPU (SwiftShader) processes spent until then, and the load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
+DEFAULT = ("sea_world", "london")
+
+
+def chromium_cpu_s() -> dict[str, float]:
+    """CPU seconds of this process's descendants by Chromium process type (Linux /proc)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    procs: dict[int, tuple[int, str, float]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            args = Path(f"/proc/{entry}/cmdline").read_text().replace("\0", " ").split()
+        except OSError:  # ended meanwhile
+            continue
+        kind = next((a.split("=", 1)[1] for a in args if a.startswith("--type=")), "browser")
+        procs[int(entry)] = (int(stat[1]), kind, (int(stat[11]) + int(stat[12])) / tick)
+    totals: dict[str, float] = {}
+    parents = [os.getpid()]
+    while parents:
+        parent = parents.pop()
+        for pid, (ppid, kind, cpu) in procs.items():
+            if ppid == parent:
+                totals[kind] = totals.get(kind, 0.0) + cpu
+                parents.append(pid)
+    return totals
+
+
+def run(names: list[str], repeat: int) -> None:
+    from playwright.sync_api import sync_playwright
+
+    from app.studio.server import Studio
+    from planner.io import load_scene
+    from tests.e2e.harness import Session, launch
+
+    header = f"{'scene':12} {'bldg':>5} {'visible s':>9} {'page cpu s':>10} {'gpu cpu s':>9} {'load':>9}"
+    print(header)
+    print("-" * len(header))
+    for _ in range(repeat):
+        for name in names:
+            scene = load_scene(SCENES / f"{name}.geojson")
+            studio = Studio(scene, host="127.0.0.1", port=0)
+            try:
+                with sync_playwright() as pw:
+                    browser = launch(pw)
+                    load0 = os.getloadavg()[0]
+                    before = chromium_cpu_s()
+                    session = Session(studio, browser)
+                    after = chromium_cpu_s()
+                    cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
+                    print(f"{name:12} {len(scene.structures):5d} {session.scene_visible_s:9.2f} "
+                          f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} "
+                          f"{load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
+                    session.close()
+                    browser.close()
+            finally:
+                studio.stop()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("scenes", nargs="*", default=list(DEFAULT), help="sample scene names")
+    parser.add_argument("--repeat", type=int, default=1, help="rows per scene")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="flyby-bench-studio-") as tmp:
+        os.environ["FLYBY_STATE_DIR"] = str(Path(tmp) / "state")  # never the user's project
+        os.environ.setdefault("FLYBY_CACHE_DIR", str(Path(tmp) / "cache"))
+        run(args.scenes, args.repeat)
+
+
+if __name__ == "__main__":
+    main()
