@@ -67,17 +67,36 @@ def _row(label: str, scene) -> float:
     return cold_cpu
 
 
+def _warm_up(scenes: list) -> float:
+    """Plan the smallest listed scene, and the first with terrain, once and untimed: the rows then
+    measure planning, not the imports and first calls a process pays once (terrain code loads
+    scipy.ndimage on first use, so the terrain row, run first, paid for both). Returns seconds."""
+    from planner.cache import flush_writes
+    from planner.pipeline import Planner
+
+    t = time.perf_counter()
+    first = [min(scenes, key=lambda s: len(s.structures))]
+    first += [s for s in scenes if s.terrain is not None and s is not first[0]][:1]
+    with tempfile.TemporaryDirectory() as cache:
+        os.environ["FLYBY_CACHE_DIR"] = cache
+        for scene in first:
+            Planner().plan(scene)
+        flush_writes()
+    return time.perf_counter() - t
+
+
 def run(paths: list[Path]) -> None:
     from planner.io import load_scene
 
     header = (f"{'scene':22} {'lm':>3} {'bldg':>5} {'field':>6} {'moves':>6} {'trans':>6} {'chain':>6} "
               f"{'cold':>11} {'restart':>11} {'keyview':>11} {'length':>7} {'clear':>6}  solver")
     print(f"load average at start: {os.getloadavg()[0]:.1f} (2 cores)")
+    scenes = [load_scene(path) for path in paths]
+    print(f"warm-up (untimed rows): {_warm_up(scenes):.1f} s")
     print(header)
     print("-" * len(header))
     ratios = []
-    for path in paths:
-        scene = load_scene(path)
+    for path, scene in zip(paths, scenes):
         cold = _row(path.stem, scene)
         if scene.terrain is not None:  # the same scene on flat ground, for the cost of terrain
             flat = _row(f"{path.stem} (flat)", scene.with_terrain(None))
