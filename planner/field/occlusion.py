@@ -67,10 +67,12 @@ class HorizonOcclusion:
         self.horizon = self._horizons(heights, n_radii, n_azimuth)
 
     def _horizons(self, heights: np.ndarray, n_radii: int, n_azimuth: int) -> np.ndarray:
-        """Running maximum of the occluders' elevation slope, (P, n_azimuth + 1, radii) float32.
+        """Running maximum of the occluders' elevation slope, (radii, P, n_azimuth + 1) float32.
 
         Azimuths run from -pi to pi inclusive so that a query never wraps around. Each probe is
-        snapped to its height-map cell, so one march is a single gather at fixed cell offsets.
+        snapped to its height-map cell, so the march is one gather per radius at fixed cell
+        offsets, for all probes and azimuths at once (numpy's maximum.accumulate is several times
+        slower than this loop of whole-row maxima).
         """
         nx = heights.shape[1]
         az = 2.0 * np.pi * np.arange(n_azimuth + 1) / n_azimuth - np.pi
@@ -78,25 +80,32 @@ class HorizonOcclusion:
         steps = np.rint(np.stack([np.cos(az)[:, None] * radii, np.sin(az)[:, None] * radii]) / self.cell_m)
         offsets = (steps[1] * nx + steps[0]).astype(np.int64)  # (azimuths, radii)
         cells = np.floor((self.probes[:, :2] - self.origin) / self.cell_m).astype(np.int64)
+        start = (cells[:, 1] * nx + cells[:, 0])[:, None]
         flat = heights.ravel()
+        z = self.probes[:, 2].astype(np.float32)[:, None]
         inv_r = (1.0 / radii).astype(np.float32)
-        out = np.empty((len(self.probes), len(az), n_radii), dtype=np.float32)
-        for i, (cx, cy) in enumerate(cells):  # one gather per probe, ~100 probes
-            slope = (flat[cy * nx + cx + offsets] - np.float32(self.probes[i, 2])) * inv_r
-            out[i] = np.maximum.accumulate(slope, axis=1)
+        out = np.empty((n_radii, len(self.probes), len(az)), dtype=np.float32)
+        for j in range(n_radii):
+            slope = out[j]
+            np.take(flat, start + offsets[:, j], out=slope)
+            slope -= z
+            slope *= inv_r[j]
+            if j:
+                np.maximum(out[j - 1], slope, out=slope)
         return out
 
     def visible(self, viewers: np.ndarray) -> np.ndarray:
         """True where viewer v (V,3) has a clear line of sight to probe p: (V, P) bool."""
-        d = np.asarray(viewers, dtype=np.float32).reshape(-1, 1, 3) - self.probes.astype(np.float32)[None]
-        dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
+        v = np.asarray(viewers, dtype=np.float32).reshape(-1, 3)
+        p = self.probes.astype(np.float32)
+        dx, dy, dz = (v[:, i, None] - p[None, :, i] for i in range(3))
         r = np.sqrt(dx * dx + dy * dy)
-        n_probes, n_az, n_radii = self.horizon.shape
+        n_radii, n_probes, n_az = self.horizon.shape
         turns = np.arctan2(dy, dx) * np.float32((n_az - 1) / (2.0 * np.pi)) + np.float32((n_az - 1) / 2.0 + 0.5)
         sector = turns.astype(np.int32)  # nearest of the azimuths from -pi to pi
         k = np.minimum((r * np.float32(1.0 / self.cell_m)).astype(np.int32) - 1, n_radii - 1)
-        flat = (np.arange(n_probes) * n_az + sector) * n_radii + np.maximum(k, 0)
-        horizon = self.horizon.ravel()[flat]  # last radius strictly before the viewer
+        flat = (np.maximum(k, 0) * n_probes + np.arange(n_probes, dtype=np.int32)) * n_az + sector
+        horizon = np.take(self.horizon, flat)  # last radius strictly before the viewer
         return (k < 0) | (dz > horizon * r)
 
 

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 
 from planner.field.camera import Camera
 from planner.field.occlusion import CELL_M, HorizonOcclusion, probe_clusters
@@ -105,7 +106,8 @@ class SaliencyRenderer:
                  terrain: Terrain | None = None):
         self.camera = camera
         self.target_fill = target_fill
-        self.outline = np.vstack([np.asarray(corners, float).T, np.ones(len(corners))])  # (4,K)
+        corners = _hull_vertices(np.asarray(corners, float).reshape(-1, 3))
+        self.outline = np.vstack([corners.T, np.ones(len(corners))])  # (4,K)
         self.surface = surface
         s = surface
         probe_spacing = math.sqrt(float(s.area_m2.sum()) / PROBES)
@@ -119,6 +121,9 @@ class SaliencyRenderer:
         self.rhs = np.vstack([homogeneous, planes, squares]).astype(np.float32)  # (9,S)
         self.value = (s.saliency * s.area_m2).astype(np.float32)  # per sample, before projection
         self.weights = _weight_tables(camera)
+        # depths below which a sample's footprint picks the next blurrier table (see _render)
+        self.level_depths = (0.29 * s.spacing_m * camera.focal_px[1] / camera.height
+                             / _LEVEL_EDGES).astype(np.float32)
 
     def raw_quality(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
         """Unnormalised Q (N,) of N poses: framed share x size term x visible share squared."""
@@ -149,7 +154,7 @@ class SaliencyRenderer:
     def _render(self, pos: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, ...]:
         """The view terms of V poses (positions, extrinsics): cull, occlude, z-buffer, weight
         and sum; the same over all camera-facing salient surface; the extent; the visible share."""
-        cam, n_views, n_samples = self.camera, len(pos), len(self.value)
+        cam, n_views = self.camera, len(pos)
         w, h, k = cam.width, cam.height, WEIGHT_LUT
         fx, fy = cam.focal_px
         # one stacked (V,5,9) x (9,S) product gives right, up, depth, n . (c - p) and |c - p|^2
@@ -162,47 +167,46 @@ class SaliencyRenderer:
         lhs[:, 4, :3] = -2.0 * pos
         lhs[:, 4, 3] = (pos * pos).sum(axis=1)
         lhs[:, 4, 8] = 1.0
-        cam_xyzf = lhs @ self.rhs
-        x, y, z, facing, dist2 = (cam_xyzf[:, i] for i in range(5))
+        x, y, z, facing, dist2 = (lhs @ self.rhs).transpose(1, 0, 2)  # (V,S) each
         wide, high = w + 2 * MARGIN_PX, h + 2 * MARGIN_PX  # the render with its margin
-        fill = self._fill(ext)
         ok = (z > NEAR_M) & (facing > 0)
         # the denominator: every camera-facing sample in front, in the frame or not, hidden or not
-        solid_all = np.where(ok, facing, np.float32(0.0)) / (dist2 * np.sqrt(dist2))
+        solid_all = np.sqrt(dist2)  # facing / dist2^1.5 in place: one temporary less per pass
+        solid_all *= dist2
+        np.divide(facing, solid_all, out=solid_all)
+        solid_all[~ok] = 0.0
         whole = solid_all @ self.value
         ok &= np.abs(x) < z * np.float32(0.9999 * wide / 2.0 / fx)
         ok &= np.abs(y) < z * np.float32(0.9999 * high / 2.0 / fy)
         in_frame = np.where(ok, solid_all, np.float32(0.0)) @ self.value
         ok &= self.occlusion.visible(pos)[:, self.probe_of]
         unoccluded = np.where(ok, solid_all, np.float32(0.0)) @ self.value
-        flat = np.flatnonzero(ok)
-        view = flat // n_samples
-        sample = flat - view * n_samples
-        at = flat + 4 * n_samples * view  # index of the pair's right coordinate in cam_xyzf
-        values = cam_xyzf.ravel()
-        right, up, z = values[at], values[at + n_samples], values[at + 2 * n_samples]
-        inv = np.float32(1.0) / z
-        col = ((right * inv) * np.float32(fx * k) + np.float32(wide * k / 2.0)).astype(np.int64)  # table cell
-        row = ((up * inv) * np.float32(-fy * k) + np.float32(high * k / 2.0)).astype(np.int64)
+        # the unoccluded pairs in the frame, view by view
+        counts = np.count_nonzero(ok, axis=1)
+        view = np.repeat(np.arange(n_views, dtype=np.int32), counts)
+        depth, solid = z[ok], solid_all[ok]
+        value = np.broadcast_to(self.value, ok.shape)[ok]
+        inv = np.float32(1.0) / depth
+        col = ((x[ok] * inv) * np.float32(fx * k) + np.float32(wide * k / 2.0)).astype(np.int32)  # table cell
+        row = ((y[ok] * inv) * np.float32(-fy * k) + np.float32(high * k / 2.0)).astype(np.int32)
         pixel = (view * high + row // k) * wide + col // k
+        zbuf = np.full(n_views * wide * high, np.inf, dtype=np.float32)
+        np.minimum.at(zbuf, pixel, depth)
+        # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
+        shown = depth <= zbuf[pixel] * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
         # the sample's footprint (a box of side spacing: sigma = side / sqrt(12), in frame heights
         # 0.29 spacing fy / (h z)) picks the table blurred as much, so that narrow thirds lines
         # and the frame border do not alias; footprints shrink with depth, hence depth thresholds
-        level = np.zeros(len(z), dtype=np.int64)
-        for edge in _LEVEL_EDGES:
-            level += z < np.float32(0.29 * self.surface.spacing_m * fy / h / edge)
-        zbuf = np.full(n_views * wide * high, np.inf, dtype=np.float32)
-        np.minimum.at(zbuf, pixel, z)
-        # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
-        shown = z <= zbuf[pixel] * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
-        # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
-        dist2 = values[at + 4 * n_samples]
-        solid = values[at + 3 * n_samples] / (dist2 * np.sqrt(dist2))
+        level = np.zeros(len(depth), dtype=np.int8)
+        for edge in self.level_depths:
+            level += (depth < edge).view(np.int8)
         table = self.weights
-        contrib = solid * self.value[sample] * table.ravel()[(level * table.shape[1] + row) * table.shape[2] + col]
+        weight = table.ravel()[(level.astype(np.int32) * table.shape[1] + row) * table.shape[2] + col]
+        # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
+        framed = _sum_by_view(solid * value * weight * shown, counts)
         with np.errstate(divide="ignore", invalid="ignore"):
             visible = np.where(in_frame > 0, unoccluded / in_frame, 0.0)
-        return np.bincount(view, contrib * shown, minlength=n_views), whole, fill, visible
+        return framed, whole, self._fill(ext), visible
 
     def _fill(self, ext: np.ndarray) -> np.ndarray:
         """Apparent extent (V,) from the outline's corners: the larger of the projected width and
@@ -214,6 +218,28 @@ class SaliencyRenderer:
         span_u, span_v = u.max(axis=1) - u.min(axis=1), v.max(axis=1) - v.min(axis=1)
         fill = np.maximum(span_u * (fx / self.camera.width), span_v * (fy / self.camera.height))
         return np.where((z > NEAR_M).all(axis=1), fill, np.inf)
+
+
+def _hull_vertices(points: np.ndarray) -> np.ndarray:
+    """The vertices of the convex hull of ``points`` (K,3), else all of them (a flat set).
+
+    A perspective projection of points in front of the camera keeps their convex hull, so the
+    extremes of the projected outline are projections of hull vertices: the extent of a many-part
+    landmark (St Paul's: ~3000 prism corners, ~100 hull vertices) costs a few corners per view.
+    """
+    try:
+        return points[ConvexHull(points).vertices]
+    except QhullError:
+        return points
+
+
+def _sum_by_view(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Sums of consecutive runs of ``values``, ``counts`` (V,) long each (0 for an empty run)."""
+    if len(values) == 0:
+        return np.zeros(len(counts))
+    starts = np.cumsum(counts) - counts
+    sums = np.add.reduceat(values, np.minimum(starts, len(values) - 1)).astype(float)
+    return np.where(counts > 0, sums, 0.0)
 
 
 _LEVEL_EDGES = np.sqrt(np.array(BLUR_LEVELS[:-1]) * np.array(BLUR_LEVELS[1:]))  # geometric midpoints
