@@ -23,7 +23,11 @@ from app.studio.geometry import Mesh, Picker, flat_mesh, merge_meshes, structure
 from app.studio.glb import lit_colours, unlit_glb
 from app.studio.notify import errors_to
 from planner.scene import Role, Scene, Surface
-from planner.shots.picture import LANDMARK_RGB, OBSTACLE_RGB, SURFACE_RGB  # the drone picture's colours
+from planner.shots.picture import (  # the drone picture's colours
+    LANDMARK_RGB,
+    OBSTACLE_RGB,
+    SURFACE_RGB,
+)
 
 CHUNK = 256
 GROUND_RGB = (222, 226, 214)

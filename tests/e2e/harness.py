@@ -94,6 +94,35 @@ def label_text(page: Page, name: str) -> str | None:
         "n => { const e = window.__viserSceneTree.getState()[n];"
         " return e && e.effectiveVisibility ? e.message.props.text : null; }", name)
 
+_POINTS_SCRIPT = """n => {
+  const refs = window.__viserMutable.nodeRefFromName, ref = (k) => refs[k] && (refs[k].current ?? refs[k]);
+  const root = ref(n), base = ref("");  // viser's root node turns its +z up into three.js's +y up
+  if (!root || !root.traverse || !base) return null;
+  base.updateWorldMatrix(true, true);
+  const b = base.matrixWorld.elements;  // rigid: world -> scene frame is its transpose
+  const out = {mesh: [], colour: [], line: []};
+  const put = (m, x, y, z, into) => {
+    const e = m.matrixWorld.elements;
+    const wx = e[0] * x + e[4] * y + e[8] * z + e[12] - b[12], wy = e[1] * x + e[5] * y + e[9] * z + e[13] - b[13],
+          wz = e[2] * x + e[6] * y + e[10] * z + e[14] - b[14];
+    into.push(b[0] * wx + b[1] * wy + b[2] * wz, b[4] * wx + b[5] * wy + b[6] * wz, b[8] * wx + b[9] * wy + b[10] * wz);
+  };
+  root.traverse((m) => {
+    const g = m.geometry;
+    if (!m.isMesh || !g || !g.attributes) return;
+    const a = g.attributes, start = a.instanceStart, end = a.instanceEnd;
+    if (start && end) {  // fat line segments
+      for (let i = 0; i < start.count; i++) {
+        put(m, start.getX(i), start.getY(i), start.getZ(i), out.line);
+        put(m, end.getX(i), end.getY(i), end.getZ(i), out.line); }
+    } else if (a.position) {
+      for (let i = 0; i < a.position.count; i++) put(m, a.position.getX(i), a.position.getY(i), a.position.getZ(i), out.mesh);
+      if (a.color) for (let i = 0; i < a.color.count; i++) out.colour.push(a.color.getX(i), a.color.getY(i), a.color.getZ(i));
+    }
+  });
+  return out;
+}"""
+
 
 class Session:
     """One browser tab on a studio, with the studio's handle for that tab."""
@@ -194,6 +223,15 @@ class Session:
         return self.page.evaluate(
             "n => { const r = window.__viserMutable.nodeRefFromName[n]; const o = r && (r.current ?? r);"
             " return o && o.position ? o.position.toArray() : null; }", name)
+
+    def node_points(self, name: str) -> dict[str, np.ndarray] | None:
+        """World points the browser holds under node ``name``: ``"mesh"`` (N,3) vertices of its
+        meshes, ``"colour"`` (N,3) their vertex colours, ``"line"`` (M,3) ends of its line
+        segments; None while the node is not there."""
+        got = self.page.evaluate(_POINTS_SCRIPT, name)
+        if got is None:
+            return None
+        return {k: np.asarray(v, float).reshape(-1, 3) for k, v in got.items()}
 
     def wait_text(self, text: str, timeout_s: float = 30.0) -> None:
         """Wait until ``text`` shows anywhere in the page (panel, notification)."""
