@@ -53,3 +53,17 @@ def resample(polylines: list[np.ndarray], step: float) -> tuple[np.ndarray, np.n
     k = np.clip(np.searchsorted(key_seg, key, side="right") - 1, 0, len(seg_a) - 1)
     f = np.clip((s - seg_start[k]) / np.maximum(seg_len[k], 1e-12), 0.0, 1.0)
     return seg_a[k] + f[:, None] * (seg_b[k] - seg_a[k]), owner, counts, s
+
+
+def interp(owner: np.ndarray, s: np.ndarray, offsets: np.ndarray, table_s: np.ndarray,
+           values: np.ndarray) -> np.ndarray:
+    """``np.interp`` of each query (its polyline ``owner``, position ``s``) in its own polyline's
+    table: ``table_s`` rising within each polyline of ``offsets``, ``values`` (n,) or (n, d)."""
+    span = float(max(table_s.max(initial=0.0), s.max(initial=0.0))) + 1.0
+    table_owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    i = np.searchsorted(table_owner * span + table_s, owner * span + s, side="right") - 1
+    i = np.clip(i, offsets[owner], offsets[owner + 1] - 2)  # a knot and the next, of its own table
+    width = table_s[i + 1] - table_s[i]
+    f = np.clip((s - table_s[i]) / np.where(width > 0, width, 1.0), 0.0, 1.0)
+    f = f.reshape(f.shape + (1,) * (values.ndim - 1))
+    return values[i] + f * (values[i + 1] - values[i])

@@ -23,7 +23,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Polygon
 
-from planner.chain.polylines import arc_lengths, resample, split, stack
+from planner.chain.polylines import arc_lengths, interp, resample, split, stack
 from planner.safety import Safety
 from planner.terrain import TerrainLimits
 
@@ -419,19 +419,22 @@ class RoutePlanner:
         tops[on] = raster.touched[cj[on], ci[on]]
         stub = (s > GRAPH_MARGIN_M) & (s < total[owner] - GRAPH_MARGIN_M)  # endpoints may hug a zone
         need = np.maximum(need, np.where(stub, tops, -np.inf)) + 1.0
-        block_s, block_z, block_owner = _blocks_above_chord(s, need, first, counts, total, za, zb)
-        cut = np.searchsorted(block_owner, np.arange(len(paths) + 1))
-        out = []
-        for p, path2d in enumerate(paths):
-            seg = np.linalg.norm(np.diff(path2d, axis=0), axis=1)
-            s_corner = np.r_[0.0, np.cumsum(seg)]
-            hull_s, hull_z = _upper_hull(np.r_[0.0, block_s[cut[p]:cut[p + 1]], total[p]],
-                                         np.r_[za[p], block_z[cut[p]:cut[p + 1]], zb[p]])
-            keep = np.union1d(hull_s, s_corner)
-            out.append(np.column_stack([np.interp(keep, s_corner, path2d[:, 0]),
-                                        np.interp(keep, s_corner, path2d[:, 1]),
-                                        np.interp(keep, hull_s, hull_z)]))
-        return out
+        hull_s, hull_z, hull_owner = _upper_hulls(
+            *_blocks_above_chord(s, need, first, counts, total, za, zb), total, za, zb)
+        corners, offsets = stack(paths)
+        corner_s = arc_lengths(corners, offsets)
+        corner_owner = np.repeat(np.arange(len(paths)), np.diff(offsets))
+        # vertices where the path turns in plan or the profile in height, in order along each path
+        owner = np.concatenate([corner_owner, hull_owner])
+        at = np.concatenate([corner_s, hull_s])
+        order = np.lexsort((at, owner))
+        owner, at = owner[order], at[order]
+        new = np.r_[True, (np.diff(owner) != 0) | (np.diff(at) > 1e-9)]
+        owner, at = owner[new], at[new]
+        hull_offsets = np.searchsorted(hull_owner, np.arange(len(paths) + 1))
+        points = np.column_stack([interp(owner, at, offsets, corner_s, corners),
+                                  interp(owner, at, hull_offsets, hull_s, hull_z)])
+        return split(points, np.searchsorted(owner, np.arange(len(paths) + 1)))
 
     def _keep_best(self, best: list[Route | None], candidates: list) -> set[int]:
         """Verify candidate polylines in one batch; keep each safe one if shorter.
@@ -548,22 +551,37 @@ def _blocks_above_chord(s: np.ndarray, z: np.ndarray, first: np.ndarray, counts:
     bs = np.column_stack([s[start], s[end - 1]]).ravel()
     bz = np.repeat(top, 2)
     bo = np.repeat(owner, 2)
-    above = bz > za[bo] + (zb[bo] - za[bo]) * bs / np.maximum(total[bo], 1e-9)
+    single = np.column_stack([np.zeros(len(start), bool), end - start == 1]).ravel()  # one sample: one point
+    above = ~single & (bz > za[bo] + (zb[bo] - za[bo]) * bs / np.maximum(total[bo], 1e-9))
     return bs[above], bz[above], bo[above]
 
 
-def _upper_hull(s: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices of the upper convex hull of points (s, z) sorted by s (monotone chain)."""
-    hull: list[int] = []
-    for i in range(len(s)):
-        while len(hull) >= 2:
-            o, p = hull[-2], hull[-1]
-            if (s[p] - s[o]) * (z[i] - z[o]) - (z[p] - z[o]) * (s[i] - s[o]) >= 0:
-                hull.pop()  # p lies on or below the chord o-i
-            else:
-                break
-        hull.append(i)
-    return s[hull], z[hull]
+def _upper_hulls(s: np.ndarray, z: np.ndarray, owner: np.ndarray, total: np.ndarray, za: np.ndarray,
+                 zb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertices of the upper convex hull of each profile: (0, za[p]), its points (s, z) with
+    ``owner`` p sorted by s, (total[p], zb[p]); returned as s, z and profile, in order.
+
+    A vertex on or below the chord of its two neighbours is no hull vertex of the set, and
+    removing points that are not hull vertices leaves the hull as it was, so every such vertex
+    of every profile goes at once, pass after pass, until each profile turns only downwards.
+    """
+    n = len(total)
+    s = np.concatenate([np.zeros(n), s, total])
+    z = np.concatenate([za, z, zb])
+    owner = np.concatenate([np.arange(n), owner, np.arange(n)])
+    rank = np.concatenate([np.zeros(n), np.ones(len(owner) - 2 * n), np.full(n, 2.0)])
+    order = np.lexsort((np.arange(len(s)), rank, owner))  # ends first and last, points by s
+    s, z, owner = s[order], z[order], owner[order]
+    while len(s) > 2:
+        o, p, i = slice(None, -2), slice(1, -1), slice(2, None)
+        inner = (owner[o] == owner[p]) & (owner[p] == owner[i])
+        cross = (s[p] - s[o]) * (z[i] - z[o]) - (z[p] - z[o]) * (s[i] - s[o])
+        drop = inner & (cross >= 0)
+        if not drop.any():
+            break
+        keep = np.r_[True, ~drop, True]
+        s, z, owner = s[keep], z[keep], owner[keep]
+    return s, z, owner
 
 
 def _ground_in(terrain, region: Polygon) -> np.ndarray:
