@@ -60,7 +60,14 @@ FROM_POLAR_TOL_M = 1e-4  # bracket width at which a control pose is placed
 FROM_POLAR_BISECTIONS = 6  # halvings of the ray before regula falsi takes over
 HEADING_SMOOTH_M = 6.0  # path length over which the camera heading is averaged
 SCORE_THREADS = min(2, os.cpu_count() or 1)  # candidate batches are costed on this many threads
-PARALLEL_SAMPLES = 300_000  # coordinates in a batch worth splitting
+PARALLEL_CANDIDATES = 200  # candidates worth costing on more than one thread
+SAMPLE_RUNG = 1.25  # coarse sample counts are rounded up to a ladder of this ratio
+CELL_POINTS_BETWEEN = 1  # coarse samples: view cells also looked up this many times between
+MIN_COARSE_SAMPLES = 128  # short candidates: dense enough to see a cell corner they cut
+ESTIMATE_STEP = 3.0  # the estimate pass samples this many times sparser than the coarse one
+ESTIMATE_FROM = 150  # candidates of a group worth estimating before costing
+ESTIMATE_KEEP = 24  # cheapest estimates of each category costed (twice framing.TRIES) ...
+ESTIMATE_MARGIN = 0.05  # ... and all within this much of them, or twice the error seen
 
 
 @dataclass(frozen=True)
@@ -467,37 +474,100 @@ def _generate(frame: LandmarkFrame, keys: np.ndarray, key_views: np.ndarray,
 
 
 def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
-           max_step_m: float) -> dict[str, np.ndarray]:
+           max_step_m: float, min_samples: int = 32, rungs: bool = False,
+           between: int = 0) -> list[tuple[np.ndarray, dict]]:
     """Sample candidates at most ``max_step_m`` apart; check, classify and cost them (eqs. 2–5).
 
-    All candidates get the same sample count; past that every candidate is costed on its own,
-    so big batches are split into row chunks costed on two threads (numpy and shapely release
-    the GIL), with the same values as in one piece.
+    Each candidate gets its own sample count, from its length and raised until no step is
+    longer; with ``rungs`` the counts are rounded up to a ladder of ratio SAMPLE_RUNG, so that
+    candidates of similar length are sampled and costed together. A candidate's values do not
+    depend on the others. Returns (candidate indices, their scores) per batch; the batches are
+    costed on SCORE_THREADS threads when there is enough work (numpy, scipy and shapely release
+    the GIL).
     """
-    chord = np.linalg.norm(np.diff(cand.controls, axis=1), axis=2).sum(axis=1).max()
-    n = int(np.clip(np.ceil(1.6 * chord / max_step_m), 32, 4000))
-    samples, ctrl_u = _sample_splines(cand.controls, n)
-    steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
-    while steps.max() > max_step_m:  # once is not always enough: the parameter is not arc length
-        n = int(np.ceil(n * steps.max() / max_step_m)) + 1
-        samples, ctrl_u = _sample_splines(cand.controls, n)
-        steps = np.linalg.norm(np.diff(samples, axis=1), axis=2)
-    step = float(steps.mean())
-    rows = [slice(a, b) for a, b in itertools.pairwise(np.linspace(0, len(samples), SCORE_THREADS + 1, dtype=int))]
-    if samples.size < PARALLEL_SAMPLES or len(samples) < SCORE_THREADS:
-        rows = [slice(None)]
+    chords = np.linalg.norm(np.diff(cand.controls, axis=1), axis=2).sum(axis=1)
+    counts = _counts(np.minimum(np.ceil(1.6 * chords / max_step_m), 4000), min_samples, rungs)
+    batches, todo = [], np.arange(len(chords))
+    while len(todo):
+        redo = []
+        for n in np.unique(counts[todo]):
+            idx = todo[counts[todo] == n]
+            samples, ctrl_u = _sample_splines(cand.controls[idx], int(n))
+            steps = np.sqrt((np.diff(samples, axis=1) ** 2).sum(axis=2))
+            longest = steps.max(axis=1)
+            short = longest > max_step_m  # the parameter is not arc length: sample it finer
+            counts[idx[short]] = _counts(np.ceil(n * longest[short] / max_step_m) + 1, min_samples, rungs)
+            redo.append(idx[short])
+            if not short.all():
+                keep = ~short
+                batches.append((idx[keep], samples[keep], ctrl_u, steps[keep]))
+        todo = np.concatenate(redo)
 
-    def chunk(r: slice) -> dict[str, np.ndarray]:
-        return _costs(frame, field, safety, _Candidates(cand.controls[r], cand.anchors[r], cand.views[r]),
-                      samples[r], steps[r])
+    def cost(batch: tuple) -> tuple[np.ndarray, dict]:
+        idx, samples, ctrl_u, steps = batch
+        scores = _costs(frame, field, safety, cand.take(idx), samples, steps, between)
+        return idx, scores | dict(ctrl_u=ctrl_u, step=float(steps.mean()))
 
-    if len(rows) == 1:
-        out = chunk(rows[0])
-    else:
-        with ThreadPoolExecutor(len(rows)) as pool:
-            parts = list(pool.map(chunk, rows))
-        out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-    return out | dict(ctrl_u=ctrl_u, step=step)
+    if SCORE_THREADS < 2 or len(batches) < 2 or len(chords) < PARALLEL_CANDIDATES:
+        return [cost(b) for b in batches]
+    with ThreadPoolExecutor(SCORE_THREADS) as pool:
+        return list(pool.map(cost, batches))
+
+
+def _counts(n: np.ndarray, least: int, rungs: bool) -> np.ndarray:
+    """Sample counts of at least ``least``, rounded up to the SAMPLE_RUNG ladder from it."""
+    n = np.maximum(n, least)
+    if rungs:
+        n = np.ceil(least * SAMPLE_RUNG ** np.ceil(np.log(n / least) / np.log(SAMPLE_RUNG) - 1e-9))
+    return n.astype(np.int64)
+
+
+def _coarse(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
+            step: float) -> tuple[list[_Candidates], list[dict[str, np.ndarray]], int]:
+    """Batches of a group's candidates worth costing, their scores on samples ``step`` apart, and
+    how many candidates were left out as colliding.
+
+    A big group is first estimated on samples ESTIMATE_STEP times sparser; in each regions
+    category estimated, the ESTIMATE_KEEP cheapest and all within the margin of them are
+    costed, with those one region short (a sparse sampling can miss a region the curve cuts
+    into) and one cell short. The margin starts at ESTIMATE_MARGIN and, should the costed ones
+    show an estimate off by more than half of it, becomes twice that error and the candidates
+    it adds are costed too. A candidate left out as colliding has a sample in a no-fly zone or
+    out of altitude: its curve is unflyable at any sampling. Each candidate is costed as it
+    would be alone (:func:`_score`), so what is left out changes no other's cost.
+    """
+    def costed(idx: np.ndarray) -> list[tuple[np.ndarray, dict]]:
+        return [(idx[i], c) for i, c in _score(frame, field, safety, cand.take(idx), step, MIN_COARSE_SAMPLES, True,
+                                               CELL_POINTS_BETWEEN)]
+
+    everyone = np.arange(len(cand.controls))
+    if len(everyone) < ESTIMATE_FROM:
+        parts = costed(everyone)
+        return [cand.take(i) for i, _ in parts], [c for _, c in parts], 0
+    cost, regions, cells = (np.empty(len(everyone)) for _ in range(3))
+    flyable = np.empty(len(everyone), bool)
+    for idx, e in _score(frame, field, safety, cand, step * ESTIMATE_STEP, 32, True,
+                         CELL_POINTS_BETWEEN):
+        cost[idx], regions[idx], cells[idx], flyable[idx] = e["cost"], e["regions"], e["cells"], e["flyable"]
+    ok = flyable & (cells >= MIN_CELLS - 1)
+    done = np.zeros(len(everyone), bool)
+    parts, margin = [], ESTIMATE_MARGIN
+    while True:
+        keep = np.zeros(len(everyone), bool)
+        for r in np.unique(regions[ok]):
+            limit = np.sort(cost[ok & (regions == r)])[:ESTIMATE_KEEP].max() + margin
+            keep |= ok & ((regions == r) | (regions == r - 1)) & (cost <= limit)
+        todo = np.flatnonzero(keep & ~done)
+        if not len(todo):
+            break
+        done[todo] = True
+        new = costed(todo)
+        parts += new
+        error = max(np.abs(cost[i] - c["cost"])[c["flyable"]].max(initial=0.0) for i, c in new)
+        if error <= margin / 2:
+            break
+        margin = 2.0 * error
+    return [cand.take(i) for i, _ in parts], [c for _, c in parts], int((~flyable).sum())
 
 
 def _angles(frame: LandmarkFrame, cand: _Candidates, scored: dict[str, np.ndarray],
@@ -511,14 +581,18 @@ def _angles(frame: LandmarkFrame, cand: _Candidates, scored: dict[str, np.ndarra
 
 
 def _costs(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
-           samples: np.ndarray, steps: np.ndarray) -> dict[str, np.ndarray]:
+           samples: np.ndarray, steps: np.ndarray, between: int = 0) -> dict[str, np.ndarray]:
     """Safety, view cells and E_local of sampled candidates.
 
-    E_rot needs the camera only at the ends, where :func:`_view_offsets` puts it exactly at the
-    anchors' views, so the angles along the samples are left to :func:`_angles`.
+    The view cells are also looked up at ``between`` points evenly between successive samples
+    (the curve is straight to centimetres there): a move that cuts a cell's corner is counted
+    as crossing it, as it is on the metre samples it is kept at. E_rot needs the camera only at
+    the ends, where :func:`_view_offsets` puts it exactly at the anchors' views, so the angles
+    along the samples are left to :func:`_angles`.
     """
     flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
-    cells = frame.cells(samples)
+    f = np.arange(1, between + 1)[:, None, None] / (between + 1)
+    cells = frame.cells(np.concatenate([samples, *(samples[:, :-1] + w * np.diff(samples, axis=1) for w in f)], axis=1))
     quality = field.sample(samples.reshape(-1, 3)).reshape(samples.shape[:2])
     weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
                                         axis=1) / 2.0, 1e-9)
@@ -536,19 +610,24 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
     """The cheapest safe move of each regions-crossed category that films what it should.
 
     Every candidate is scored on samples every COARSE_STEP_M (or half a field voxel, finer than
-    the field it samples cannot resolve); then, category by category and cheapest first,
+    the field it samples cannot resolve), each at its own count; of a big group only those an
+    estimate on sparser samples shows could be among the cheapest of a category
+    (:func:`_coarse`: on the sample scenes the same ones as scoring all of them). Then,
+    category by category and cheapest first,
     candidates are measured by ``check`` (:mod:`planner.moves.framing`) and re-sampled every
     metre until one passes both that and the safety check there; after ``framing.TRIES``
     short ones, the least short safe one is kept, its shortfall added to its cost. Returns the
     moves, the number considered and the number found colliding.
     """
     coarse_step = max(COARSE_STEP_M, field.voxel_m / 2.0)
-    coarse = [_score(frame, field, safety, g, coarse_step) for g in groups]
-    considered = sum(len(c["cost"]) for c in coarse)
+    considered = sum(len(g.controls) for g in groups)
+    passes = [_coarse(frame, field, safety, g, coarse_step) for g in groups]
+    groups = [b for batches, _, _ in passes for b in batches]
+    coarse = [c for _, scored, _ in passes for c in scored]
     table = [(float(c["cost"][i]), int(c["regions"][i]), gi, i)
              for gi, c in enumerate(coarse) for i in range(len(c["cost"]))
              if c["flyable"][i] and c["cells"][i] >= MIN_CELLS]
-    collided = sum(int((~c["flyable"]).sum()) for c in coarse)
+    collided = sum(dropped for _, _, dropped in passes) + sum(int((~c["flyable"]).sum()) for c in coarse)
     queue: dict[int, list[tuple[int, int]]] = {}
     for _, regions, gi, i in sorted(table):
         queue.setdefault(regions, []).append((gi, i))
@@ -560,7 +639,7 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
     def fine(regions: int, gi: int, i: int, short: float) -> LocalMove | None:
         nonlocal collided
         one = groups[gi].take(np.array([i]))
-        f = _score(frame, field, safety, one, MAX_STEP_M)
+        (_, f), = _score(frame, field, safety, one, MAX_STEP_M)
         if not f["flyable"][0]:
             collided += 1
             return None
