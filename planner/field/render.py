@@ -30,6 +30,7 @@ Everything is vectorised over (pose, sample) pairs, in chunks small enough for t
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Sequence
@@ -50,6 +51,7 @@ PROBES = 64  # about this many occlusion probes per landmark (more where faces t
 CHUNK_PAIRS = 64_000  # (pose, sample) pairs rendered at once: temporaries stay in the CPU cache
 WORKERS = min(4, os.cpu_count() or 1)
 NEAR_M = 1.0
+_SINGLE_THREAD_MADDS = 200_000  # see _single_thread_product
 WEIGHT_LUT = 8  # composition weights tabulated at 8x the render resolution
 MARGIN_PX = 3  # render and tables reach this many pixels beyond the frame, where the weight is 0
 BLUR_LEVELS = (0.0125, 0.025, 0.05, 0.1, 0.2)  # blur of each table, in frame heights (mip levels)
@@ -157,9 +159,7 @@ class SaliencyRenderer:
         cam, n_views = self.camera, len(pos)
         w, h, k = cam.width, cam.height, WEIGHT_LUT
         fx, fy = cam.focal_px
-        # one stacked (V,5,9) x (9,S) product gives right, up, depth, n . (c - p) and |c - p|^2
-        # per pair; stacked matmul stays single-threaded, where OpenBLAS threads on one flat thin
-        # product are slower than no threads at all, badly so when other processes share the cores
+        # a (V,5,9) x (9,S) product gives right, up, depth, n . (c - p) and |c - p|^2 per pair
         lhs = np.zeros((n_views, 5, 9), dtype=np.float32)
         lhs[:, :3, :4] = ext
         lhs[:, 3, 4:7] = pos
@@ -167,7 +167,8 @@ class SaliencyRenderer:
         lhs[:, 4, :3] = -2.0 * pos
         lhs[:, 4, 3] = (pos * pos).sum(axis=1)
         lhs[:, 4, 8] = 1.0
-        x, y, z, facing, dist2 = (lhs @ self.rhs).transpose(1, 0, 2)  # (V,S) each
+        x, y, z, facing, dist2 = _single_thread_product(lhs.reshape(-1, 9), self.rhs).reshape(
+            n_views, 5, -1).transpose(1, 0, 2)  # (V,S) each
         wide, high = w + 2 * MARGIN_PX, h + 2 * MARGIN_PX  # the render with its margin
         ok = (z > NEAR_M) & (facing > 0)
         # the denominator: every camera-facing sample in front, in the frame or not, hidden or not
@@ -178,9 +179,9 @@ class SaliencyRenderer:
         whole = solid_all @ self.value
         ok &= np.abs(x) < z * np.float32(0.9999 * wide / 2.0 / fx)
         ok &= np.abs(y) < z * np.float32(0.9999 * high / 2.0 / fy)
-        in_frame = np.where(ok, solid_all, np.float32(0.0)) @ self.value
+        in_frame = (solid_all * ok) @ self.value
         ok &= self.occlusion.visible(pos)[:, self.probe_of]
-        unoccluded = np.where(ok, solid_all, np.float32(0.0)) @ self.value
+        unoccluded = (solid_all * ok) @ self.value
         # the unoccluded pairs in the frame, view by view
         counts = np.count_nonzero(ok, axis=1)
         view = np.repeat(np.arange(n_views, dtype=np.int32), counts)
@@ -220,6 +221,20 @@ class SaliencyRenderer:
         return np.where((z > NEAR_M).all(axis=1), fill, np.inf)
 
 
+def _single_thread_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b for a thin b, in row blocks small enough that OpenBLAS keeps each on this thread.
+
+    OpenBLAS threads a gemm above 65536 x 4 multiply-adds; on a flat thin product its threads
+    are slower than none, badly so when other processes share the cores, and one (V,5,9) stacked
+    product is 2x slower again (a gemm call per pose).
+    """
+    rows = max(1, _SINGLE_THREAD_MADDS // (a.shape[1] * b.shape[1]))
+    out = np.empty((a.shape[0], b.shape[1]), dtype=np.result_type(a, b))
+    for i in range(0, a.shape[0], rows):
+        np.matmul(a[i:i + rows], b, out=out[i:i + rows])
+    return out
+
+
 def _hull_vertices(points: np.ndarray) -> np.ndarray:
     """The vertices of the convex hull of ``points`` (K,3), else all of them (a flat set).
 
@@ -245,8 +260,12 @@ def _sum_by_view(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
 _LEVEL_EDGES = np.sqrt(np.array(BLUR_LEVELS[:-1]) * np.array(BLUR_LEVELS[1:]))  # geometric midpoints
 
 
+@functools.lru_cache(maxsize=4)
 def _weight_tables(camera: Camera) -> np.ndarray:
-    """I^w tabulated over the frame plus MARGIN_PX, once per blur level: (levels, rows, cols) float32."""
+    """I^w tabulated over the frame plus MARGIN_PX, once per blur level: (levels, rows, cols) float32.
+
+    The same for every landmark filmed by one camera, so made once (read-only).
+    """
     w, h, k = camera.width, camera.height, WEIGHT_LUT
     cols, rows = (w + 2 * MARGIN_PX) * k, (h + 2 * MARGIN_PX) * k
     gx = ((np.arange(cols) + 0.5) / k - MARGIN_PX) / w
@@ -254,5 +273,7 @@ def _weight_tables(camera: Camera) -> np.ndarray:
     gx, gy = np.meshgrid(gx, gy)
     frame = (gx >= 0) & (gx <= 1) & (gy >= 0) & (gy <= 1)
     base = np.where(frame, composition_weights(gx, gy, camera.spec.aspect), 0.0).astype(np.float32)
-    return np.stack([cv2.GaussianBlur(base, (0, 0), s * h * k, borderType=cv2.BORDER_CONSTANT)
-                     for s in BLUR_LEVELS])
+    tables = np.stack([cv2.GaussianBlur(base, (0, 0), s * h * k, borderType=cv2.BORDER_CONSTANT)
+                       for s in BLUR_LEVELS])
+    tables.flags.writeable = False
+    return tables
