@@ -16,6 +16,7 @@ import viser
 
 from planner import PlanResult, ViewQualityField
 
+DRAWN_TOLERANCE_M = 0.3  # paths are drawn through a subset of their points, off by at most this
 TRAJECTORY_RGB = (40, 200, 70)
 CANDIDATE_RGB = (245, 200, 0)
 TRANSITION_RGB = (40, 110, 235)
@@ -28,6 +29,36 @@ class Layer(str, Enum):
     CANDIDATES = "candidates"
     TRANSITIONS = "transitions"
     FIELD = "field"
+
+
+def simplify_path(points: np.ndarray, tolerance_m: float = DRAWN_TOLERANCE_M) -> np.ndarray:
+    """The points of a 3D polyline that keep it within ``tolerance_m`` of every dropped point
+    (Douglas-Peucker): a flight sampled every few centimetres is drawn with a few hundred
+    segments instead of thousands, which software WebGL redraws in every frame."""
+    p = np.asarray(points, float)
+    if len(p) < 3:
+        return p
+    keep = np.zeros(len(p), bool)
+    keep[[0, -1]] = True
+    spans = [(0, len(p) - 1)]
+    while spans:
+        i, j = spans.pop()
+        if j - i < 2:
+            continue
+        a, d = p[i], p[j] - p[i]
+        rel = p[i + 1:j] - a
+        length2 = float(d @ d)
+        if length2 > 0:
+            t = np.clip(rel @ d / length2, 0.0, 1.0)
+            off = np.linalg.norm(rel - t[:, None] * d, axis=1)
+        else:
+            off = np.linalg.norm(rel, axis=1)
+        k = int(np.argmax(off))
+        if off[k] > tolerance_m:
+            m = i + 1 + k
+            keep[m] = True
+            spans += [(i, m), (m, j)]
+    return p[keep]
 
 
 def polyline_segments(paths: Iterable[np.ndarray]) -> np.ndarray:
@@ -82,7 +113,7 @@ class Overlays:
 
     def _lines(self, layer: Layer, paths: Iterable[np.ndarray], rgb: tuple[int, int, int],
                px: float) -> None:
-        segments = polyline_segments(paths)
+        segments = polyline_segments(simplify_path(p) for p in paths)
         if len(segments):
             self.nodes[layer] = self.server.scene.add_line_segments(
                 f"/plan/{layer.value}", segments.astype(np.float32), colors=rgb, thickness=px,

@@ -7,9 +7,11 @@ whatever the pipeline returns for the current revision is drawn; anything older 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import ipaddress
+import os
 import re
 import sys
 import tempfile
@@ -94,7 +96,7 @@ class Studio:
         # shot metrics and storyboard of self.planned (frames STORYBOARD_WIDTH wide), measured
         # after the path is drawn so that an edit shows its new path at once
         self.filmed: Filmed | None = None
-        self._filmer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flyby-film")
+        self._filmer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flyby-film", initializer=yield_cpu)
         self.planned_revision = -1  # the project revision self.planned was made for
         self.wants_plan = False  # after the first "Plan flight", every edit replans
         self.previews: dict[int, Preview] = {}
@@ -319,13 +321,20 @@ class Studio:
             planned = self.planned = outcome.result
             self.filmed = None
             self.planned_revision = revision
-            self.overlays.show_plan(planned.result)
-            self.storyboard.clear()
-            self.show_field()
+            self.playback = Playback.of(planned.flight)
             self.panels.set_progress(None)
             self.panels.show_summary(summary_line(planned, outcome.seconds, None),
                                      planned.result.warnings + planned.flight.warnings)
-            self.playback = Playback.of(planned.flight)
+        # The summary goes out alone: panel-only updates are applied by the page at once, while the
+        # path, the candidate moves and the preview below wait for a frame (seconds of software
+        # WebGL work on a large plan) and would hold the summary back with them.
+        self.server.flush()
+        with self._draw_lock:
+            if self.planned is not planned:
+                return
+            self.overlays.show_plan(planned.result)
+            self.storyboard.clear()
+            self.show_field()
             for preview in list(self.previews.values()):
                 self._preview(preview, scene)
         notify(self._clients(), "Flight planned", summary_text(planned.flight))
@@ -372,6 +381,13 @@ class Studio:
         """Give a tab's preview the current flight."""
         assert self.playback is not None and self.planned is not None
         preview.set_flight(self.playback, self.planned.camera, scene.settings.camera, gizmo_scale(scene))
+
+
+def yield_cpu() -> None:
+    """Lower the calling thread's CPU priority (Linux; elsewhere nothing): the shot metrics and
+    storyboard run beside the page drawing the new plan, and the page comes first."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
 
 
 def summary_text(flight: Flight) -> str:

@@ -1,11 +1,14 @@
-"""Benchmark of the studio in headless Chromium (software WebGL): page open -> scene visible.
+"""Benchmark of the studio in headless Chromium (software WebGL): page open, and Plan flight.
 
 Run: ``python -m tests.bench.bench_studio [--repeat N] [SCENE ...]``. Targets (issue 11), on a
-quiet machine: Sea World visible in <= 1.5 s, London in <= 3 s. Each row opens a fresh Chromium,
-as each e2e module does, so shaders and the client script start cold. "Visible" is the e2e
-harness's own measure (the frame after every building node and the start view were drawn).
-On a shared machine the wall time says little, so the row adds the CPU seconds Chromium's page
-(renderer) and GPU (SwiftShader) processes spent until then, and the load average.
+quiet machine: Sea World visible in <= 1.5 s, London in <= 3 s; Plan flight -> summary <= 3 s
+cold for Sea World. Each row opens a fresh Chromium, as each e2e module does, so shaders and
+the client script start cold. "Visible" is the e2e harness's own measure (the frame after every
+building node and the start view were drawn). On a shared machine the wall time says little, so
+the row adds the CPU seconds Chromium's page (renderer) and GPU (SwiftShader) processes spent
+until then, and the load average. The plan columns time a click on "Plan flight" with empty
+caches until the summary is in the page, and the planner's own part of it: the rest is the
+studio's (drawing the result, the page applying it).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
+import time
 from pathlib import Path
 
 SCENES = Path(__file__).resolve().parents[2] / "scenes"
@@ -44,6 +48,40 @@ def chromium_cpu_s() -> dict[str, float]:
     return totals
 
 
+_SUMMARY_SCRIPT = """() => { window.__flybySummary = null; const look = () => {
+  if (document.body.innerText.includes("Flight:")) window.__flybySummary = performance.timeOrigin + performance.now();
+  else setTimeout(look, 10); }; look(); }"""
+
+
+def plan_cold(session) -> tuple[float, float]:
+    """Seconds from a click on "Plan flight" (empty caches) to the summary in the page, and the
+    planner's own seconds of it."""
+    from planner.cache import flush_writes
+    from tests.e2e.harness import wait_for
+
+    studio = session.studio
+    with tempfile.TemporaryDirectory(prefix="flyby-bench-cold-") as cold:
+        os.environ["FLYBY_CACHE_DIR"] = cold
+        planner_s: list[float] = []
+        plan = studio.planner.plan
+
+        def timed(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return plan(*args, **kwargs)
+            finally:
+                planner_s.append(time.perf_counter() - t)
+
+        studio.planner.plan = timed
+        session.page.evaluate(_SUMMARY_SCRIPT)
+        t0 = time.time()
+        session.button("Plan flight").click()
+        shown = wait_for(lambda: session.page.evaluate("() => window.__flybySummary"), 600, "the summary")
+        wait_for(lambda: studio.filmed is not None, 600, "the shots")
+        flush_writes()  # the background writer still fills the folder about to go
+    return shown / 1000 - t0, planner_s[-1]
+
+
 def run(names: list[str], repeat: int) -> None:
     from playwright.sync_api import sync_playwright
 
@@ -51,7 +89,8 @@ def run(names: list[str], repeat: int) -> None:
     from planner.io import load_scene
     from tests.e2e.harness import Session, launch
 
-    header = f"{'scene':12} {'bldg':>5} {'visible s':>9} {'page cpu s':>10} {'gpu cpu s':>9} {'load':>9}"
+    header = (f"{'scene':12} {'bldg':>5} {'visible s':>9} {'page cpu s':>10} {'gpu cpu s':>9} "
+              f"{'plan s':>6} {'planner s':>9} {'load':>9}")
     print(header)
     print("-" * len(header))
     for _ in range(repeat):
@@ -66,9 +105,10 @@ def run(names: list[str], repeat: int) -> None:
                     session = Session(studio, browser)
                     after = chromium_cpu_s()
                     cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
+                    plan_s, planner_s = plan_cold(session)
                     print(f"{name:12} {len(scene.structures):5d} {session.scene_visible_s:9.2f} "
                           f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} "
-                          f"{load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
+                          f"{plan_s:6.2f} {planner_s:9.2f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
                     session.close()
                     browser.close()
             finally:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from app.studio.scene import TERRAIN_DROP_M
 from planner import load_scene, save_scene
@@ -67,7 +68,8 @@ def test_open_terrain_draws_the_ground_the_buildings_stand_on_and_the_path_clear
         # the path as the browser draws it stays above the terrain too
         path = wait_for(lambda: (p := s.node_points("/plan/trajectory")) is not None and len(p["line"]) and p,
                         30, "the drawn path")["line"]
-        assert len(path) >= 2 * (len(traj) - 1) - 2
+        gap, _ = cKDTree(traj).query(path)
+        assert gap.max() < 0.01 and cKDTree(path).query(traj[[0, -1]])[0].max() < 0.01  # its own points, end to end
         assert (path[:, 2] - scene.ground(path[:, :2]) >= floor - 0.5).all()
         rises = traj[:, 2].max() - traj[:, 2].min()
         assert rises > relief / 3, "the path does not follow the hill at all"

@@ -95,7 +95,7 @@ class TestSeaWorld:
         TIMINGS["Plan flight -> summary, Sea World (cold)"] = plan_and_wait(session)
         text = session.body_text()
         assert "Flight:" in text and " m, " in text and "Clearance" in text
-        assert has_node(session.page, "/plan/trajectory")
+        wait_for(lambda: has_node(session.page, "/plan/trajectory"), 30, "the path, drawn after the summary")
         TIMINGS["Plan flight -> summary, Sea World (cached)"] = plan_and_wait(session)
 
     def test_play_moves_the_drone(self, session):

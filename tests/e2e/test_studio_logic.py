@@ -25,6 +25,7 @@ from app.studio.geometry import (
     structure_mesh,
 )
 from app.studio.glb import SUN, lit_colours, unlit_glb
+from app.studio.overlays import simplify_path
 from app.studio.plan import PlanRunner
 from app.studio.preview import slider_end
 from app.studio.state import Change, Project
@@ -248,6 +249,23 @@ def test_unlit_glb_reads_back_with_its_colours():
     sunny = colours[np.argmax(normals @ SUN)].astype(int)
     shaded = colours[np.argmin(normals @ SUN)].astype(int)
     assert sunny[0] > shaded[0] and sunny[0] > 2 * sunny[1]  # the sun side is lighter, still red
+
+
+def test_paths_are_drawn_through_few_of_their_own_points():
+    t = np.linspace(0.0, 4 * np.pi, 4000)
+    helix = np.column_stack([60 * np.cos(t), 60 * np.sin(t), 3 * t])
+    climb = np.vstack([np.column_stack([np.zeros(50), np.zeros(50), np.linspace(0, 50, 50)]),
+                       np.column_stack([np.linspace(0, 80, 80), np.zeros(80), np.full(80, 50.0)])])
+    for path in (helix, climb):
+        kept = simplify_path(path, 0.3)
+        idx = [int(np.flatnonzero((path == k).all(axis=1))[0]) for k in kept]  # its own points, in order
+        assert idx[0] == 0 and idx[-1] == len(path) - 1 and idx == sorted(idx)
+        for i, j in zip(idx[:-1], idx[1:]):  # every dropped point is within the tolerance
+            d, rel = path[j] - path[i], path[i:j + 1] - path[i]
+            along = np.clip(rel @ d / (d @ d), 0.0, 1.0)
+            assert np.linalg.norm(rel - along[:, None] * d, axis=1).max() <= 0.3 + 1e-9
+    assert len(simplify_path(helix, 0.3)) < len(helix) / 20
+    assert [0.0, 0.0, 50.0] in simplify_path(climb, 0.3).tolist()  # the corner of the climb stays
 
 
 @pytest.mark.parametrize("duration, shown", [(487.975895, 488.0), (12.0, 12.0), (12.01, 12.1), (0.0, 0.1)])
