@@ -56,8 +56,7 @@ class _LevelGraph:
 
     def __init__(self, safety: Safety, level_m: float, region: Polygon, clearance: LevelClearance,
                  terrain: bool = True):
-        tall = [i for i, (z, top) in enumerate(zip(safety.zones, safety.tops))
-                if top >= level_m and z.intersects(region)]
+        tall = np.flatnonzero((safety.tops >= level_m) & shapely.intersects(safety.zones, region)).tolist()
         self.terrain = (_TerrainSight(safety.limits, level_m, region)
                         if terrain and safety.limits is not None else None)
         self.raster = safety.raster
@@ -66,11 +65,7 @@ class _LevelGraph:
         # regions meeting the same zones share corners and sight lines (the terrain is cut to the region)
         key = (level_m, tuple(tall)) if self.terrain is None else None
         if key is None or key not in clearance.corner_graphs:
-            # Mitred corners: a box building keeps 4 corners, each outside the round zone.
-            grow = safety.radius_m + GRAPH_MARGIN_M
-            grown = shapely.union_all([
-                shapely.buffer(safety.structures[i].footprint, grow, join_style="mitre", mitre_limit=2.0)
-                for i in tall]) if tall else Polygon()
+            grown = shapely.union_all(clearance.grown[tall]) if tall else Polygon()
             grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
             if self.terrain is not None:
                 grown = shapely.union_all([grown, self.terrain.outline])
@@ -196,6 +191,14 @@ class LevelClearance:
         self._free: dict[float, np.ndarray] = {}
         # (level, zones met) -> corners and sight lines, for _LevelGraph
         self.corner_graphs: OrderedDict[tuple, _Sights] = OrderedDict()
+
+    @cached_property
+    def grown(self) -> np.ndarray:
+        """Every structure's footprint grown by r_s and the graph margin, for the level graphs'
+        corners. Mitred: a box building keeps 4 corners, each outside the round zone."""
+        footprints = np.array([st.footprint for st in self.safety.structures], dtype=object)
+        return shapely.buffer(footprints, self.safety.radius_m + GRAPH_MARGIN_M, join_style="mitre",
+                              mitre_limit=2.0)
 
     def free_m(self, level_m: float) -> np.ndarray:
         # a cell's touched height is a zone top, so the levels between two tops block the same

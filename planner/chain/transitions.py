@@ -239,9 +239,9 @@ def _tie_break(pts: np.ndarray, owner: np.ndarray, src: np.ndarray, dst: np.ndar
     s, d = src[owner], dst[owner]
     nearer_src = np.zeros(len(pts), bool)
     both = (s >= 0) & (d >= 0)
-    d_src = np.linalg.norm(pts[both] - centroids[s[both]], axis=1)
-    d_dst = np.linalg.norm(pts[both] - centroids[d[both]], axis=1)
-    nearer_src[both] = d_src < d_dst
+    a, b = centroids[s[both]], centroids[d[both]]
+    # nearer a than b: on a's side of the plane halfway between them
+    nearer_src[both] = np.einsum("ij,ij->i", pts[both] - 0.5 * (a + b), b - a) < 0.0
     nearer_src[(s >= 0) & (d < 0)] = True  # towards the end view: keep the landmark to the end
     return -1e-6 * nearer_src
 
