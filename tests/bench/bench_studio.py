@@ -82,7 +82,7 @@ def plan_cold(session) -> tuple[float, float]:
     return shown / 1000 - t0, planner_s[-1]
 
 
-def run(names: list[str], repeat: int) -> None:
+def run(names: list[str], repeat: int, plan: bool) -> None:
     from playwright.sync_api import sync_playwright
 
     from app.studio.server import Studio
@@ -105,7 +105,7 @@ def run(names: list[str], repeat: int) -> None:
                     session = Session(studio, browser)
                     after = chromium_cpu_s()
                     cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
-                    plan_s, planner_s = plan_cold(session)
+                    plan_s, planner_s = plan_cold(session) if plan else (float("nan"), float("nan"))
                     print(f"{name:12} {len(scene.structures):5d} {session.scene_visible_s:9.2f} "
                           f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} "
                           f"{plan_s:6.2f} {planner_s:9.2f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
@@ -119,11 +119,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("scenes", nargs="*", default=list(DEFAULT), help="sample scene names")
     parser.add_argument("--repeat", type=int, default=1, help="rows per scene")
+    parser.add_argument("--no-plan", action="store_true", help="page open only")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="flyby-bench-studio-") as tmp:
         os.environ["FLYBY_STATE_DIR"] = str(Path(tmp) / "state")  # never the user's project
         os.environ.setdefault("FLYBY_CACHE_DIR", str(Path(tmp) / "cache"))
-        run(args.scenes, args.repeat)
+        run(args.scenes, args.repeat, not args.no_plan)
 
 
 if __name__ == "__main__":
