@@ -35,6 +35,7 @@ SAMPLES_PER_LANDMARK = 500  # target count; the render cost grows linearly with 
 SHARP_TURN_DEG = 30.0  # a tessellated curve turns less per vertex; a building corner more
 SKELETON_EROSION = 0.75  # fraction of the roof's inradius eroded away to leave its medial region
 SIGMA_FRACTION = 0.08  # Gaussian decay width, as a fraction of the landmark's size
+_SPACING_TRIES = 6  # sampling passes to reach the target count
 _BURIED_EPS_M = 0.05  # probe offset along the normal when testing whether a sample is buried
 _TOUCH_M = 0.5  # a neighbour this close to the footprint may bury part of the landmark's surface
 
@@ -143,14 +144,22 @@ def _neighbours(scene: Scene, landmark: str) -> _Prisms | None:
 
 
 def _sample_about(prisms: _Prisms, samples: int, neighbours: _Prisms | None = None) -> tuple[Surface, float]:
-    """Samples at the spacing that gives about ``samples`` of them once buried ones are dropped."""
+    """Samples at the spacing that gives about ``samples`` of them once buried ones are dropped.
+
+    The count falls slower than 1 / spacing^2 where many small parts each keep a sample per side
+    (St Paul's, 107 parts: 1216, 891, 862, then 465 samples), so the spacing is refined until the
+    count is within 20 % of the target, at most _SPACING_TRIES times; the spacing returned is the
+    one the samples were taken at.
+    """
     spacing = math.sqrt(prisms.area / samples)
-    for _ in range(3):
+    for _ in range(_SPACING_TRIES):
         surface = _sample(prisms, spacing, neighbours)
         ratio = len(surface.points) / samples
         if 0.8 <= ratio <= 1.25:
             break
         spacing *= math.sqrt(ratio)
+    else:
+        spacing /= math.sqrt(ratio)  # the last try's, which the samples were taken at
     return surface, spacing
 
 
