@@ -31,6 +31,7 @@ LEVEL_STEP_M = 20.0  # altitude levels are multiples of this
 MIN_STEP_CELLS = 1.8  # shortest step of the sight-line march, in raster cells
 GRAPH_MARGIN_M = 4.0  # corners sit this far outside the zones, so smoothing has room
 HULL_BLOCK = 8  # samples merged into one step of a climb-over route's height profile
+FREE_STEPS_PER_CELL = 16  # distance maps hold whole sixteenths of a cell (uint16, rounded down)
 CORNER_GRAPHS_KEPT = 64  # corner graphs kept per scene for regions that meet the same zones
 
 
@@ -61,6 +62,7 @@ class _LevelGraph:
                         if terrain and safety.limits is not None else None)
         self.raster = safety.raster
         self.free_m = clearance.free_m(level_m)
+        self.free_unit_m = self.raster.cell / FREE_STEPS_PER_CELL
         self.stub_m = 3.5 * self.raster.cell  # beyond the dilated cells next to an endpoint
         # regions meeting the same zones share corners and sight lines (the terrain is cut to the region)
         key = (level_m, tuple(tall)) if self.terrain is None else None
@@ -115,7 +117,7 @@ class _LevelGraph:
         dx = np.maximum.reduce([r.x0 - xy[:, 0], xy[:, 0] - (r.x0 + nx * r.cell), np.zeros(len(xy))])
         dy = np.maximum.reduce([r.y0 - xy[:, 1], xy[:, 1] - (r.y0 + ny * r.cell), np.zeros(len(xy))])
         out = np.maximum(np.hypot(dx, dy), 1e-3)  # off the grid is never blocked
-        out[on] = self.free_m[cj[on], ci[on]]
+        out[on] = self.free_m[cj[on], ci[on]] * self.free_unit_m
         return out
 
     def sight(self, points: np.ndarray) -> list[np.ndarray]:
@@ -201,13 +203,16 @@ class LevelClearance:
                               mitre_limit=2.0)
 
     def free_m(self, level_m: float) -> np.ndarray:
+        """Per raster cell, the clear distance to the zones reaching ``level_m``, in whole
+        1/FREE_STEPS_PER_CELL of a cell (0: blocked): two bytes a cell, so that a city's levels
+        stay in memory between edits (London, 3.5 M cells: 6.9 MB a level)."""
         # a cell's touched height is a zone top, so the levels between two tops block the same
         # cells and share one map (over terrain the levels reach far above every building)
         tops = self.safety.tops[self.safety.tops >= level_m]
         key = float(tops.min()) if len(tops) else np.inf
         if key not in self._free:
             self._free[key] = self._distances(level_m) if len(tops) else \
-                np.full(self.safety.raster.touched.shape, np.inf, dtype=np.float32)
+                np.full(self.safety.raster.touched.shape, np.iinfo(np.uint16).max, dtype=np.uint16)
         return self._free[key]
 
     def _distances(self, level_m: float) -> np.ndarray:
@@ -219,12 +224,12 @@ class LevelClearance:
         # distance from a free cell to the nearest blocked one, less a cell's half-diagonal
         # (the 5x5 mask overestimates true distances by under 2 %, hence the 0.97)
         free = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5)
-        free *= 0.97
-        free -= 0.75
-        np.maximum(free, 1e-3, out=free)
-        free *= raster.cell
-        free[blocked == 1] = 0.0
-        return free
+        free *= 0.97 * FREE_STEPS_PER_CELL
+        free -= 0.75 * FREE_STEPS_PER_CELL
+        np.clip(free, 1.0, np.iinfo(np.uint16).max, out=free)  # a free cell is never 0
+        steps = free.astype(np.uint16)  # rounded down: never more clearance than there is
+        steps[blocked == 1] = 0
+        return steps
 
 
 class _TerrainSight:
