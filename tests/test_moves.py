@@ -246,6 +246,14 @@ def test_cells_and_regions(slab_frame):
     assert set(f.region_of(bottom + LAYERS * SECTORS)) == {SECTORS}  # the top layers are one region
     assert set(at(19.0)) == {-1} and set(at(121.0)) == {-1}
     assert f.region_of(np.array([-1]))[0] == -1
+    # straight above C_m the azimuth is 0 (north), as a point a hair north of it; sectors are
+    # half-open, counted clockwise from the axis heading - 45 degrees
+    c = f.centroid
+    assert f.cells(np.array([c[0], c[1], 30.0]))[()] == f.cells(np.array([c[0], c[1] + 1e-6, 30.0]))[()]
+    start = np.radians(f.axis_heading_deg - 45.0)
+    edges = c[:2] + 100 * np.c_[np.sin(start + np.radians(90.0) * np.arange(4)),
+                                 np.cos(start + np.radians(90.0) * np.arange(4))]
+    assert sorted(f.cells(np.c_[edges, np.full(4, 30.0)])) == [0, 1, 2, 3]
 
 
 def test_polar_round_trip(slab_frame):

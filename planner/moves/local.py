@@ -60,7 +60,7 @@ FROM_POLAR_TOL_M = 1e-4  # bracket width at which a control pose is placed
 FROM_POLAR_BISECTIONS = 6  # halvings of the ray before regula falsi takes over
 HEADING_SMOOTH_M = 6.0  # path length over which the camera heading is averaged
 SCORE_THREADS = min(2, os.cpu_count() or 1)  # candidate batches are costed on this many threads
-PARALLEL_CANDIDATES = 200  # candidates worth costing on more than one thread
+PARALLEL_CANDIDATES = 64  # candidates worth costing on more than one thread
 SAMPLE_RUNG = 1.25  # coarse sample counts are rounded up to a ladder of this ratio
 CELL_POINTS_BETWEEN = 1  # coarse samples: view cells also looked up this many times between
 MIN_COARSE_SAMPLES = 128  # short candidates: dense enough to see a cell corner they cut
@@ -173,19 +173,26 @@ class LandmarkFrame:
         )
 
     def cells(self, points: np.ndarray) -> np.ndarray:
-        """View cell of each point (Fig. 6b), or -1 outside the 7 layers (any shape (..., 3))."""
+        """View cell of each point (Fig. 6b), or -1 outside the 7 layers (any shape (..., 3)).
+
+        The sector is the quadrant of the plan offset from C_m turned so that sector 0 starts at
+        compass azimuth 0 (comparisons, not an arctangent per point: the moves ask for millions).
+        """
         p = np.asarray(points, float)
-        rel = p[..., :2] - self.centroid[:2]
-        azimuth = np.degrees(np.arctan2(rel[..., 0], rel[..., 1]))
-        # % SECTORS: a float remainder can round up to exactly 360 on a sector boundary
-        sector = (((azimuth - self.axis_heading_deg + 45.0) % 360.0) // 90.0).astype(np.int64) % SECTORS
+        turn = np.radians(self.axis_heading_deg - 45.0)
+        x, y = p[..., 0] - self.centroid[0], p[..., 1] - self.centroid[1]
+        east = x * np.cos(turn) - y * np.sin(turn)
+        north = x * np.sin(turn) + y * np.cos(turn)
+        # azimuth [0, 90) -> 0, [90, 180) -> 1, [180, 270) -> 2, [270, 360) -> 3
+        above_centre = int(((45.0 - self.axis_heading_deg) % 360.0) // 90.0) % SECTORS  # azimuth 0 there
+        sector = np.where(north > 0, np.where(east >= 0, 0, 3),
+                          np.where(north < 0, np.where(east > 0, 1, 2),
+                                   np.where(east > 0, 1, np.where(east < 0, 3, above_centre))))
         z = p[..., 2]
         radial = np.floor((z - self.floor_m) / self.layer_m)
         above = LAYERS + np.floor((z - self.top_base_m) / max(self.top_layer_m, 1e-9))
-        layer = np.where(z < self.top_base_m, radial, above if self.top_layer_m > 0 else -1).astype(np.int64)
-        cell = np.where(layer < LAYERS, layer * SECTORS + sector,
-                        LAYERS * SECTORS + (layer - LAYERS) * SECTORS + sector)
-        return np.where((layer >= 0) & (layer < LAYERS + TOP_LAYERS), cell, -1)
+        layer = np.where(z < self.top_base_m, radial, above if self.top_layer_m > 0 else -1.0)
+        return np.where((layer >= 0) & (layer < LAYERS + TOP_LAYERS), layer * SECTORS + sector, -1).astype(np.int64)
 
     @property
     def has_top_region(self) -> bool:
@@ -637,11 +644,9 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
         return 0.0 if check is None else check.shortfall(c["positions"][i], *_angles(frame, groups[gi], c, i))
 
     def fine(regions: int, gi: int, i: int, short: float) -> LocalMove | None:
-        nonlocal collided
         one = groups[gi].take(np.array([i]))
         (_, f), = _score(frame, field, safety, one, MAX_STEP_M)
         if not f["flyable"][0]:
-            collided += 1
             return None
         heading, tilt = _angles(frame, one, f, 0)
         return LocalMove(
@@ -650,24 +655,32 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
             e_axis=float(f["e_axis"][0]), e_rot=float(f["e_rot"][0]), regions=regions,
             cells=int(f["cells"][0]), quality=f["quality"][0], e_shot=short)
 
-    moves: dict[int, LocalMove] = {}
-    for regions, ranked in queue.items():
+    def select(regions: int, ranked: list[tuple[int, int]]) -> tuple[LocalMove | None, int]:
+        """The move of one category, and how many candidates collided on the metre samples."""
         short_ones: list[tuple[float, int, int]] = []
-        k = 0
-        while k < len(ranked) and len(short_ones) < framing.TRIES and regions not in moves:
+        unsafe, k = 0, 0
+        while k < len(ranked) and len(short_ones) < framing.TRIES:
             gi, i = ranked[k]
             k += 1
             short = shortfall(gi, i)
             if short > 0.0:
                 short_ones.append((short, gi, i))
             elif (move := fine(regions, gi, i, 0.0)) is not None:
-                moves[regions] = move
+                return move, unsafe
+            else:
+                unsafe += 1
         # none passed: the least short safe one, then (all tried were unsafe) the rest by cost
-        fallback = itertools.chain(sorted(short_ones), ((shortfall(gi, i), gi, i) for gi, i in ranked[k:]))
-        for short, gi, i in fallback if regions not in moves else ():
+        for short, gi, i in itertools.chain(sorted(short_ones), ((shortfall(gi, i), gi, i) for gi, i in ranked[k:])):
             if (move := fine(regions, gi, i, short)) is not None:
-                moves[regions] = move
-                break
+                return move, unsafe
+            unsafe += 1
+        return None, unsafe
+
+    # categories are independent: measured on two threads (ray casting and numpy release the GIL)
+    with ThreadPoolExecutor(min(SCORE_THREADS, max(1, len(queue)))) as pool:
+        chosen = list(pool.map(lambda item: select(*item), queue.items()))
+    collided += sum(unsafe for _, unsafe in chosen)
+    moves = {m.regions: m for m, _ in chosen if m is not None}
     return [moves[r] for r in sorted(moves)], considered, collided
 
 
