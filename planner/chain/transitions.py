@@ -143,8 +143,8 @@ def transition_table(nodes: list[Node], fields: dict[str, ViewQualityField],
                              np.array([nd.tilt_deg[0] for nd in nodes]))
 
     u, v = (np.array(x) for x in zip(*found))
-    pts, owner, counts, _ = resample([r.points for r in found.values()], SAMPLE_STEP_M)
-    k, mean_q = _switches(pts, owner, counts, lm_index[u], lm_index[v], fields)
+    pts, _, counts, _ = resample([r.points for r in found.values()], SAMPLE_STEP_M)
+    k, mean_q = _switches(pts, counts, lm_index[u], lm_index[v], fields)
     length = np.array([r.length_m for r in found.values()])
     mid = pts[np.r_[0, np.cumsum(counts)[:-1]] + counts // 2]
     eq = 1.0 - np.minimum(mean_q, 1.0)  # eq. (8), the flown camera's quality
@@ -167,19 +167,17 @@ def reveal_switch(q_src: np.ndarray, q_dst: np.ndarray, tie: np.ndarray,
     """
     first = np.r_[0, np.cumsum(counts)[:-1]]
     n_opts = counts + 1
-    owner = np.repeat(np.arange(len(counts)), n_opts)
-    k = np.arange(n_opts.sum()) - np.repeat(np.r_[0, np.cumsum(n_opts)[:-1]], n_opts)
+    starts = np.r_[0, np.cumsum(n_opts)[:-1]]  # each transition's options are contiguous
+    k = np.arange(n_opts.sum()) - np.repeat(starts, n_opts)
+    base = np.repeat(first, n_opts)
+    at = base + k  # global index of the first destination-looking sample (<= len(tie))
     cum_src = np.r_[0.0, np.cumsum(q_src)]
     cum_dst = np.r_[0.0, np.cumsum(q_dst)]
-    at = first[owner] + k  # global index of the first destination-looking sample
-    end = (first + counts)[owner]
-    score = (cum_src[at] - cum_src[first[owner]]) + (cum_dst[end] - cum_dst[at])
-    score = score + np.r_[tie, 0.0][np.minimum(at, len(tie))] * (k < counts[owner])
-    best = np.full(len(counts), -np.inf)
-    np.maximum.at(best, owner, score)
-    pick = np.flatnonzero(score >= best[owner])
-    k_best = np.full(len(counts), -1)
-    k_best[owner[pick][::-1]] = k[pick][::-1]  # the first best switch of each transition
+    score = (cum_src[at] - cum_src[base]) + (cum_dst[np.repeat(first + counts, n_opts)] - cum_dst[at])
+    score += np.r_[tie, 0.0][at] * (k < np.repeat(counts, n_opts))
+    best = np.maximum.reduceat(score, starts)
+    first_best = np.where(score >= np.repeat(best, n_opts), k, np.iinfo(np.int64).max)
+    k_best = np.minimum.reduceat(first_best, starts)  # the first best switch of each transition
     flown = best - _at_switch(tie, first, k_best, counts)
     return k_best, flown / counts
 
@@ -201,7 +199,7 @@ def _switch_m(pts: np.ndarray, counts: np.ndarray, k: np.ndarray) -> np.ndarray:
     return np.where(k <= 0, 0.0, np.where(k >= counts, s[last], 0.5 * (s[inside - 1] + s[inside])))
 
 
-def _switches(pts: np.ndarray, owner: np.ndarray, counts: np.ndarray, src: np.ndarray, dst: np.ndarray,
+def _switches(pts: np.ndarray, counts: np.ndarray, src: np.ndarray, dst: np.ndarray,
               fields: dict[str, ViewQualityField]) -> tuple[np.ndarray, np.ndarray]:
     """:func:`reveal_switch` for resampled routes whose ends look at landmarks ``src``/``dst``.
 
@@ -209,41 +207,44 @@ def _switches(pts: np.ndarray, owner: np.ndarray, counts: np.ndarray, src: np.nd
     """
     names = sorted(fields)
     centroids = np.array([fields[name].centroid_m for name in names])
-    q_src, q_dst = _looked_at(pts, src[owner], dst[owner], names, fields)
-    return reveal_switch(q_src, q_dst, _tie_break(pts, owner, src, dst, centroids), counts)
+    q_src, q_dst = _looked_at(pts, counts, src, dst, names, fields)
+    return reveal_switch(q_src, q_dst, _tie_break(pts, counts, src, dst, centroids), counts)
 
 
-def _looked_at(pts: np.ndarray, src: np.ndarray, dst: np.ndarray, names: list[str],
+def _looked_at(pts: np.ndarray, counts: np.ndarray, src: np.ndarray, dst: np.ndarray, names: list[str],
                fields: dict[str, ViewQualityField]) -> tuple[np.ndarray, np.ndarray]:
-    """Q of landmarks ``src[i]`` and ``dst[i]`` (indices into names, -1 for none) at each
-    sample, 0 where none; each field is sampled once, for both."""
+    """Q of each route's landmarks ``src`` and ``dst`` (indices into names, -1 for none, never
+    the same) at its ``counts`` samples, 0 where none; each field is sampled once, for both."""
+    first = np.r_[0, np.cumsum(counts)[:-1]]
     q = np.zeros((2, len(pts)))
     for i, name in enumerate(names):
         f = fields[name]
-        sel = np.flatnonzero((src == i) | (dst == i))
+        routes = np.flatnonzero((src == i) | (dst == i))
+        n = counts[routes]
+        sel = np.arange(n.sum()) + np.repeat(first[routes] - (np.cumsum(n) - n), n)  # their samples
+        leaving = np.repeat(src[routes] == i, n)
         near = np.linalg.norm(pts[sel] - f.centroid_m, axis=1) <= f.max_distance_m + 2.0 * f.voxel_m
-        sel = sel[near]  # the field is 0 beyond its viewing space
+        sel, leaving = sel[near], leaving[near]  # the field is 0 beyond its viewing space
         value = f.sample(pts[sel])
-        q[0, sel[src[sel] == i]] = value[src[sel] == i]
-        q[1, sel[dst[sel] == i]] = value[dst[sel] == i]
+        q[0, sel[leaving]] = value[leaving]
+        q[1, sel[~leaving]] = value[~leaving]
     return q[0], q[1]
 
 
-def _tie_break(pts: np.ndarray, owner: np.ndarray, src: np.ndarray, dst: np.ndarray,
+def _tie_break(pts: np.ndarray, counts: np.ndarray, src: np.ndarray, dst: np.ndarray,
                centroids: np.ndarray) -> np.ndarray:
     """-1e-6 per sample still nearer the source than the destination, at or after the switch.
 
     Where both fields are 0 (far from either landmark) every switch scores the same; this
     places the pan where the drone passes the halfway point between the two landmarks.
     """
-    s, d = src[owner], dst[owner]
-    nearer_src = np.zeros(len(pts), bool)
-    both = (s >= 0) & (d >= 0)
-    a, b = centroids[s[both]], centroids[d[both]]
+    a, b = centroids[src], centroids[dst]  # per route; rows of -1 are not used
     # nearer a than b: on a's side of the plane halfway between them
-    nearer_src[both] = np.einsum("ij,ij->i", pts[both] - 0.5 * (a + b), b - a) < 0.0
-    nearer_src[(s >= 0) & (d < 0)] = True  # towards the end view: keep the landmark to the end
-    return -1e-6 * nearer_src
+    side = np.einsum("ij,ij->i", pts - np.repeat(0.5 * (a + b), counts, axis=0),
+                     np.repeat(b - a, counts, axis=0)) < 0.0
+    both = np.repeat((src >= 0) & (dst >= 0), counts)
+    to_end = np.repeat((src >= 0) & (dst < 0), counts)  # towards the end view: keep the landmark
+    return -1e-6 * ((both & side) | to_end)
 
 
 @dataclass(frozen=True)
