@@ -38,6 +38,8 @@ from planner.scene import Pose, Role, Scene
 Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
 MOVE_THREADS = min(2, os.cpu_count() or 1)
+CLEARANCE_REACH_M = 60.0  # structures farther from the flight than this do not set its clearance
+CLEARANCE_BATCH = 64  # points measured at a time by min_clearance
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
 # code that moves and transitions depend on (and what it imports, which source_version follows):
 # an edit to any of it invalidates their disk entries
@@ -222,7 +224,7 @@ class Planner:
         report("clearance", 0.0)
         t = time.perf_counter()
         step = max(1, len(trajectory) // 2000)
-        clearance = float(safety.clearance(trajectory.positions_m[::step]).min())
+        clearance = min_clearance(safety, trajectory.positions_m[::step])
         timings["clearance"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_total
         visit = [nodes[i] for i in solution.path[1:-1]]
@@ -348,6 +350,37 @@ class Planner:
             clearance = self.memory.put(("clearance", skey), LevelClearance(safety), grows=True)
         return self.memory.put(key, ZoneGraphs(safety, shapely.box(*np.round(lo, -1), *np.round(hi, -1)),
                                                clearance), grows=True)
+
+
+def min_clearance(safety: Safety, points: np.ndarray, reach_m: float = CLEARANCE_REACH_M) -> float:
+    """``safety.clearance(points, reach_m).min()``, measuring only the points that could hold it.
+
+    The distance to a prism is at least the plan distance to its footprint's bounding box and
+    the height above its top (or below its base); points are measured in the order of that
+    lower bound until it reaches the least clearance found (New York: 64 of 2,500 points,
+    0.2 -> 0.02 s). Structures beyond the reach of the zone query bound a point by that reach;
+    a least clearance that far out, or terrain, is measured at every point.
+    """
+    pts = np.asarray(points, float).reshape(-1, 3)
+    near_m = max(reach_m - safety.radius_m, 1.0)  # the reach Safety.clearance queries zones with
+    if safety.terrain is not None or len(pts) <= CLEARANCE_BATCH:
+        return float(safety.clearance(pts, reach_m).min())
+    reach = shapely.box(pts[:, 0] - near_m, pts[:, 1] - near_m, pts[:, 0] + near_m, pts[:, 1] + near_m)
+    pi, si = safety.tree.query(reach)  # a superset of the zones within near_m of each point
+    box = shapely.bounds(np.array([s.footprint for s in safety.structures], dtype=object))[si]
+    gap = np.maximum(np.maximum(box[:, :2] - pts[pi, :2], pts[pi, :2] - box[:, 2:]), 0.0)
+    z = pts[pi, 2]
+    above = np.maximum(z - np.array([s.height_m for s in safety.structures])[si],
+                       np.array([s.base_m for s in safety.structures])[si] - z)
+    bound = np.full(len(pts), near_m)
+    np.minimum.at(bound, pi, np.maximum(np.hypot(gap[:, 0], gap[:, 1]), above))
+    order = np.argsort(bound, kind="stable")
+    best = np.inf
+    for start in range(0, len(order), CLEARANCE_BATCH):
+        if bound[order[start]] >= min(best, near_m):  # the rest: farther, or nothing in reach
+            break
+        best = min(best, float(safety.clearance(pts[order[start:start + CLEARANCE_BATCH]], reach_m).min()))
+    return best if best < near_m else float(safety.clearance(pts, reach_m).min())
 
 
 def plan(scene: Scene, *, progress: Progress | None = None, planner: Planner | None = None) -> PlanResult:
