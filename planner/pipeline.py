@@ -353,18 +353,28 @@ class Planner:
 
 
 def min_clearance(safety: Safety, points: np.ndarray, reach_m: float = CLEARANCE_REACH_M) -> float:
-    """``safety.clearance(points, reach_m).min()``, measuring only the points that could hold it.
+    """``safety.clearance(points, reach_m).min()``, measuring only the points that could hold it:
+    for the structures by :func:`_least_structure_clearance`, for the terrain by
+    :meth:`Terrain.least_distance`."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    if len(pts) <= CLEARANCE_BATCH:
+        return float(safety.clearance(pts, reach_m).min())
+    best = _least_structure_clearance(safety, pts, reach_m)
+    if safety.terrain is not None:
+        best = min(best, safety.terrain.least_distance(pts, reach_m))
+    return best
+
+
+def _least_structure_clearance(safety: Safety, pts: np.ndarray, reach_m: float) -> float:
+    """The least distance from the points (N,3) to a structure, within ``reach_m``.
 
     The distance to a prism is at least the plan distance to its footprint's bounding box and
     the height above its top (or below its base); points are measured in the order of that
     lower bound until it reaches the least clearance found (New York: 64 of 2,500 points,
     0.2 -> 0.02 s). Structures beyond the reach of the zone query bound a point by that reach;
-    a least clearance that far out, or terrain, is measured at every point.
+    a least clearance that far out is measured at every point.
     """
-    pts = np.asarray(points, float).reshape(-1, 3)
     near_m = max(reach_m - safety.radius_m, 1.0)  # the reach Safety.clearance queries zones with
-    if safety.terrain is not None or len(pts) <= CLEARANCE_BATCH:
-        return float(safety.clearance(pts, reach_m).min())
     reach = shapely.box(pts[:, 0] - near_m, pts[:, 1] - near_m, pts[:, 0] + near_m, pts[:, 1] + near_m)
     pi, si = safety.tree.query(reach)  # a superset of the zones within near_m of each point
     box = shapely.bounds(np.array([s.footprint for s in safety.structures], dtype=object))[si]
@@ -379,8 +389,9 @@ def min_clearance(safety: Safety, points: np.ndarray, reach_m: float = CLEARANCE
     for start in range(0, len(order), CLEARANCE_BATCH):
         if bound[order[start]] >= min(best, near_m):  # the rest: farther, or nothing in reach
             break
-        best = min(best, float(safety.clearance(pts[order[start:start + CLEARANCE_BATCH]], reach_m).min()))
-    return best if best < near_m else float(safety.clearance(pts, reach_m).min())
+        batch = pts[order[start:start + CLEARANCE_BATCH]]
+        best = min(best, float(safety.clearance(batch, reach_m, terrain=False).min()))
+    return best if best < near_m else float(safety.clearance(pts, reach_m, terrain=False).min())
 
 
 def plan(scene: Scene, *, progress: Progress | None = None, planner: Planner | None = None) -> PlanResult:

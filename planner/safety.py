@@ -237,16 +237,17 @@ class Safety:
 
     # ---- clearance --------------------------------------------------------------------------
 
-    def clearance(self, points: np.ndarray, reach_m: float = 60.0) -> np.ndarray:
+    def clearance(self, points: np.ndarray, reach_m: float = 60.0, *, terrain: bool = True) -> np.ndarray:
         """Distance (m) from each point to the nearest structure surface, via python-fcl (N,),
-        or to the terrain surface when that is nearer (:meth:`Terrain.distance`).
+        or to the terrain surface when that is nearer (:meth:`Terrain.distance`; not with
+        ``terrain=False``).
 
         Only structures within ``reach_m`` of the points enter the collision model (their meshes
         are kept for the next call); a point farther than that from all of them reports
         ``reach_m``.
         """
         out = self._structure_clearance(points, reach_m)
-        if self.terrain is not None and len(out):
+        if terrain and self.terrain is not None and len(out):
             out = np.minimum(out, self.terrain.distance(points, reach_m))
         return out
 

@@ -122,6 +122,32 @@ class Terrain:
         dist, _ = cKDTree(surface).query(pts, distance_upper_bound=reach_m)
         return np.minimum(dist, reach_m)
 
+    def least_distance(self, points: np.ndarray, reach_m: float = 60.0) -> float:
+        """``distance(points, reach_m).min()``, measured only at the points that could hold it.
+
+        The least height of a point above the ground under it bounds the least distance D from
+        above. No ground within D of a point rises above the highest node of the cells around
+        it, so a point more than D above that node is farther than D from the surface.
+        """
+        from scipy.ndimage import maximum_filter
+
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        if len(pts) == 0:
+            return float(reach_m)
+        height = pts[:, 2] - self.ground(pts[:, :2])
+        if not np.isfinite(height).any():
+            return float(self.distance(pts, reach_m).min())
+        bound = min(float(np.nanmin(height)), reach_m)
+        k = math.ceil(max(bound, 0.0) / self.cell) + 1
+        ny, nx = self.amsl.shape
+        i = np.clip(np.rint((pts[:, 0] - self.x0) / self.cell).astype(np.int64), 0, nx - 1)
+        j = np.clip(np.rint((pts[:, 1] - self.y0) / self.cell).astype(np.int64), 0, ny - 1)
+        i0, j0 = max(int(i.min()) - k, 0), max(int(j.min()) - k, 0)
+        window = self.amsl[j0:int(j.max()) + k + 1, i0:int(i.max()) + k + 1]
+        top = maximum_filter(np.where(np.isnan(window), -np.inf, window), size=2 * k + 1, mode="nearest")
+        near = pts[:, 2] - (top[j - j0, i - i0] - self.datum_amsl_m) <= bound + 1e-9
+        return float(self.distance(pts[near], reach_m).min())
+
     def limits(self, radius_m: float, floor_m: float, ceiling_m: float) -> TerrainLimits:
         return TerrainLimits(self, radius_m, floor_m, ceiling_m)
 

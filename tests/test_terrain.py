@@ -222,6 +222,25 @@ def test_hill_town_flight_keeps_clear_of_terrain_and_structures(hill_plan):
     assert np.ptp(p[:, 2]) > 80.0
 
 
+@pytest.mark.parametrize("lower_m", [0.0, 20.0, 45.0])
+def test_least_distance_to_the_terrain_is_that_of_every_point(hill_plan, lower_m):
+    """The pruned least distance is the least of measuring every point (to the half-diagonal of
+    the surface samples: the two measures' grids differ): the flight as planned, and lowered
+    towards the slopes and below the start view's ground."""
+    scene, _, result, _ = hill_plan
+    points = result.trajectory.positions_m[::3] - [0.0, 0.0, lower_m]
+    every = float(scene.terrain.distance(points).min())
+    assert scene.terrain.least_distance(points) == pytest.approx(every, abs=0.5 * scene.terrain.cell)
+
+
+def test_least_distance_over_a_slope_is_across_it_not_straight_down():
+    """Over a 45-degree slope the nearest ground is h / sqrt(2) away, not the height h."""
+    slope = plane(a=1.0, b=0.0, c=200.0)
+    xy = np.array([[-50.0, 0.0], [0.0, 10.0], [40.0, -20.0]])
+    points = np.column_stack([xy, slope.ground(xy) + [30.0, 12.0, 25.0]])
+    assert slope.least_distance(points) == pytest.approx(12.0 / np.sqrt(2.0), abs=0.5)
+
+
 def test_a_ridge_hides_a_landmark_from_the_field():
     """Probes on a tower's wall: a viewer beyond a ridge sees them only without the terrain."""
     from planner.field.occlusion import HorizonOcclusion
