@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import viser
+from viser._messages import GuiUpdateMessage
 
 from app.studio.autosave import Autosave, project_path, read_history, state_dir
 from app.studio.edit_panel import EditPanel
@@ -107,11 +108,19 @@ class Studio:
         self.scenes = bundled_scenes()
         self.scene_view = SceneView(self.server, self._picked, self._shift_picked)
         self.views = ViewsView(self.server, self.project.set_view)
+        # The scene before the panels: viser replays the shared nodes and widgets to a new tab in
+        # the order they were made, so the city's meshes are on their way (and decoding) first.
+        self._draw_scene(scene)
         self.overlays = Overlays(self.server)
-        self.panels = Panels(self.server, self.project, self, bundled=list(self.scenes),
-                             formats=list(FORMATS))
-        self.storyboard = StoryboardView(self.server, self.seek, order=4.5)
-        self.edit_panel = EditPanel(self.server, self.project, order=1.5)
+        # Every panel sits in one frameless folder, hidden for all and shown to each tab once the
+        # tab has drawn the scene (_add_panels): the page's first frames go to the city, not to
+        # mounting a hundred widgets.
+        self.panel_root = self.server.gui.add_folder(None, visible=False)
+        with self.panel_root:
+            self.panels = Panels(self.server, self.project, self, bundled=list(self.scenes),
+                                 formats=list(FORMATS))
+            self.storyboard = StoryboardView(self.server, self.seek, order=4.5)
+            self.edit_panel = EditPanel(self.server, self.project, order=1.5)
         self.autosave = Autosave(save_scene, project_path(),
                                  on_error=lambda exc: report(self._clients(), exc))
         history = read_history(project_path())
@@ -123,7 +132,7 @@ class Studio:
         self.server.on_client_connect(self._connected)
         self.server.on_client_disconnect(self._disconnected)
         self.project.subscribe(self._changed)
-        self._changed(*self.project.snapshot(), Change.SCENE)
+        self._refresh(*self.project.snapshot(), Change.SCENE)
 
     @property
     def port(self) -> int:
@@ -144,11 +153,20 @@ class Studio:
     # ---- project changes -> drawing --------------------------------------------------------
 
     def _changed(self, scene: Scene, revision: int, change: Change) -> None:
+        if change is Change.SCENE:
+            with self._draw_lock:
+                self._draw_scene(scene)
+        self._refresh(scene, revision, change)
+
+    def _draw_scene(self, scene: Scene) -> None:
+        self.scene_view.show(scene)
+        self.views.show(scene, rebuild=True)
+
+    def _refresh(self, scene: Scene, revision: int, change: Change) -> None:
+        """Bring the panels (and the views and landmarks, on such edits) in line with ``scene``."""
         with self._draw_lock:
             if change is Change.SCENE:
                 self.edit_panel.clear_search()
-                self.scene_view.show(scene)
-                self.views.show(scene, rebuild=True)
                 self._forget_plan()
             elif change is Change.LANDMARKS:
                 self.scene_view.update_roles(scene)
@@ -365,15 +383,26 @@ class Studio:
     # ---- clients ---------------------------------------------------------------------------
 
     def _connected(self, client: viser.ClientHandle) -> None:
-        self.hovers[client.client_id] = Hover(client, lambda: (self.scene_view.scene, self.scene_view.picker))
-        preview = Preview(client, order=5)
-        self.previews[client.client_id] = preview
-        if self.playback is not None:
-            self._preview(preview, self.project.scene)
+        self.hovers[client.client_id] = Hover(client, lambda: (self.scene_view.scene, self.scene_view.picker),
+                                              on_ready=lambda: self._add_panels(client))
+
+    def _add_panels(self, client: viser.ClientHandle) -> None:
+        """The tab has drawn the scene: give it its preview and show it the panels."""
+        with self._draw_lock:
+            if client.client_id not in self.hovers:  # the tab closed meanwhile
+                return
+            with self.panel_root:
+                preview = Preview(client, order=5)
+            self.previews[client.client_id] = preview
+            if self.playback is not None:
+                self._preview(preview, self.project.scene)
+            # to this tab alone (viser internals, as the hover script: test_studio guards them)
+            client._websock_connection.queue_message(GuiUpdateMessage(self.panel_root._impl.uuid, {"visible": True}))
 
     def _disconnected(self, client: viser.ClientHandle) -> None:
-        self.hovers.pop(client.client_id, None)
-        preview = self.previews.pop(client.client_id, None)
+        with self._draw_lock:
+            self.hovers.pop(client.client_id, None)
+            preview = self.previews.pop(client.client_id, None)
         if preview is not None:
             preview.close()
 

@@ -5,8 +5,10 @@ quiet machine: Sea World visible in <= 1.5 s, London in <= 3 s; Plan flight -> s
 cold for Sea World. Each row opens a fresh Chromium, as each e2e module does, so shaders and
 the client script start cold. "Visible" is the e2e harness's own measure (the frame after every
 building node and the start view were drawn). On a shared machine the wall time says little, so
-the row adds the CPU seconds Chromium's page (renderer) and GPU (SwiftShader) processes spent
-until then, and the load average. The plan columns time a click on "Plan flight" with empty
+the row adds the page's own clock at that moment ("page ms", from navigation start) and its
+main-thread long tasks until then (total ms / count), steadier than the wall time, the CPU
+seconds Chromium's page (renderer) and GPU (SwiftShader) processes spent until the tab's panels
+were up, and the load average. The plan columns time a click on "Plan flight" with empty
 caches until the summary is in the page, and the planner's own part of it: the rest is the
 studio's (drawing the result, the page applying it).
 """
@@ -89,7 +91,7 @@ def run(names: list[str], repeat: int, plan: bool) -> None:
     from planner.io import load_scene
     from tests.e2e.harness import Session, launch
 
-    header = (f"{'scene':12} {'bldg':>5} {'visible s':>9} {'page cpu s':>10} {'gpu cpu s':>9} "
+    header = (f"{'scene':12} {'bldg':>5} {'visible s':>9} {'page ms':>7} {'long ms':>10} {'page cpu s':>10} {'gpu cpu s':>9} "
               f"{'plan s':>6} {'planner s':>9} {'load':>9}")
     print(header)
     print("-" * len(header))
@@ -106,7 +108,9 @@ def run(names: list[str], repeat: int, plan: bool) -> None:
                     after = chromium_cpu_s()
                     cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
                     plan_s, planner_s = plan_cold(session) if plan else (float("nan"), float("nan"))
+                    tl = session.page_timeline
                     print(f"{name:12} {len(scene.structures):5d} {session.scene_visible_s:9.2f} "
+                          f"{tl['shown_ms']:7.0f} {tl['long_ms']:6.0f}/{tl['long_n']:<3d} "
                           f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} "
                           f"{plan_s:6.2f} {planner_s:9.2f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
                     session.close()

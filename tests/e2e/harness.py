@@ -32,7 +32,11 @@ TIMINGS: dict[str, float] = {}  # name -> seconds, reported at the end of an e2e
 # animation frame after the first frame in which three.js drew every building node and the
 # start view (each mesh's onAfterRender says it was drawn, not merely in the scene tree).
 _DRAWN_SCRIPT = """(() => {
-  const seen = window.__flybyScene = {shownAt: null};
+  const seen = window.__flybyScene = {shownAt: null, longTasks: []};
+  try {  // the page's own timeline, for the benchmark: main-thread tasks over 50 ms
+    new PerformanceObserver((l) => { for (const e of l.getEntries()) seen.longTasks.push([e.startTime, e.duration]); })
+      .observe({type: "longtask", buffered: true});
+  } catch (e) { /* no long-task timing in this browser */ }
   const wanted = (m) => Object.keys(m.nodeRefFromName || {})
     .filter((n) => n.startsWith("/buildings/") || n === "/views/start");
   const install = () => {
@@ -146,6 +150,12 @@ class Session:
             timeout=timeout_s * 1000).json_value()
         # by the page's clock (the same wall clock): Playwright's own polling is not counted
         self.scene_visible_s = shown / 1000 - t0
+        # the same moment on the page's own clock (from navigation start), and its long tasks until then
+        self.page_timeline: dict = self.page.evaluate(
+            "() => { const s = window.__flybyScene, t = s.longTasks.filter(([a]) => a < s.shownAt);"
+            " return {shown_ms: s.shownAt, long_ms: t.reduce((a, [, d]) => a + d, 0), long_n: t.length}; }")
+        # the tab's own panels come once it has drawn the scene (Studio._connected)
+        wait_for(lambda: self.client.client_id in studio.previews, timeout_s, "the tab's preview")
         self.dismiss_notifications()
 
     def close(self) -> None:
