@@ -326,22 +326,26 @@ class HeightRaster:
     Zones that do not reach the ground (parts on stilts) keep the lowest bottom and highest top
     of those meeting each cell: a point between the two takes the exact test. ``touched`` (the
     highest top of any zone meeting a cell) includes them, for route planning.
+
+    Heights are float32 (a city's raster is millions of cells), tops rounded up and bottoms
+    down, so that a cell never claims less of a zone than there is.
     """
 
     def __init__(self, zones: list[Polygon], tops: np.ndarray, bottoms: np.ndarray):
         import cv2
 
         grounded = ~np.isfinite(bottoms)
+        tops, bottoms = _float32_outward(tops, up=True), _float32_outward(bottoms, up=False)
         x0, y0, x1, y1 = shapely.total_bounds(zones)
         self.cell = max(1.0, max(x1 - x0, y1 - y0) / 2048.0)
         self.x0, self.y0 = x0 - 2 * self.cell, y0 - 2 * self.cell
         nx = int(np.ceil((x1 - self.x0) / self.cell)) + 2
         ny = int(np.ceil((y1 - self.y0) / self.cell)) + 2
-        self.covered = np.full((ny, nx), -np.inf, dtype=np.float64)
-        self.crossed = np.full((ny, nx), -np.inf, dtype=np.float64)
-        self.touched = np.full((ny, nx), -np.inf, dtype=np.float64)
-        self.lifted_low = np.full((ny, nx), np.inf, dtype=np.float64)
-        self.lifted_high = np.full((ny, nx), -np.inf, dtype=np.float64)
+        self.covered = np.full((ny, nx), -np.inf, dtype=np.float32)
+        self.crossed = np.full((ny, nx), -np.inf, dtype=np.float32)
+        self.touched = np.full((ny, nx), -np.inf, dtype=np.float32)
+        self.lifted_low = np.full((ny, nx), np.inf, dtype=np.float32)
+        self.lifted_high = np.full((ny, nx), -np.inf, dtype=np.float32)
         shift = 4  # sub-pixel bits for OpenCV's rasteriser
         for zi in range(len(zones)):
             zone = zones[zi]
@@ -396,6 +400,14 @@ class HeightRaster:
         z = pts[ok, 2]
         out[ok] = (z >= self.lifted_low[j[ok], i[ok]]) & (z <= self.lifted_high[j[ok], i[ok]])
         return out
+
+
+def _float32_outward(values: np.ndarray, up: bool) -> np.ndarray:
+    """``values`` as float32, each rounded up (or down) to the nearest float32 on that side."""
+    out = np.asarray(values, dtype=np.float32)
+    off = out < values if up else out > values
+    out[off] = np.nextafter(out[off], np.float32(np.inf if up else -np.inf))
+    return out
 
 
 def _rings(geom) -> list:

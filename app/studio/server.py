@@ -98,6 +98,7 @@ class Studio:
         # after the path is drawn so that an edit shows its new path at once
         self.filmed: Filmed | None = None
         self._filmer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flyby-film", initializer=yield_cpu)
+        self._stopped = False  # set by stop(): nothing more goes to the filmer
         self.planned_revision = -1  # the project revision self.planned was made for
         self.wants_plan = False  # after the first "Plan flight", every edit replans
         self.previews: dict[int, Preview] = {}
@@ -141,6 +142,8 @@ class Studio:
     def stop(self) -> None:
         """Save pending edits, end the worker and the previews, and free the port."""
         self.runner.close()
+        with self._draw_lock:  # a plan finishing now sees it and films nothing
+            self._stopped = True
         self._filmer.shutdown(wait=False, cancel_futures=True)
         for preview in list(self.previews.values()):
             preview.close()
@@ -356,7 +359,9 @@ class Studio:
             for preview in list(self.previews.values()):
                 self._preview(preview, scene)
         notify(self._clients(), "Flight planned", summary_text(planned.flight))
-        self._filmer.submit(self._film, scene, planned, outcome.seconds)
+        with self._draw_lock:
+            if not self._stopped:
+                self._filmer.submit(self._film, scene, planned, outcome.seconds)
 
     def _film(self, scene: Scene, planned: Planned, seconds: float) -> None:
         """Measure the shots and draw the storyboard of ``planned`` unless a newer plan came."""
@@ -409,7 +414,11 @@ class Studio:
     def _preview(self, preview: Preview, scene: Scene) -> None:
         """Give a tab's preview the current flight."""
         assert self.playback is not None and self.planned is not None
-        preview.set_flight(self.playback, self.planned.camera, scene.settings.camera, gizmo_scale(scene))
+        try:
+            preview.set_flight(self.playback, self.planned.camera, scene.settings.camera, gizmo_scale(scene))
+        except RuntimeError:  # viser removed the widgets of a tab that closed meanwhile
+            if preview.client.client_id in self.server.get_clients():
+                raise
 
 
 def yield_cpu() -> None:

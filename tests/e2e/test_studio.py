@@ -61,7 +61,8 @@ class TestSeaWorld:
     under software WebGL)."""
 
     @pytest.fixture(scope="class")
-    def session(self, start_module_studio, browser):
+    @classmethod
+    def session(cls, start_module_studio, browser):
         s = Session(start_module_studio(SEA_WORLD), browser)
         TIMINGS["open page -> scene visible, Sea World"] = s.scene_visible_s
         yield s
