@@ -35,13 +35,14 @@ def test_help_and_a_mistyped_command_load_no_library(argv):
 
 
 @pytest.mark.parametrize("argv", [["plan", "--help"], ["plan", "missing.geojson"], ["review", "--help"],
-                                  ["render", "--help"], ["upload", "--help"]])
-def test_a_commands_help_and_an_unreadable_scene_load_no_planning_stage(argv, tmp_path):
-    argv = [str(tmp_path / a) if a.endswith(".geojson") else a for a in argv]
+                                  ["review", "missing_plan"], ["render", "--help"], ["render", "missing_plan"],
+                                  ["field", "--help"], ["upload", "--help"]])
+def test_a_commands_help_and_an_unreadable_input_load_no_planning_stage(argv, tmp_path):
+    argv = [str(tmp_path / a) if a.startswith("missing") else a for a in argv]
     code, err, loaded = _run_in_a_process(argv, STAGES)
     assert loaded == [], f"flyby {' '.join(argv)} imported {loaded}"
     assert code == (2 if "--help" not in argv else 0)
-    assert "--help" in argv or err.startswith("error: ") and "missing.geojson" in err
+    assert "--help" in argv or err.startswith("error: ") and "missing" in err
 
 
 def test_the_help_lists_every_command(capsys):

@@ -27,10 +27,10 @@ def register(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    folder = Path(args.plan_dir)
+    doc = read_plan(folder)  # a wrong folder is told before the renderer loads
     from planner.shots.video import Timeline, render_video
 
-    folder = Path(args.plan_dir)
-    doc = read_plan(folder)
     timeline = Timeline.from_plan(doc["trajectory"])
     scene = planned_scene(load_scene(scene_path(doc, args.scene, folder)), doc)
     out = Path(args.out) if args.out else folder / "preview.mp4"

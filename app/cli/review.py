@@ -11,7 +11,6 @@ import json
 from pathlib import Path
 
 from planner import RequestError, Scene, load_scene
-from planner.io.names import mark_landmarks
 
 TRAJECTORY_KEYS = ("positions_m", "heading_deg", "tilt_deg", "segment", "t_s")
 
@@ -26,11 +25,11 @@ def register(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from planner.shots import shots_table
-
-    doc = read_plan(Path(args.plan_dir))
+    doc = read_plan(Path(args.plan_dir))  # a wrong folder is told before the stages load
     scene = planned_scene(load_scene(scene_path(doc, args.scene, Path(args.plan_dir))), doc)
     shots = review(scene, doc)
+    from planner.shots import shots_table
+
     print(json.dumps(shots, indent=1) if args.json else shots_table(shots))
     return 0
 
@@ -62,6 +61,7 @@ def scene_path(doc: dict, given: str | None, folder: Path) -> Path:
 
 def planned_scene(scene: Scene, doc: dict) -> Scene:
     """The scene with plan.json's landmarks as landmarks, as ``flyby plan`` marked them by name."""
+    from planner.io.names import mark_landmarks
     from planner.pipeline import without_landmarks
 
     names = doc.get("landmarks")
