@@ -26,6 +26,7 @@ from planner.terrain import Terrain, TerrainLimits
 # arc circumscribe the true disk, so the zone contains the exact Minkowski sum.
 _QUAD_SEGS = 8
 _CIRCUMSCRIBE = 1.0 / math.cos(math.pi / (4 * _QUAD_SEGS))
+_SHIFT = 4  # sub-pixel bits of OpenCV's rasteriser, for the height raster
 
 
 @dataclass(frozen=True)
@@ -60,9 +61,8 @@ class Safety:
         kept = [s for s in structures if s.role is not Role.IGNORED]
         self.structures: tuple[Structure, ...] = tuple(kept)
         grow = self.radius_m * _CIRCUMSCRIBE
-        self.zones: list[Polygon] = [
-            shapely.buffer(s.footprint, grow, quad_segs=_QUAD_SEGS) for s in kept
-        ]
+        footprints = np.array([s.footprint for s in kept], dtype=object)
+        self.zones: list[Polygon] = list(shapely.buffer(footprints, grow, quad_segs=_QUAD_SEGS))
         self.tops = np.array([s.height_m + self.radius_m for s in kept], dtype=float)
         # A zone whose bottom is at or below the ground is a grounded prism: -inf, the fast case.
         self.bottoms = np.array([s.base_m - self.radius_m if s.own_base_m > self.radius_m
@@ -70,8 +70,7 @@ class Safety:
         self._zone_array = np.array(self.zones, dtype=object)
         self._meshes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.tree = STRtree(self.zones)
-        for z in self.zones:
-            shapely.prepare(z)
+        shapely.prepare(self._zone_array)
 
     @classmethod
     def of(cls, scene: Scene) -> Safety:
@@ -325,7 +324,8 @@ class HeightRaster:
     top (and the covered top) is outside every zone; anything between needs the exact test.
     Zones that do not reach the ground (parts on stilts) keep the lowest bottom and highest top
     of those meeting each cell: a point between the two takes the exact test. ``touched`` (the
-    highest top of any zone meeting a cell) includes them, for route planning.
+    highest top of any zone meeting a cell) includes them, for route planning. Without lifted
+    zones there are no lifted grids (None).
 
     Heights are float32 (a city's raster is millions of cells), tops rounded up and bottoms
     down, so that a cell never claims less of a zone than there is.
@@ -344,36 +344,51 @@ class HeightRaster:
         self.covered = np.full((ny, nx), -np.inf, dtype=np.float32)
         self.crossed = np.full((ny, nx), -np.inf, dtype=np.float32)
         self.touched = np.full((ny, nx), -np.inf, dtype=np.float32)
-        self.lifted_low = np.full((ny, nx), np.inf, dtype=np.float32)
-        self.lifted_high = np.full((ny, nx), -np.inf, dtype=np.float32)
-        shift = 4  # sub-pixel bits for OpenCV's rasteriser
-        for zi in range(len(zones)):
-            zone = zones[zi]
-            bx0, by0, bx1, by1 = zone.bounds
-            i0 = max(int((bx0 - self.x0) / self.cell) - 2, 0)
-            j0 = max(int((by0 - self.y0) / self.cell) - 2, 0)
-            i1 = min(int((bx1 - self.x0) / self.cell) + 3, nx)
-            j1 = min(int((by1 - self.y0) / self.cell) + 3, ny)
-            rings = [np.round(((np.asarray(r.coords)[:, :2] - [self.x0, self.y0]) / self.cell
-                               - [i0 + 0.5, j0 + 0.5]) * (1 << shift)).astype(np.int32)
-                     for r in _rings(zone)]
-            fill = np.zeros((j1 - j0, i1 - i0), np.uint8)
-            edge = np.zeros_like(fill)
-            cv2.fillPoly(fill, rings, 1, lineType=cv2.LINE_8, shift=shift)
-            cv2.polylines(edge, rings, True, 1, thickness=3, lineType=cv2.LINE_8, shift=shift)
-            meets = (fill == 1) | (edge == 1)
-            win = self.touched[j0:j1, i0:i1]
-            np.maximum(win, np.where(meets, tops[zi], -np.inf), out=win)
-            if not grounded[zi]:
-                win = self.lifted_low[j0:j1, i0:i1]
-                np.minimum(win, np.where(meets, bottoms[zi], np.inf), out=win)
-                win = self.lifted_high[j0:j1, i0:i1]
-                np.maximum(win, np.where(meets, tops[zi], -np.inf), out=win)
-                continue
-            win = self.covered[j0:j1, i0:i1]
-            np.maximum(win, np.where((fill == 1) & (edge == 0), tops[zi], -np.inf), out=win)
-            win = self.crossed[j0:j1, i0:i1]
-            np.maximum(win, np.where(edge == 1, tops[zi], -np.inf), out=win)
+        # only scenes with lifted zones pay for their two grids (None: no lifted zone)
+        self.lifted_low = None if grounded.all() else np.full((ny, nx), np.inf, dtype=np.float32)
+        self.lifted_high = None if grounded.all() else np.full((ny, nx), -np.inf, dtype=np.float32)
+        # each zone is drawn in a window around its box: the window's corner cells per zone
+        bounds = (shapely.bounds(np.asarray(zones, dtype=object)) - [self.x0, self.y0, self.x0, self.y0]) / self.cell
+        i0 = np.maximum(bounds[:, 0].astype(np.int64) - 2, 0)
+        j0 = np.maximum(bounds[:, 1].astype(np.int64) - 2, 0)
+        i1 = np.minimum(bounds[:, 2].astype(np.int64) + 3, nx)
+        j1 = np.minimum(bounds[:, 3].astype(np.int64) + 3, ny)
+        rings, first_ring = self._window_rings(zones, i0, j0)
+        # per zone, the value each mask class (0 outside, 1 inside, 2 on the boundary's 3-cell
+        # stroke) gives each grid, -inf (inf for lifted_low) where the zone leaves it alone
+        nothing, floor = np.float32(-np.inf), np.float32(np.inf)
+        for zi, (a, b, c, d) in enumerate(zip(i0.tolist(), j0.tolist(), i1.tolist(), j1.tolist())):
+            mask = np.zeros((d - b, c - a), np.uint8)
+            own = rings[first_ring[zi]:first_ring[zi + 1]]
+            cv2.fillPoly(mask, own, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+            cv2.polylines(mask, own, True, 2, thickness=3, lineType=cv2.LINE_8, shift=_SHIFT)
+            top = tops[zi]
+            grids = [(self.touched, np.maximum, (nothing, top, top))]
+            if grounded[zi]:
+                grids += [(self.covered, np.maximum, (nothing, top, nothing)),
+                          (self.crossed, np.maximum, (nothing, nothing, top))]
+            else:
+                grids += [(self.lifted_low, np.minimum, (floor, bottoms[zi], bottoms[zi])),
+                          (self.lifted_high, np.maximum, (nothing, top, top))]
+            for grid, keep, by_class in grids:
+                win = grid[b:d, a:c]
+                keep(win, np.array(by_class, np.float32).take(mask), out=win)
+
+    def _window_rings(self, zones: list[Polygon], i0: np.ndarray, j0: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """Every zone's rings in its window's fixed-point cell coordinates (OpenCV's sub-pixel
+        bits), all zones at once: the rings, and the index of each zone's first ring (Z+1,)."""
+        parts, zone_of_part = shapely.get_parts(np.asarray(zones, dtype=object), return_index=True)
+        polygon = shapely.get_type_id(parts) == shapely.GeometryType.POLYGON
+        parts, zone_of_part = parts[polygon], zone_of_part[polygon]
+        rings, part_of_ring = shapely.get_rings(parts, return_index=True)  # exterior, then holes
+        zone_of_ring = zone_of_part[part_of_ring]
+        xy, ring_of_point = shapely.get_coordinates(rings, return_index=True)
+        zone = zone_of_ring[ring_of_point]
+        corner = np.column_stack([i0 + 0.5, j0 + 0.5])[zone]
+        fixed = np.round(((xy - [self.x0, self.y0]) / self.cell - corner) * (1 << _SHIFT)).astype(np.int32)
+        ends = np.cumsum(shapely.get_num_coordinates(rings))
+        first_ring = np.searchsorted(zone_of_ring, np.arange(len(zones) + 1))
+        return np.split(fixed, ends[:-1]), first_ring
 
     def cells_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Column and row of each point's cell, and whether it lies on the grid."""
@@ -395,8 +410,10 @@ class HeightRaster:
 
     def needs_exact(self, pts: np.ndarray) -> np.ndarray:
         """Points between the lowest bottom and the highest top of the lifted zones at their cell."""
-        i, j, ok = self.cells_of(pts)
         out = np.zeros(len(pts), dtype=bool)
+        if self.lifted_low is None:
+            return out
+        i, j, ok = self.cells_of(pts)
         z = pts[ok, 2]
         out[ok] = (z >= self.lifted_low[j[ok], i[ok]]) & (z <= self.lifted_high[j[ok], i[ok]])
         return out
@@ -408,7 +425,3 @@ def _float32_outward(values: np.ndarray, up: bool) -> np.ndarray:
     off = out < values if up else out > values
     out[off] = np.nextafter(out[off], np.float32(np.inf if up else -np.inf))
     return out
-
-
-def _rings(geom) -> list:
-    return [ring for poly in _polygons(geom) for ring in (poly.exterior, *poly.interiors)]

@@ -244,3 +244,31 @@ def test_zone_is_r_s_wide_and_r_s_above_the_roof() -> None:
     assert safety.polyline_violation(np.array([[-60.0, 0, 71], [60.0, 0, 71]])) is None
     low = safety.polyline_violation(np.array([[-60.0, 0, 71], [-60.0, 0, 10]]))
     assert low is not None and low.index == 1 and low.kind == "below floor"
+
+
+def test_height_raster_claims_only_what_the_zones_hold() -> None:
+    """The raster's grids against exact point tests at every cell centre: a covered top belongs to
+    a zone holding the whole cell centre column up to it, a cell outside every touched top is
+    outside every zone, and the lifted grids exist only with a lifted zone."""
+    courtyard = box(-40, -40, 40, 40).difference(box(-15, -15, 15, 15))
+    parts = shapely.MultiPolygon([box(60, -10, 80, 10), box(90, -10, 110, 10)])
+    grounded = (Structure(footprint=courtyard, height_m=30.0), Structure(footprint=parts, height_m=55.0),
+                Structure(footprint=box(-20, 50, 20, 70), height_m=80.0))
+    lifted = Structure(footprint=box(-100, -20, -70, 20), height_m=90.0, base_m=60.0)
+    for items in (grounded, grounded + (lifted,)):
+        safety = Safety.of(Scene(structures=items, origin=GeoOrigin(0.0, 0.0)))
+        r = safety.raster
+        assert (r.lifted_low is None) == (len(items) == len(grounded))
+        jj, ii = np.indices(r.covered.shape)
+        xy = np.column_stack([r.x0 + (ii.ravel() + 0.5) * r.cell, r.y0 + (jj.ravel() + 0.5) * r.cell])
+        holding = np.array([[shapely.intersects_xy(z, *xy.T)] for z in safety.zones])[:, 0]  # (zones, cells)
+        best = np.max(np.where(holding, safety.tops[:, None], -np.inf), axis=0)
+        covered, touched = r.covered.ravel(), r.touched.ravel()
+        assert np.isfinite(covered).sum() > 1000
+        assert (covered <= np.where(np.isfinite(safety.bottoms)[:, None], -np.inf, best[None]).max(axis=0) + 1e-4).all()
+        assert (touched >= best - 1e-4).all() and (touched >= covered).all() and (touched >= r.crossed.ravel()).all()
+        inside, unsure = r.classify(np.column_stack([xy, np.full(len(xy), 20.0)]))
+        assert not (inside & unsure).any() and (safety.zone_index(np.column_stack([xy, np.full(len(xy), 20.0)]))[inside] >= 0).all()
+        if r.lifted_low is not None:
+            over = np.array([[-85.0, 0.0, 75.0], [-85.0, 0.0, 30.0]])
+            assert r.needs_exact(over).tolist() == [True, False] and safety.in_zone(over).tolist() == [True, False]
