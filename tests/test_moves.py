@@ -13,17 +13,28 @@ import pytest
 
 from planner import KeyView, Planner, PlanningError, Pose, RequestError, Safety, compute_field
 from planner.field.camera import Camera, look_at, view_direction
+from planner.moves import framing
 from planner.moves.local import (
+    CELL_POINTS_BETWEEN,
+    COARSE_STEP_M,
+    ESTIMATE_FROM,
     LAYERS,
     MIN_CELLS,
+    MIN_COARSE_SAMPLES,
     SECTORS,
     LandmarkFrame,
+    _candidate_anchors,
+    _coarse,
+    _generate,
+    _score,
     e_axis,
     e_quality,
     e_rot,
     fit_layers,
     plan_moves,
+    select_key_views,
 )
+from planner.scene import Scene
 from tests.planning_fixtures import (
     REAL,
     SCENES_DIR,
@@ -284,6 +295,49 @@ def test_mandatory_key_view_lies_on_every_candidate(tower):
         assert dist <= 1.0 and d_heading <= 2.0 and d_tilt <= 2.0, (m.regions, dist, d_heading, d_tilt)
         assert_path_safe(safety, m.positions_m, f"move of {m.regions} regions through the key view")
         assert_view_angles_valid(m.heading_deg, m.tilt_deg, "move through the key view")
+
+
+def _moved_key_view(plans, name: str) -> tuple[Scene, str, KeyView]:
+    """A key view on the first landmark's chosen move, 5 m outwards (bench_plan's gizmo drag)."""
+    result = plans.result(name)
+    landmark = result.landmarks[0]
+    move = result.moves[landmark].candidates[result.chosen[landmark]]
+    i = len(move.positions_m) // 2
+    p = move.positions_m[i].copy()
+    out = p[:2] - result.fields[landmark].centroid_m[:2]
+    p[:2] += 5.0 * out / np.linalg.norm(out)
+    return sample_scene(name), landmark, KeyView(landmark, Pose(tuple(p), float(move.heading_deg[i]),
+                                                                float(move.tilt_deg[i])))
+
+
+@pytest.mark.parametrize("name", ["single_tower", "sea_world", "fig1_three_landmarks"])
+def test_a_replan_through_a_key_view_costs_the_cheapest_candidates_of_each_category(plans, name):
+    """The estimate keeps fewer candidates through a key view (REPLAN_KEEP): still the dozen
+    cheapest of every category that costing every one of them finds, the only ones the
+    shot check can try (framing.TRIES)."""
+    scene, landmark, kv = _moved_key_view(plans, name)
+    field, safety = plans.result(name).fields[landmark], plans.safety(name)
+    frame = LandmarkFrame.of(scene, landmark)
+    keys, _ = select_key_views(frame, field, scene.settings.safety_radius_m, np.array([kv.pose.xyz]))
+    views = np.column_stack(look_at(keys, frame.centroid))
+    views[0] = kv.pose.heading_deg, kv.pose.tilt_deg
+    rows = _candidate_anchors(keys, 1)
+    through = _generate(frame, keys, views, rows[(rows >= 0).all(axis=1)])  # [i, key view, j]
+    assert len(through.controls) >= ESTIMATE_FROM, "a group the estimate is used for"
+    step = max(COARSE_STEP_M, field.voxel_m / 2.0)
+    every = {k: np.empty(len(through.controls)) for k in ("cost", "regions", "cells", "flyable")}
+    for idx, c in _score(frame, field, safety, through, step, MIN_COARSE_SAMPLES, True, CELL_POINTS_BETWEEN):
+        for k in every:
+            every[k][idx] = c[k]
+    kept, _, _ = _coarse(frame, field, safety, through, step, replan=True)
+    costed = {a.tobytes() for b in kept for a in b.controls}
+    assert len(costed) <= len(through.controls) / 2
+    ok = (every["flyable"] == 1) & (every["cells"] >= MIN_CELLS)
+    for regions in np.unique(every["regions"][ok]):
+        sel = np.flatnonzero(ok & (every["regions"] == regions))
+        cheapest = sel[np.argsort(every["cost"][sel])][:framing.TRIES]
+        missed = [i for i in cheapest if through.controls[i].tobytes() not in costed]
+        assert not missed, f"{regions} regions: the cheapest {[int(np.flatnonzero(cheapest == i)[0]) for i in missed]} not costed"
 
 
 @pytest.mark.parametrize("pose, problem", [

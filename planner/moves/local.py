@@ -68,6 +68,10 @@ ESTIMATE_STEP = 3.0  # the estimate pass samples this many times sparser than th
 ESTIMATE_FROM = 150  # candidates of a group worth estimating before costing
 ESTIMATE_KEEP = 24  # cheapest estimates of each category costed (twice framing.TRIES) ...
 ESTIMATE_MARGIN = 0.05  # ... and all within this much of them, or twice the error seen
+# through a mandatory key view (a replan while the user drags it) the estimate's error (at most
+# 0.008 on the sample scenes) is what the costed ones show: fewer and a tighter margin suffice
+REPLAN_KEEP = 16  # framing.TRIES and a few
+REPLAN_MARGIN = 0.01
 
 
 @dataclass(frozen=True)
@@ -530,7 +534,7 @@ def _counts(n: np.ndarray, least: int, rungs: bool) -> np.ndarray:
 
 
 def _coarse(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
-            step: float) -> tuple[list[_Candidates], list[dict[str, np.ndarray]], int]:
+            step: float, replan: bool = False) -> tuple[list[_Candidates], list[dict[str, np.ndarray]], int]:
     """Batches of a group's candidates worth costing, their scores on samples ``step`` apart, and
     how many candidates were left out as colliding.
 
@@ -539,7 +543,9 @@ def _coarse(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand:
     costed, with those one region short (a sparse sampling can miss a region the curve cuts
     into) and one cell short. The margin starts at ESTIMATE_MARGIN and, should the costed ones
     show an estimate off by more than half of it, becomes twice that error and the candidates
-    it adds are costed too. A candidate left out as colliding has a sample in a no-fly zone or
+    it adds are costed too. A ``replan`` through mandatory key views keeps REPLAN_KEEP and
+    starts at REPLAN_MARGIN: on the sample scenes the same dozen cheapest of each category are
+    costed (tests/test_moves.py), a third to a half as many candidates. A candidate left out as colliding has a sample in a no-fly zone or
     out of altitude: its curve is unflyable at any sampling. Each candidate is costed as it
     would be alone (:func:`_score`), so what is left out changes no other's cost.
     """
@@ -558,11 +564,12 @@ def _coarse(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand:
         cost[idx], regions[idx], cells[idx], flyable[idx] = e["cost"], e["regions"], e["cells"], e["flyable"]
     ok = flyable & (cells >= MIN_CELLS - 1)
     done = np.zeros(len(everyone), bool)
-    parts, margin = [], ESTIMATE_MARGIN
+    keep_n, margin = (REPLAN_KEEP, REPLAN_MARGIN) if replan else (ESTIMATE_KEEP, ESTIMATE_MARGIN)
+    parts = []
     while True:
         keep = np.zeros(len(everyone), bool)
         for r in np.unique(regions[ok]):
-            limit = np.sort(cost[ok & (regions == r)])[:ESTIMATE_KEEP].max() + margin
+            limit = np.sort(cost[ok & (regions == r)])[:keep_n].max() + margin
             keep |= ok & ((regions == r) | (regions == r - 1)) & (cost <= limit)
         todo = np.flatnonzero(keep & ~done)
         if not len(todo):
@@ -613,7 +620,8 @@ def _costs(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
 
 
 def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Safety,
-                       groups: list[_Candidates], check: ShotCheck | None) -> tuple[list[LocalMove], int, int]:
+                       groups: list[_Candidates], check: ShotCheck | None,
+                       replan: bool = False) -> tuple[list[LocalMove], int, int]:
     """The cheapest safe move of each regions-crossed category that films what it should.
 
     Every candidate is scored on samples every COARSE_STEP_M (or half a field voxel, finer than
@@ -628,7 +636,7 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
     """
     coarse_step = max(COARSE_STEP_M, field.voxel_m / 2.0)
     considered = sum(len(g.controls) for g in groups)
-    passes = [_coarse(frame, field, safety, g, coarse_step) for g in groups]
+    passes = [_coarse(frame, field, safety, g, coarse_step, replan) for g in groups]
     groups = [b for batches, _, _ in passes for b in batches]
     coarse = [c for _, scored, _ in passes for c in scored]
     table = [(float(c["cost"][i]), int(c["regions"][i]), gi, i)
@@ -685,10 +693,10 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
 
 
 def _count_distinct(labels: np.ndarray) -> np.ndarray:
-    """Number of distinct non-negative labels per row."""
-    s = np.sort(labels, axis=1)
-    new = np.concatenate([s[:, :1] >= 0, (np.diff(s, axis=1) != 0) & (s[:, 1:] >= 0)], axis=1)
-    return new.sum(axis=1)
+    """Number of distinct non-negative labels (< 63: view cells, regions) per row: the bits of
+    their set, or-ed along the row (no sort of the thousands of samples)."""
+    bits = np.left_shift(np.int64(1), np.maximum(labels, 0), dtype=np.int64)
+    return np.bitwise_count(np.bitwise_or.reduce(np.where(labels >= 0, bits, 0), axis=1)).astype(np.int64)
 
 
 def validate_key_view(scene: Scene, safety: Safety, kv: KeyView) -> None:
@@ -729,7 +737,7 @@ def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Saf
     groups = [_generate(frame, keys, key_views, np.array([r[:w] for r in rows if (r >= 0).sum() == w]))
               for w in sorted({int((r >= 0).sum()) for r in rows})]
     check = ShotCheck(scene, landmark)
-    moves, considered, collided = _best_per_category(frame, field, safety, groups, check)
+    moves, considered, collided = _best_per_category(frame, field, safety, groups, check, bool(mine))
     if not moves:
         reason = (f"all {considered} candidate moves enter a no-fly zone or leave the flight altitudes"
                   if collided >= considered else
