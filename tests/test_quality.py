@@ -164,6 +164,26 @@ def test_hidden_parts_of_the_landmark_do_not_count(occlusion, monkeypatch) -> No
     assert front_only[1] == pytest.approx(both[1] / 2, rel=0.05)
 
 
+def test_apparent_extent_is_the_larger_projected_side_of_the_landmark() -> None:
+    """The tower (30 m square, 60 m tall) seen level from the south at its mid-height: its near
+    face spans 60 / (d - 15) of the tangent range vertically and 30 / (d - 15) horizontally; a
+    view with the tower partly behind the camera has an unbounded extent; one pose in a chunk of
+    many gives what it gives alone."""
+    renderer = quality.make_renderer(quality._Setup.of(scene_of(TOWER), "Tower", None))
+    camera = renderer.camera
+    tan_h, tan_v = (math.tan(math.radians(f) / 2.0) for f in (camera.hfov, camera.vfov))
+    d = np.array([80.0, 120.0, 200.0])
+    pos = np.column_stack([np.zeros(3), -d, np.full(3, 30.0)])
+    fill = renderer.terms(pos, np.zeros(3), np.zeros(3)).fill
+    want = np.maximum(60.0 / (d - 15.0) / (2 * tan_v), 30.0 / (d - 15.0) / (2 * tan_h))
+    np.testing.assert_allclose(fill, want, rtol=1e-9)
+    inside = np.array([[0.0, 0.0, 30.0], [0.0, -10.0, 100.0]])  # corners behind / beside the camera
+    assert np.isinf(renderer.terms(inside, np.zeros(2), np.zeros(2)).fill).all()
+    many = np.vstack([pos, inside] * 40)
+    alone = renderer.terms(pos[1:2], np.zeros(1), np.zeros(1)).fill
+    assert renderer.terms(many, np.zeros(len(many)), np.zeros(len(many))).fill[1] == alone[0]
+
+
 def test_composition_weights_favour_centre_and_thirds() -> None:
     aspect = 16 / 9
     w = composition_weights(np.array([0.5, 1 / 3, 0.5, 0.05, 0.2]), np.array([0.5, 0.8, 2 / 3, 0.05, 0.1]), aspect)

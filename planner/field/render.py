@@ -52,7 +52,8 @@ CHUNK_PAIRS = 64_000  # (pose, sample) pairs rendered at once: temporaries stay 
 WORKERS = min(4, os.cpu_count() or 1)
 NEAR_M = 1.0
 _SINGLE_THREAD_MADDS = 200_000  # see _single_thread_product
-WEIGHT_LUT = 8  # composition weights tabulated at 8x the render resolution
+WEIGHT_LUT = 8  # composition weights tabulated at 8x the render resolution (a power of 2)
+_LUT_SHIFT = WEIGHT_LUT.bit_length() - 1  # table cell >> this = pixel
 MARGIN_PX = 3  # render and tables reach this many pixels beyond the frame, where the weight is 0
 BLUR_LEVELS = (0.0125, 0.025, 0.05, 0.1, 0.2)  # blur of each table, in frame heights (mip levels)
 BASE_WEIGHT = 0.1  # composition weight anywhere in the frame, so "in frame" beats "out of frame"
@@ -120,7 +121,8 @@ class SaliencyRenderer:
         homogeneous = np.vstack([s.points.T, np.ones(len(s.points))])  # (4,S)
         planes = np.vstack([s.normals.T, -np.einsum("ij,ij->i", s.normals, s.points)])  # n . c - n . p
         squares = (s.points**2).sum(axis=1)[None]  # |p|^2
-        self.rhs = np.vstack([homogeneous, planes, squares]).astype(np.float32)  # (9,S)
+        # C order: the product with it is 1.7x faster than with the F order vstack gives
+        self.rhs = np.ascontiguousarray(np.vstack([homogeneous, planes, squares]), dtype=np.float32)  # (9,S)
         self.value = (s.saliency * s.area_m2).astype(np.float32)  # per sample, before projection
         self.weights = _weight_tables(camera)
         # depths below which a sample's footprint picks the next blurrier table (see _render)
@@ -156,7 +158,7 @@ class SaliencyRenderer:
     def _render(self, pos: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, ...]:
         """The view terms of V poses (positions, extrinsics): cull, occlude, z-buffer, weight
         and sum; the same over all camera-facing salient surface; the extent; the visible share."""
-        cam, n_views = self.camera, len(pos)
+        cam, n_views, n_samples = self.camera, len(pos), len(self.value)
         w, h, k = cam.width, cam.height, WEIGHT_LUT
         fx, fy = cam.focal_px
         # a (V,5,9) x (9,S) product gives right, up, depth, n . (c - p) and |c - p|^2 per pair
@@ -167,8 +169,8 @@ class SaliencyRenderer:
         lhs[:, 4, :3] = -2.0 * pos
         lhs[:, 4, 3] = (pos * pos).sum(axis=1)
         lhs[:, 4, 8] = 1.0
-        x, y, z, facing, dist2 = _single_thread_product(lhs.reshape(-1, 9), self.rhs).reshape(
-            n_views, 5, -1).transpose(1, 0, 2)  # (V,S) each
+        product = _single_thread_product(lhs.reshape(-1, 9), self.rhs)  # (V*5,S)
+        x, y, z, facing, dist2 = product.reshape(n_views, 5, -1).transpose(1, 0, 2)  # (V,S) each
         wide, high = w + 2 * MARGIN_PX, h + 2 * MARGIN_PX  # the render with its margin
         ok = (z > NEAR_M) & (facing > 0)
         # the denominator: every camera-facing sample in front, in the frame or not, hidden or not
@@ -182,19 +184,23 @@ class SaliencyRenderer:
         in_frame = (solid_all * ok) @ self.value
         ok &= self.occlusion.visible(pos)[:, self.probe_of]
         unoccluded = (solid_all * ok) @ self.value
-        # the unoccluded pairs in the frame, view by view
+        # the unoccluded pairs in the frame, view by view, gathered by flat index (a boolean
+        # mask over the product's strided rows costs several times more, once per quantity)
         counts = np.count_nonzero(ok, axis=1)
-        view = np.repeat(np.arange(n_views, dtype=np.int32), counts)
-        depth, solid = z[ok], solid_all[ok]
-        value = np.broadcast_to(self.value, ok.shape)[ok]
+        pair = np.flatnonzero(ok)
+        view = np.repeat(np.arange(n_views, dtype=np.int64), counts)
+        right = pair + (4 * n_samples) * view  # the pair's right coordinate in the product
+        flat = product.ravel()
+        depth, solid = flat.take(right + 2 * n_samples), solid_all.ravel().take(pair)
+        value = self.value.take(pair - n_samples * view)
         inv = np.float32(1.0) / depth
-        col = ((x[ok] * inv) * np.float32(fx * k) + np.float32(wide * k / 2.0)).astype(np.int32)  # table cell
-        row = ((y[ok] * inv) * np.float32(-fy * k) + np.float32(high * k / 2.0)).astype(np.int32)
-        pixel = (view * high + row // k) * wide + col // k
+        col = ((flat.take(right) * inv) * np.float32(fx * k) + np.float32(wide * k / 2.0)).astype(np.int32)  # table cell
+        row = ((flat.take(right + n_samples) * inv) * np.float32(-fy * k) + np.float32(high * k / 2.0)).astype(np.int32)
+        pixel = (view.astype(np.int32) * high + (row >> _LUT_SHIFT)) * wide + (col >> _LUT_SHIFT)  # >> floors like //
         zbuf = np.full(n_views * wide * high, np.inf, dtype=np.float32)
         np.minimum.at(zbuf, pixel, depth)
         # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
-        shown = depth <= zbuf[pixel] * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
+        shown = depth <= zbuf.take(pixel) * np.float32(1.0 + 4.0 / fx) + np.float32(self.surface.spacing_m)
         # the sample's footprint (a box of side spacing: sigma = side / sqrt(12), in frame heights
         # 0.29 spacing fy / (h z)) picks the table blurred as much, so that narrow thirds lines
         # and the frame border do not alias; footprints shrink with depth, hence depth thresholds
@@ -202,7 +208,7 @@ class SaliencyRenderer:
         for edge in self.level_depths:
             level += (depth < edge).view(np.int8)
         table = self.weights
-        weight = table.ravel()[(level.astype(np.int32) * table.shape[1] + row) * table.shape[2] + col]
+        weight = table.ravel().take((level.astype(np.int32) * table.shape[1] + row) * table.shape[2] + col)
         # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
         framed = _sum_by_view(solid * value * weight * shown, counts)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -213,12 +219,16 @@ class SaliencyRenderer:
         """Apparent extent (V,) from the outline's corners: the larger of the projected width and
         height as shares of the frame's; inf when a corner is not in front of the camera."""
         fx, fy = self.camera.focal_px
-        x, y, z = (ext @ self.outline).transpose(1, 0, 2)  # (V,K) each
+        # one flat (3V,4) x (4,K) product, not V stacked ones; corners along rows, so that the
+        # extremes are K - 1 whole-row maxima rather than V reductions of K values each
+        corner = np.ascontiguousarray((ext.reshape(-1, 4) @ self.outline).T)  # (K,3V)
+        x, y, z = corner[:, 0::3], corner[:, 1::3], corner[:, 2::3]  # (K,V) each
         with np.errstate(divide="ignore", invalid="ignore"):
-            u, v = x / z, y / z  # only rows with every corner in front are kept
-        span_u, span_v = u.max(axis=1) - u.min(axis=1), v.max(axis=1) - v.min(axis=1)
+            u, v = x / z, y / z  # only views with every corner in front are kept
+        span_u = np.maximum.reduce(u, axis=0) - np.minimum.reduce(u, axis=0)
+        span_v = np.maximum.reduce(v, axis=0) - np.minimum.reduce(v, axis=0)
         fill = np.maximum(span_u * (fx / self.camera.width), span_v * (fy / self.camera.height))
-        return np.where((z > NEAR_M).all(axis=1), fill, np.inf)
+        return np.where(np.logical_and.reduce(z > NEAR_M, axis=0), fill, np.inf)
 
 
 def _single_thread_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
