@@ -11,6 +11,7 @@ above the ground below the drone and the terrain surface is a no-fly zone with c
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -282,33 +283,69 @@ class Safety:
         """Closed mesh of structure ``index`` (all its polygons), built once."""
         if index not in self._meshes:
             s = self.structures[index]
-            parts = [prism_mesh(poly, s.base_m, s.height_m) for poly in _polygons(s.footprint)]
-            offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
-            self._meshes[index] = (
-                np.concatenate([v for v, _ in parts]) if parts else np.empty((0, 3)),
-                np.concatenate([f + o for (_, f), o in zip(parts, offsets)]) if parts
-                else np.empty((0, 3), np.int64))
+            polys = _polygons(s.footprint)
+            verts, faces, _ = prism_meshes(polys, np.full(len(polys), s.base_m), np.full(len(polys), s.height_m))
+            self._meshes[index] = verts, faces
         return self._meshes[index]
 
 
-def prism_mesh(poly: Polygon, base: float, top: float) -> tuple[np.ndarray, np.ndarray]:
-    """Closed triangle mesh of a polygon extruded from ``base`` to ``top`` (walls and caps)."""
+def prism_meshes(polys: Sequence[Polygon], base: Sequence[float] | np.ndarray,
+                 top: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One mesh of many extruded polygons: vertices (V,3), faces (F,3) and each face's polygon (F,).
+
+    Built in one pass: the coordinates of every ring at once and the walls of every ring at once;
+    only the caps are triangulated polygon by polygon (earcut). Per polygon the vertices are its
+    rings' points (exterior then holes, without the closing point) at ``base``, then at ``top``;
+    the faces are the bottom cap (facing down), the top cap, then per ring its lower and its upper
+    wall triangles.
+    """
     import mapbox_earcut
 
-    rings = [np.asarray(r.coords)[:-1, :2] for r in (poly.exterior, *poly.interiors)]
-    flat = np.concatenate(rings)
-    n = len(flat)
-    caps = mapbox_earcut.triangulate_float64(flat, np.cumsum([len(r) for r in rings]).astype(np.uint32))
-    caps = caps.reshape(-1, 3)
-    walls, start = [], 0
-    for r in rings:
-        i = np.arange(start, start + len(r))
-        j = np.roll(i, -1)
-        walls += [np.stack([i, j, j + n], 1), np.stack([i, j + n, i + n], 1)]
-        start += len(r)
-    verts = np.vstack([np.c_[flat, np.full(n, base)], np.c_[flat, np.full(n, top)]])
-    faces = np.vstack([caps[:, ::-1], caps + n, *walls]).astype(np.int64)
-    return verts, faces
+    polys = np.asarray(polys, dtype=object).reshape(-1)
+    if len(polys) == 0:
+        return np.empty((0, 3)), np.empty((0, 3), np.int64), np.empty(0, np.int64)
+    rings, ring_poly = shapely.get_rings(polys, return_index=True)
+    coords, coord_ring = shapely.get_coordinates(rings, return_index=True)
+    ring_len = np.bincount(coord_ring, minlength=len(rings)) - 1  # without the closing point
+    keep = np.ones(len(coords), bool)
+    keep[np.cumsum(ring_len + 1) - 1] = False
+    flat, point_ring = coords[keep], coord_ring[keep]
+    n = np.bincount(ring_poly, ring_len, minlength=len(polys)).astype(np.int64)  # points per polygon
+    point_start = np.r_[0, np.cumsum(n)[:-1]]  # of each polygon in ``flat``
+    vert_start = 2 * point_start  # of each polygon in the mesh: bottom ring points, then top
+    caps, cap_count = [], np.zeros(len(polys), np.int64)
+    ring_end = np.cumsum(ring_len)  # in ``flat``
+    first_ring = np.searchsorted(ring_poly, np.arange(len(polys)))
+    for p in np.flatnonzero(n):
+        a, b = first_ring[p], first_ring[p + 1] if p + 1 < len(polys) else len(rings)
+        ends = (ring_end[a:b] - point_start[p]).astype(np.uint32)
+        tri = mapbox_earcut.triangulate_float64(flat[point_start[p]:point_start[p] + n[p]], ends)
+        caps.append(tri.reshape(-1, 3).astype(np.int64))
+        cap_count[p] = len(caps[-1])
+    face_start = np.r_[0, np.cumsum(2 * cap_count + 2 * n)[:-1]]
+    faces = np.empty((int((2 * cap_count + 2 * n).sum()), 3), np.int64)
+    if caps:
+        cap = np.concatenate(caps)
+        cap_poly = np.repeat(np.arange(len(polys)), cap_count)
+        k = np.arange(len(cap)) - np.repeat(np.cumsum(cap_count) - cap_count, cap_count)
+        at = face_start[cap_poly] + k
+        faces[at] = cap[:, ::-1] + vert_start[cap_poly, None]
+        faces[at + cap_count[cap_poly]] = cap + (vert_start + n)[cap_poly, None]
+    # walls: point i of a ring and the next one j (cyclic within the ring), local to the polygon
+    point_poly = ring_poly[point_ring]
+    i = np.arange(len(flat)) - point_start[point_poly]
+    ring_first = (ring_end - ring_len)[point_ring] - point_start[point_poly]  # ring's first point
+    j = np.where(i + 1 == ring_first + ring_len[point_ring], ring_first, i + 1)
+    off, top_off = vert_start[point_poly], (vert_start + n)[point_poly]
+    lower = face_start[point_poly] + 2 * cap_count[point_poly] + ring_first + i
+    faces[lower] = np.c_[i + off, j + off, j + top_off]
+    faces[lower + ring_len[point_ring]] = np.c_[i + off, j + top_off, i + top_off]
+    base, top = (np.asarray(v, float).reshape(-1) for v in (base, top))
+    bottom = off + i
+    verts = np.empty((2 * len(flat), 3))
+    verts[bottom, :2] = verts[bottom + n[point_poly], :2] = flat
+    verts[bottom, 2], verts[bottom + n[point_poly], 2] = base[point_poly], top[point_poly]
+    return verts, faces, np.repeat(np.arange(len(polys)), 2 * cap_count + 2 * n)
 
 
 def _polygons(geom) -> list[Polygon]:

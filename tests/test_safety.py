@@ -272,3 +272,57 @@ def test_height_raster_claims_only_what_the_zones_hold() -> None:
         if r.lifted_low is not None:
             over = np.array([[-85.0, 0.0, 75.0], [-85.0, 0.0, 30.0]])
             assert r.needs_exact(over).tolist() == [True, False] and safety.in_zone(over).tolist() == [True, False]
+
+
+# ---- prism meshes ---------------------------------------------------------------------------------
+
+_COURTYARD = box(0, 0, 30, 20).difference(box(5, 5, 12, 15)).difference(box(18, 7, 25, 16))  # two holes
+_MESH_POLYS = [box(0, 0, 10, 10), affinity.rotate(box(0, 0, 40, 10).union(box(0, 0, 10, 30)), 17.0),
+               _COURTYARD, *shapely.MultiPolygon([box(50, 0, 60, 5), box(70, 0, 75, 40)]).geoms,
+               shapely.Polygon(), box(-30, -30, -20, -5).difference(box(-27, -27, -23, -23))]
+
+
+def test_prism_meshes_are_closed_and_cover_each_prism_surface() -> None:
+    """Every polygon's part of the batch mesh is closed (each edge shared by exactly two of its
+    triangles), its caps cover the footprint at the base and at the top, and its walls the
+    perimeter times the height, holes included. (Winding follows the rings' orientation: ray
+    casting and distances do not read it.)"""
+    from planner.safety import prism_meshes
+
+    base = np.arange(len(_MESH_POLYS), dtype=float)
+    top = base + 7.5 + np.arange(len(_MESH_POLYS))
+    verts, faces, part = prism_meshes(_MESH_POLYS, base, top)
+    assert set(part.tolist()) == {i for i, p in enumerate(_MESH_POLYS) if not p.is_empty}
+    for k, poly in enumerate(_MESH_POLYS):
+        f = faces[part == k]
+        if poly.is_empty:
+            continue
+        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        _, shared = np.unique(edges, axis=0, return_counts=True)
+        assert (shared == 2).all()
+        tri = verts[f]
+        area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) / 2.0
+        z = tri[:, :, 2]
+        for level in (base[k], top[k]):
+            assert area[(z == level).all(axis=1)].sum() == pytest.approx(poly.area, rel=1e-9)
+        wall = ~(z == z[:, :1]).all(axis=1)
+        assert area[wall].sum() == pytest.approx(poly.length * (top[k] - base[k]), rel=1e-9)
+
+
+def test_prism_meshes_of_many_is_each_one_in_turn() -> None:
+    """The batch (one pass over every ring) equals the meshes of the polygons one at a time, each
+    offset by the vertices before it: the same triangles in the same order."""
+    from planner.safety import prism_meshes
+
+    base, top = np.linspace(0, 5, len(_MESH_POLYS)), np.linspace(10, 40, len(_MESH_POLYS))
+    verts, faces, part = prism_meshes(_MESH_POLYS, base, top)
+    offset = 0
+    for k, poly in enumerate(_MESH_POLYS):
+        v, f, p = prism_meshes([poly], base[k:k + 1], top[k:k + 1])
+        np.testing.assert_array_equal(faces[part == k], f + offset)
+        np.testing.assert_array_equal(verts[offset:offset + len(v)], v)
+        assert (p == 0).all()
+        offset += len(v)
+    assert offset == len(verts)
+    empty = prism_meshes([], [], [])
+    assert empty[0].shape == (0, 3) and empty[1].shape == (0, 3) and len(empty[2]) == 0

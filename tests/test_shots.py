@@ -8,12 +8,14 @@ import math
 
 import numpy as np
 import pytest
+from shapely.geometry import box
 
 from planner import ShotMeter, compute_flight, measure_flight
 from planner.field.camera import Camera
 from planner.field.saliency import landmark_saliency
-from planner.shots.frames import SURFACE_SAMPLES
+from planner.shots.frames import SURFACE_SAMPLES, scene_meter
 from planner.shots.report import Bar, camera_rates, frame_samples, runs, shortfalls, shots_table
+from planner.scene import Role, Structure
 from planner.terrain import Terrain
 from tests.planning_fixtures import block, constructed_scene, sample_scene
 
@@ -110,6 +112,56 @@ def test_vectorised_over_poses_matches_one_by_one() -> None:
         one = m.frames("Box", pos[i:i + 1], heading[i:i + 1], tilt[i:i + 1])
         for name in ("crop", "coverage", "centred", "in_shot", "occlusion"):
             np.testing.assert_allclose(getattr(one, name), getattr(many, name)[i:i + 1], atol=1e-12)
+
+
+def pair(*extra) -> ShotMeter:
+    """A landmark of two 0.2 m thin slabs 90 m north of CAM, overlapping in the image: x in
+    [-30, -10] up to 40 m and x in [-20, 20] up to 20 m; and a part lifted on top of the first."""
+    part = dict(role=Role.LANDMARK, group="Pair")
+    return ShotMeter(constructed_scene([
+        Structure(box(-30, -10, -10, -9.8), 40.0, name="A", **part),
+        Structure(box(-20, -10, 20, -9.8), 20.0, name="B", **part),
+        Structure(box(-28, -10, -26, -9.8), 46.0, base_m=40.0, name="Spire", **part), *extra]))
+
+
+def test_landmark_of_several_parts_is_their_united_silhouette() -> None:
+    # Head-on: A is 20 x 40 m, B 40 x 20 m (the camera at 20 m sees B below the centre), their
+    # overlap 10 x 20 m, the spire 2 x 6 m over A: (800 + 800 - 200 + 12) / 90^2 at unit depth.
+    f = pair().frames("Pair", np.array([CAM]), 0.0, 0.0)
+    assert f.crop[0] == pytest.approx(0.0, abs=1e-9)
+    assert f.coverage[0] == pytest.approx(1412 / 90**2 / (4 * TX * TY), rel=0.01)
+    # Moved east until the frame's left border runs through x = -15 at the slabs: west of it are
+    # A's 15 x 40 m (B's 5 x 20 m there lie in front of A) and the spire, 612 of the 1412.
+    moved = pair().frames("Pair", np.array([(90.0 * TX - 15.0, -100.0, 20.0)]), 0.0, 0.0)
+    assert moved.crop[0] == pytest.approx(612 / 1412, abs=0.01)
+
+
+def test_crop_without_coverage_is_the_crop() -> None:
+    """The move check's variant (coverage=False) unites silhouettes only in frames they leave: its
+    crop is the full metrics' crop in every frame (in front, behind, across the near plane), and
+    every other metric is the same."""
+    m = pair(block(-60, -52, 0, -50, 30.0, "Wall"))
+    rng = np.random.default_rng(5)
+    n = 80
+    pos = np.c_[rng.uniform(-200, 200, n), rng.uniform(-250, 20, n), rng.uniform(1, 120, n)]
+    heading, tilt = rng.uniform(-120, 120, n), rng.uniform(-90, 0, n)
+    full, check = m.frames("Pair", pos, heading, tilt), m.frames("Pair", pos, heading, tilt, coverage=False)
+    assert 0 < (full.crop < 1e-9).sum() < n and (full.crop == 1.0).any()  # inside, across, away
+    np.testing.assert_allclose(check.crop, full.crop, atol=1e-12)
+    assert np.isnan(check.coverage).all()
+    for name in ("centred", "in_shot", "occlusion"):
+        np.testing.assert_array_equal(getattr(check, name), getattr(full, name))
+
+
+def test_one_meter_per_scene_until_what_it_measures_changes() -> None:
+    scene = meter().scene
+    m = scene_meter(scene)
+    assert scene_meter(dataclasses.replace(scene, name="renamed")) is m  # same structures, terrain, camera
+    wider = dataclasses.replace(scene, settings=dataclasses.replace(
+        scene.settings, camera=dataclasses.replace(scene.settings.camera, fov_diag_deg=100.0)))
+    assert scene_meter(wider) is not m and scene_meter(wider).camera.hfov > m.camera.hfov
+    hilly = dataclasses.replace(scene, terrain=Terrain(-200.0, -200.0, 10.0, np.zeros((41, 41))))
+    assert scene_meter(hilly) is not m and scene_meter(hilly).scene.terrain is hilly.terrain
 
 
 def orbit_flight(radius: float = 100.0, seconds: float = 60.0) -> dict:

@@ -3,11 +3,13 @@ storyboard has one row per move with six frames over it and the transition leadi
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
-from planner import DronePicture, Pose, ShotMeter
-from planner.shots.storyboard import CAPTION_PX, PER_MOVE, panels, render_storyboard
+from planner import DronePicture, Pose, ShotMeter, measure_flight
+from planner.shots.storyboard import CAPTION_PX, PER_MOVE, film, panels, render_storyboard
 from tests.planning_fixtures import block, constructed_scene
 from tests.test_shots import CAM, orbit_flight
 
@@ -66,3 +68,15 @@ def test_transition_panel_reports_the_end_it_frames() -> None:
     assert link.title == "to B" and link.landmark == "A" and link.ends == ("A", "B")
     assert link.crop < 1e-9 and "A: crop 0.00" in link.caption
     assert all(p.landmark == "B" and p.crop == 1.0 for p in shown if p.row == 1 and p.col > 0)
+
+
+def test_film_measures_as_a_meter_of_the_flight_region() -> None:
+    """film() reuses the scene's meter (the move check's, every structure meshed): the same shots
+    as a meter holding only the occluders in the flight's region, here a wall that hides the box
+    from part of the orbit and a tower far outside it."""
+    scene = constructed_scene([block(-10, -10, 10, 10, 40.0, "Box", landmark=True),
+                               block(-60, -52, 0, -50, 30.0, "Wall"), block(900, 900, 920, 920, 80.0, "Far")])
+    flight = orbit_flight()
+    filmed = film(scene, SimpleNamespace(**flight))
+    assert filmed.shots == measure_flight(scene, **flight, meter=ShotMeter(scene, flight["positions_m"]))
+    assert 0.0 < filmed.shots["Box"]["occlusion_mean"] < 0.5  # the wall hides some frames

@@ -15,39 +15,15 @@ prefers any move that passes.
 
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
-
 import numpy as np
 
 from planner.scene import Scene
-from planner.shots.frames import ShotMeter
+from planner.shots.frames import scene_meter
 from planner.shots.report import Bar
 
 FRAMES = 12  # poses measured per candidate, evenly along it
 TRIES = 12  # candidates of one category measured before the least short one is kept
 CROPPING_SHOTS = ("close",)  # shot sizes that may crop on purpose
-
-
-_METERS: OrderedDict[int, tuple[tuple, ShotMeter]] = OrderedDict()  # by the scene's structures
-_METERS_LOCK = threading.Lock()  # the studio plans in a worker thread
-
-
-def scene_meter(scene: Scene) -> ShotMeter:
-    """One meter (one ray-casting mesh of every structure) for all the landmarks of a scene: the
-    mesh costs more to build than a landmark's candidates cost to measure. Kept for the last two
-    structure sets (the tuple is held, so its id stays unique while cached)."""
-    key = id(scene.structures)
-    with _METERS_LOCK:
-        found = _METERS.get(key)
-        if found is not None and found[0] is scene.structures:
-            _METERS.move_to_end(key)
-            return found[1]
-        meter = ShotMeter(scene)
-        _METERS[key] = (scene.structures, meter)
-        while len(_METERS) > 2:
-            _METERS.popitem(last=False)
-        return meter
 
 
 class ShotCheck:
@@ -62,7 +38,7 @@ class ShotCheck:
     def shortfall(self, positions: np.ndarray, heading_deg: np.ndarray, tilt_deg: np.ndarray) -> float:
         """How far the move's frames fall short of the bar, summed relative to each limit (0: passes)."""
         idx = np.linspace(0, len(positions) - 1, FRAMES).round().astype(int)
-        f = self.meter.frames(self.landmark, positions[idx], heading_deg[idx], tilt_deg[idx])
+        f = self.meter.frames(self.landmark, positions[idx], heading_deg[idx], tilt_deg[idx], coverage=False)
         occluded = f.occlusion[np.isfinite(f.occlusion)]
         occlusion = float(occluded.mean()) if len(occluded) else 0.0
         b = self.bar

@@ -24,6 +24,8 @@ naive orbit) on the thing the product exists for.
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -36,7 +38,7 @@ from shapely.strtree import STRtree
 
 from planner.field.camera import Camera
 from planner.field.saliency import landmark_centre, landmark_saliency, landmark_structures, polygons
-from planner.safety import prism_mesh
+from planner.safety import prism_meshes
 from planner.scene import Role, Scene, Structure
 
 NEAR_M = 0.5  # near plane of the silhouette clip
@@ -61,8 +63,11 @@ class Frames:
 class _Landmark:
     """What measuring one landmark needs, prepared once."""
 
-    hulls: tuple[np.ndarray, ...]  # per structure: prism vertices (2k,3), bottom ring then top ring
-    edges: tuple[np.ndarray, ...]  # per structure: (3k,2) vertex index pairs of the prism's edges
+    verts: np.ndarray  # (V,3) the vertices of every structure's convex prism
+    edges: np.ndarray  # (E,2) vertex index pairs of the prisms' edges
+    order: np.ndarray  # (V+E,) vertices then edges, regrouped structure by structure
+    owner: np.ndarray  # (V+E,) structure (0..count-1) of each entry of ``order``
+    count: int  # structures measured (the outermost ones)
     centre: np.ndarray  # (3,)
     points: np.ndarray  # (S,3) surface samples
     normals: np.ndarray  # (S,3)
@@ -87,18 +92,22 @@ class ShotMeter:
         self._landmarks: dict[str, _Landmark] = {}
 
     def frames(self, landmark: str, positions: np.ndarray, heading_deg: np.ndarray,
-               tilt_deg: np.ndarray) -> Frames:
-        """The metrics of ``landmark`` seen from N poses."""
+               tilt_deg: np.ndarray, *, coverage: bool = True) -> Frames:
+        """The metrics of ``landmark`` seen from N poses.
+
+        ``coverage=False`` (the move check, which reads only crop) leaves coverage NaN, so that a
+        frame holding the whole silhouette has crop 0 without uniting the structures' silhouettes.
+        """
         lm = self._landmark(landmark)
         pos = np.asarray(positions, float).reshape(-1, 3)
         heading, tilt = np.broadcast_to(heading_deg, len(pos)), np.broadcast_to(tilt_deg, len(pos))
-        crop, coverage = self._silhouette(lm, pos, heading, tilt)
+        crop, cover = self._silhouette(lm, pos, heading, tilt, coverage)
         x, y, z = self.camera.to_camera(lm.centre, pos, heading, tilt)
         tx, ty = (1.0 - 2.0 * CENTRE_MARGIN) * np.array(self.tan_half)
         with np.errstate(divide="ignore", invalid="ignore"):
             centred = (z[:, 0] > 0) & (np.abs(x[:, 0]) <= tx * z[:, 0]) & (np.abs(y[:, 0]) <= ty * z[:, 0])
         in_shot, occlusion = self._visibility(lm, pos, heading, tilt)
-        return Frames(crop, coverage, centred, in_shot, occlusion)
+        return Frames(crop, cover, centred, in_shot, occlusion)
 
     def in_shot(self, landmark: str, positions: np.ndarray, heading_deg: np.ndarray,
                 tilt_deg: np.ndarray) -> np.ndarray:
@@ -114,24 +123,69 @@ class ShotMeter:
     def _landmark(self, name: str) -> _Landmark:
         if name not in self._landmarks:
             structures = landmark_structures(self.scene, name)
-            hulls, edges = zip(*(_convex_prism(s) for s in _outermost(structures)))
+            prisms = [_convex_prism(s) for s in _outermost(structures)]
+            starts = np.cumsum([0] + [len(v) for v, _ in prisms[:-1]])
+            verts = np.concatenate([v for v, _ in prisms])
+            edges = np.concatenate([e + k for (_, e), k in zip(prisms, starts)])
+            vert_owner = np.repeat(np.arange(len(prisms)), [len(v) for v, _ in prisms])
+            owner = np.concatenate([vert_owner, vert_owner[edges[:, 0]]])
+            order = np.argsort(owner, kind="stable")  # each structure's vertices, then its edges
             surface = landmark_saliency(self.scene, name, samples=self.samples)
-            self._landmarks[name] = _Landmark(hulls, edges, landmark_centre(structures), surface.points,
+            self._landmarks[name] = _Landmark(verts, edges, order, owner[order], len(prisms),
+                                              landmark_centre(structures), surface.points,
                                               surface.normals, surface.area_m2,
                                               np.array(self.scene.landmark(name).members))
         return self._landmarks[name]
 
-    def _silhouette(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray,
-                    tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(crop, coverage) per pose from the union of the structures' clipped silhouettes."""
-        hulls = [_clipped_hull(np.stack(self.camera.to_camera(verts, pos, heading, tilt), axis=-1), edges)
-                 for verts, edges in zip(lm.hulls, lm.edges)]  # each (N,), from cameras' (N,V,3)
-        union = hulls[0] if len(hulls) == 1 else shapely.union_all(np.stack(hulls), axis=0)
-        area = shapely.area(union)
-        inside = shapely.area(shapely.intersection(union, self.frame))
+    def _silhouette(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray, tilt: np.ndarray,
+                    coverage: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(crop, coverage) per pose from the union of the structures' clipped silhouettes; without
+        ``coverage`` (NaN), only the frames whose silhouette leaves the frame are united."""
+        hulls, inside = self._hulls(lm, pos, heading, tilt)  # (N, count), (N,)
+        some = shapely.area(hulls).max(axis=1) > 0  # the union has area
+        crop, cover = np.ones(len(pos)), np.full(len(pos), np.nan)
+        unite = np.ones(len(pos), bool) if coverage else some & ~inside
+        if not coverage:
+            crop[some & inside] = 0.0
+        if unite.any():
+            sub = hulls[unite]
+            union = sub[:, 0] if lm.count == 1 else shapely.union_all(sub, axis=1)
+            area = shapely.area(union)
+            held = shapely.area(shapely.intersection(union, self.frame))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                crop[unite] = np.where(area > 0, 1.0 - held / area, 1.0)
+            if coverage:
+                cover = held / self.frame.area
+        return np.clip(crop, 0.0, 1.0), cover
+
+    def _hulls(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray,
+               tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each structure's silhouette (N, count) at unit depth, cut at the near plane (the hull of
+        its vertices in front and of its edges' crossings of the plane), and whether the points of
+        every silhouette lie in the frame (N,). All structures in one pass: one line string per
+        pose and structure through its points (its hull is theirs, built without a point geometry
+        per vertex, three times faster than multipoints)."""
+        cam = np.stack(self.camera.to_camera(lm.verts, pos, heading, tilt), axis=-1)  # (N,V,3)
+        a, b = cam[:, lm.edges[:, 0]], cam[:, lm.edges[:, 1]]  # (N,E,3)
+        crosses = (a[..., 2] >= NEAR_M) != (b[..., 2] >= NEAR_M)
         with np.errstate(divide="ignore", invalid="ignore"):
-            crop = np.where(area > 0, 1.0 - inside / area, 1.0)
-        return np.clip(crop, 0.0, 1.0), inside / self.frame.area
+            t = (NEAR_M - a[..., 2]) / (b[..., 2] - a[..., 2])
+            cut = a + t[..., None] * (b - a)
+        pts = np.concatenate([cam, cut], axis=1)  # (N, V+E, 3)
+        keep = np.concatenate([cam[..., 2] >= NEAR_M, crosses], axis=1)[:, lm.order]
+        n = len(pos)
+        frame, k = np.nonzero(keep)
+        group = frame * lm.count + lm.owner[k]  # (pose, structure), in order
+        enough = np.bincount(group, minlength=n * lm.count) >= 3  # fewer points have no area
+        frame, k, group = frame[enough[group]], k[enough[group]], group[enough[group]]
+        p = pts[frame, lm.order[k]]
+        xy = p[:, :2] / p[:, 2:3]
+        out = np.full(n * lm.count, shapely.LineString(), dtype=object)
+        shapely.linestrings(xy, indices=group, out=out)
+        tx, ty = self.tan_half
+        outside = np.zeros(n, bool)
+        outside[frame[(np.abs(xy[:, 0]) > tx) | (np.abs(xy[:, 1]) > ty)]] = True
+        return shapely.convex_hull(out).reshape(n, lm.count), ~outside
 
     def _visibility(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray,
                     tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -177,17 +231,22 @@ class ShotMeter:
             b = shapely.bounds(np.array([self.scene.structures[i].footprint for i in kept], dtype=object))
             near = (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0)
             kept = [i for i, ok in zip(kept, near) if ok]
-        parts = [(prism_mesh(p, s.base_m, max(s.height_m, s.base_m + 0.1)), i)
-                 for i in kept for s in (self.scene.structures[i],) for p in polygons(s.footprint)]
-        if self.scene.terrain is not None:
-            parts.append((_terrain_mesh(self.scene, box_xy), -1))
-        parts = [p for p in parts if len(p[0][1])]
-        if not parts:
+        structures = [self.scene.structures[i] for i in kept]
+        parts, part_of = shapely.get_parts(np.array([s.footprint for s in structures], dtype=object),
+                                           return_index=True)
+        solid = (shapely.get_type_id(parts) == shapely.GeometryType.POLYGON) & ~shapely.is_empty(parts)
+        parts, part_of = parts[solid], part_of[solid]  # the polygons of each footprint, in order
+        base = np.array([s.base_m for s in structures], float)
+        top = np.array([max(s.height_m, s.base_m + 0.1) for s in structures], float)
+        verts, faces, face_part = prism_meshes(parts, base[part_of], top[part_of])
+        owner = np.asarray(kept, np.int64)[part_of[face_part]]
+        t_verts, t_faces = _terrain_mesh(self.scene, box_xy) if self.scene.terrain is not None else (None, ())
+        if len(t_faces):
+            faces = np.concatenate([faces, t_faces + len(verts)])
+            verts = np.concatenate([verts, t_verts])
+            owner = np.concatenate([owner, np.full(len(t_faces), -1)])
+        if not len(faces):
             return None
-        offsets = np.cumsum([0] + [len(v) for (v, _), _ in parts[:-1]])
-        verts = np.concatenate([v for (v, _), _ in parts])
-        faces = np.concatenate([f + o for ((_, f), _), o in zip(parts, offsets)])
-        owner = np.concatenate([np.full(len(f), i) for (_, f), i in parts])
         return trimesh.Trimesh(verts, faces, process=False), owner
 
     def _region(self) -> np.ndarray | None:
@@ -228,7 +287,7 @@ def _terrain_mesh(scene: Scene, box_xy: np.ndarray | None) -> tuple[np.ndarray, 
 
 def _outermost(structures: Sequence[Structure]) -> list[Structure]:
     """The structures whose convex prism is not inside another's: an inner one's silhouette lies
-    inside the outer one's from every viewpoint (St Paul's has 107 parts, a dozen outermost)."""
+    inside the outer one's from every viewpoint (St Paul's has 107 parts, 98 outermost)."""
     hulls = shapely.convex_hull(np.array([s.footprint for s in structures], dtype=object))
     base = np.array([s.base_m for s in structures])
     top = np.array([s.height_m for s in structures])
@@ -251,22 +310,24 @@ def _convex_prism(s: Structure) -> tuple[np.ndarray, np.ndarray]:
     return verts, edges
 
 
-def _clipped_hull(cam: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Silhouettes (N,) at unit depth of convex polytopes given in camera coordinates (N,V,3),
-    cut at the near plane: hulls of the vertices in front and of the edges' crossings of it."""
-    a, b = cam[:, edges[:, 0]], cam[:, edges[:, 1]]  # (N,E,3)
-    crosses = (a[..., 2] >= NEAR_M) != (b[..., 2] >= NEAR_M)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (NEAR_M - a[..., 2]) / (b[..., 2] - a[..., 2])
-        cut = a + t[..., None] * (b - a)
-    pts = np.concatenate([cam, cut], axis=1)  # (N, V+E, 3)
-    keep = np.concatenate([cam[..., 2] >= NEAR_M, crosses], axis=1)
-    keep &= (keep.sum(axis=1) >= 3)[:, None]  # fewer points have no area
-    frame, k = np.nonzero(keep)
-    p = pts[frame, k]
-    # One line string per frame through its points: its hull is theirs, built without a point
-    # geometry per vertex (three times faster than multipoints).
-    out = np.full(len(cam), shapely.LineString(), dtype=object)
-    shapely.linestrings(p[:, :2] / p[:, 2:3], indices=frame, out=out)
-    return shapely.convex_hull(out)
+_METERS: OrderedDict[tuple, tuple[tuple, ShotMeter]] = OrderedDict()  # by what a meter reads of a scene
+_METERS_LOCK = threading.Lock()  # the studio plans and films in worker threads
 
+
+def scene_meter(scene: Scene) -> ShotMeter:
+    """One meter (one ray-casting mesh of every structure) for all the landmarks of a scene, shared
+    by the move check and the filmed flight: the mesh costs more to build than a landmark's
+    candidates cost to measure. Kept for the last two scenes by what a meter reads of them: the
+    structures and the terrain (held, so that their ids stay unique while cached) and the camera."""
+    held = (scene.structures, scene.terrain)
+    key = (id(scene.structures), id(scene.terrain), scene.settings.camera)
+    with _METERS_LOCK:
+        found = _METERS.get(key)
+        if found is not None and all(a is b for a, b in zip(found[0], held)):
+            _METERS.move_to_end(key)
+            return found[1]
+        meter = ShotMeter(scene)
+        _METERS[key] = (held, meter)
+        while len(_METERS) > 2:
+            _METERS.popitem(last=False)
+        return meter

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from planner.scene import Pose, Scene
-from planner.shots.frames import ShotMeter
+from planner.shots.frames import ShotMeter, scene_meter
 from planner.shots.picture import DronePicture
 from planner.shots.report import measure_flight, runs
 
@@ -142,9 +142,10 @@ class Filmed:
 
 
 def film(scene: Scene, path: TimedPath, *, width: int = WIDTH) -> Filmed:
-    """The shots and the storyboard of a timed flight, with one ray-casting mesh for both."""
+    """The shots and the storyboard of a timed flight, measured by the scene's meter: the one the
+    move check built while planning it (same metrics as a meter of the flight's region)."""
     views = (path.positions_m, path.heading_deg, path.tilt_deg, path.segment, path.t_s)
-    meter = ShotMeter(scene, path.positions_m)
+    meter = scene_meter(scene)
     shots = measure_flight(scene, *views, meter=meter)
     return Filmed(shots, *render_storyboard(scene, *views, width=width, meter=meter))
 
