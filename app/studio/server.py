@@ -7,11 +7,9 @@ whatever the pipeline returns for the current revision is drawn; anything older 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import io
 import ipaddress
-import os
 import re
 import sys
 import tempfile
@@ -40,6 +38,7 @@ from app.studio.state import Change, Project
 from app.studio.storyboard import WIDTH as STORYBOARD_WIDTH
 from app.studio.storyboard import StoryboardView, shots_markdown
 from app.studio.views import ViewsView, gizmo_scale
+from app.studio.warm import FieldWarmer, yield_cpu
 from planner import (
     DronePicture,
     Flight,
@@ -89,10 +88,13 @@ def bundled_scenes() -> dict[str, Path]:
 class Studio:
     """A running studio on ``host:port`` (port 0: any free port, see :attr:`port`)."""
 
-    def __init__(self, scene: Scene, *, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(self, scene: Scene, *, host: str = "127.0.0.1", port: int = 8080, warm_fields: bool = True):
         self.server = viser.ViserServer(host=host, port=port, label="Flyby Studio", verbose=False)
         self.project = Project(scene)
         self.planner = Planner()
+        # the landmarks' fields computed ahead of Plan flight (app.studio.warm; off: the benchmark's
+        # "Plan flight computes everything" row)
+        self.warmer = FieldWarmer(self.planner, enabled=warm_fields)
         self.planned: Planned | None = None
         # shot metrics and storyboard of self.planned (frames STORYBOARD_WIDTH wide), measured
         # after the path is drawn so that an edit shows its new path at once
@@ -142,6 +144,7 @@ class Studio:
     def stop(self) -> None:
         """Save pending edits, end the worker and the previews, and free the port."""
         self.runner.close()
+        self.warmer.close()
         with self._draw_lock:  # a plan finishing now sees it and films nothing
             self._stopped = True
         self._filmer.shutdown(wait=False, cancel_futures=True)
@@ -181,6 +184,8 @@ class Studio:
         self.autosave.schedule(scene, self.project.history_json())
         if change is not Change.SCENE and self.wants_plan:
             self.runner.request(scene, revision)
+        elif change in (Change.SCENE, Change.LANDMARKS):  # fields depend on the landmarks alone
+            self.warmer.request(scene)
 
     def _forget_plan(self) -> None:
         self.planned = self.filmed = None
@@ -329,7 +334,8 @@ class Studio:
     # ---- planning --------------------------------------------------------------------------
 
     def _run_pipeline(self, scene: Scene, progress) -> Planned:
-        result = self.planner.plan(scene, progress)
+        with self.warmer.paused():  # fields warmed so far are on disk; the rest are computed here
+            result = self.planner.plan(scene, progress)
         progress("timing", 1.0)
         flight = compute_flight(result.trajectory, scene.settings)
         return Planned(result, flight, DronePicture(scene))
@@ -388,11 +394,13 @@ class Studio:
     # ---- clients ---------------------------------------------------------------------------
 
     def _connected(self, client: viser.ClientHandle) -> None:
+        self.warmer.hold(client.client_id)  # until the tab has drawn the scene (_add_panels)
         self.hovers[client.client_id] = Hover(client, lambda: (self.scene_view.scene, self.scene_view.picker),
                                               on_ready=lambda: self._add_panels(client))
 
     def _add_panels(self, client: viser.ClientHandle) -> None:
         """The tab has drawn the scene: give it its preview and show it the panels."""
+        self.warmer.release(client.client_id)
         with self._draw_lock:
             if client.client_id not in self.hovers:  # the tab closed meanwhile
                 return
@@ -405,6 +413,7 @@ class Studio:
             client._websock_connection.queue_message(GuiUpdateMessage(self.panel_root._impl.uuid, {"visible": True}))
 
     def _disconnected(self, client: viser.ClientHandle) -> None:
+        self.warmer.release(client.client_id)
         with self._draw_lock:
             self.hovers.pop(client.client_id, None)
             preview = self.previews.pop(client.client_id, None)
@@ -419,13 +428,6 @@ class Studio:
         except RuntimeError:  # viser removed the widgets of a tab that closed meanwhile
             if preview.client.client_id in self.server.get_clients():
                 raise
-
-
-def yield_cpu() -> None:
-    """Lower the calling thread's CPU priority (Linux; elsewhere nothing): the shot metrics and
-    storyboard run beside the page drawing the new plan, and the page comes first."""
-    with contextlib.suppress(AttributeError, OSError):
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
 
 
 def summary_text(flight: Flight) -> str:

@@ -8,9 +8,13 @@ building node and the start view were drawn). On a shared machine the wall time 
 the row adds the page's own clock at that moment ("page ms", from navigation start) and its
 main-thread long tasks until then (total ms / count), steadier than the wall time, the CPU
 seconds Chromium's page (renderer) and GPU (SwiftShader) processes spent until the tab's panels
-were up, and the load average. The plan columns time a click on "Plan flight" with empty
-caches until the summary is in the page, and the planner's own part of it: the rest is the
-studio's (drawing the result, the page applying it).
+were up, and the load average. The plan columns time a click on "Plan flight", made as soon as
+the tab's panels are up, with caches that were empty when the studio started, until the summary
+is in the page, and the planner's own part of it: the rest is the studio's (drawing the result,
+the page applying it). Each row is one of two studios ("fields"): "plan", Plan flight computes
+every stage (the studio's field warmer off); "warm", the studio computed the landmarks' fields
+in the background from the moment the scene was open (app.studio.warm), "warm" saying how many
+of them were done by the time the panels were up (the click waits for the one in progress).
 """
 
 from __future__ import annotations
@@ -56,67 +60,69 @@ _SUMMARY_SCRIPT = """() => { window.__flybySummary = null; const look = () => {
 
 
 def plan_cold(session) -> tuple[float, float]:
-    """Seconds from a click on "Plan flight" (empty caches) to the summary in the page, and the
-    planner's own seconds of it."""
-    from planner.cache import flush_writes
+    """Seconds from a click on "Plan flight" (caches empty when the studio started) to the
+    summary in the page, and the planner's own seconds of it."""
     from tests.e2e.harness import wait_for
 
     studio = session.studio
-    with tempfile.TemporaryDirectory(prefix="flyby-bench-cold-") as cold:
-        os.environ["FLYBY_CACHE_DIR"] = cold
-        planner_s: list[float] = []
-        plan = studio.planner.plan
+    planner_s: list[float] = []
+    plan = studio.planner.plan
 
-        def timed(*args, **kwargs):
-            t = time.perf_counter()
-            try:
-                return plan(*args, **kwargs)
-            finally:
-                planner_s.append(time.perf_counter() - t)
+    def timed(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return plan(*args, **kwargs)
+        finally:
+            planner_s.append(time.perf_counter() - t)
 
-        studio.planner.plan = timed
-        session.page.evaluate(_SUMMARY_SCRIPT)
-        t0 = time.time()
-        session.button("Plan flight").click()
-        shown = wait_for(lambda: session.page.evaluate("() => window.__flybySummary"), 600, "the summary")
-        wait_for(lambda: studio.filmed is not None, 600, "the shots")
-        flush_writes()  # the background writer still fills the folder about to go
+    studio.planner.plan = timed
+    session.page.evaluate(_SUMMARY_SCRIPT)
+    t0 = time.time()
+    session.button("Plan flight").click()
+    shown = wait_for(lambda: session.page.evaluate("() => window.__flybySummary"), 600, "the summary")
+    wait_for(lambda: studio.filmed is not None, 600, "the shots")
     return shown / 1000 - t0, planner_s[-1]
 
 
-def run(names: list[str], repeat: int, plan: bool) -> None:
+def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -> None:
     from playwright.sync_api import sync_playwright
 
     from app.studio.server import Studio
+    from planner.cache import flush_writes
     from planner.io import load_scene
     from tests.e2e.harness import Session, launch
 
-    header = (f"{'scene':12} {'bldg':>5} {'visible s':>9} {'page ms':>7} {'long ms':>10} {'page cpu s':>10} {'gpu cpu s':>9} "
-              f"{'plan s':>6} {'planner s':>9} {'load':>9}")
+    header = (f"{'scene':12} {'bldg':>5} {'fields':>6} {'visible s':>9} {'page ms':>7} {'long ms':>10} "
+              f"{'page cpu s':>10} {'gpu cpu s':>9} {'warm':>5} {'plan s':>6} {'planner s':>9} {'load':>9}")
     print(header)
     print("-" * len(header))
     for _ in range(repeat):
         for name in names:
             scene = load_scene(SCENES / f"{name}.geojson")
-            studio = Studio(scene, host="127.0.0.1", port=0)
-            try:
-                with sync_playwright() as pw:
-                    browser = launch(pw)
-                    load0 = os.getloadavg()[0]
-                    before = chromium_cpu_s()
-                    session = Session(studio, browser)
-                    after = chromium_cpu_s()
-                    cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
-                    plan_s, planner_s = plan_cold(session) if plan else (float("nan"), float("nan"))
-                    tl = session.page_timeline
-                    print(f"{name:12} {len(scene.structures):5d} {session.scene_visible_s:9.2f} "
-                          f"{tl['shown_ms']:7.0f} {tl['long_ms']:6.0f}/{tl['long_n']:<3d} "
-                          f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} "
-                          f"{plan_s:6.2f} {planner_s:9.2f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
-                    session.close()
-                    browser.close()
-            finally:
-                studio.stop()
+            for warm in variants:
+                with tempfile.TemporaryDirectory(prefix="flyby-bench-cold-") as cold:
+                    os.environ["FLYBY_CACHE_DIR"] = cold  # empty caches as the studio starts
+                    studio = Studio(scene, host="127.0.0.1", port=0, warm_fields=warm)
+                    try:
+                        with sync_playwright() as pw:
+                            browser = launch(pw)
+                            load0 = os.getloadavg()[0]
+                            before = chromium_cpu_s()
+                            session = Session(studio, browser)
+                            after = chromium_cpu_s()
+                            cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
+                            warmed = f"{len(studio.warmer.warmed)}/{len(scene.landmarks)}" if warm else "-"
+                            plan_s, planner_s = plan_cold(session) if plan else (float("nan"), float("nan"))
+                            tl = session.page_timeline
+                            print(f"{name:12} {len(scene.structures):5d} {'warm' if warm else 'plan':>6} "
+                                  f"{session.scene_visible_s:9.2f} {tl['shown_ms']:7.0f} {tl['long_ms']:6.0f}/{tl['long_n']:<3d} "
+                                  f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} {warmed:>5} "
+                                  f"{plan_s:6.2f} {planner_s:9.2f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
+                            session.close()
+                            browser.close()
+                    finally:
+                        studio.stop()
+                        flush_writes()  # the background writer still fills the folder about to go
 
 
 def main() -> None:
@@ -124,11 +130,14 @@ def main() -> None:
     parser.add_argument("scenes", nargs="*", default=list(DEFAULT), help="sample scene names")
     parser.add_argument("--repeat", type=int, default=1, help="rows per scene")
     parser.add_argument("--no-plan", action="store_true", help="page open only")
+    parser.add_argument("--fields", choices=("both", "plan", "warm"), default="both",
+                        help="plan: Plan flight computes the fields; warm: the studio computes them in the "
+                             "background from the moment the scene is open (app.studio.warm); both: a row each")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="flyby-bench-studio-") as tmp:
         os.environ["FLYBY_STATE_DIR"] = str(Path(tmp) / "state")  # never the user's project
-        os.environ.setdefault("FLYBY_CACHE_DIR", str(Path(tmp) / "cache"))
-        run(args.scenes, args.repeat, not args.no_plan)
+        variants = {"both": (False, True), "plan": (False,), "warm": (True,)}[args.fields]
+        run(args.scenes, args.repeat, not args.no_plan, variants)
 
 
 if __name__ == "__main__":

@@ -93,7 +93,8 @@ class TestSeaWorld:
         wait_for(lambda: studio.project.scene.structures[i].role is Role.OBSTACLE, 15, "the obstacle again")
 
     def test_plan_flight_shows_the_summary(self, session):
-        TIMINGS["Plan flight -> summary, Sea World (cold)"] = plan_and_wait(session)
+        # fields warmed in the background since the studio opened (app.studio.warm)
+        TIMINGS["Plan flight -> summary, Sea World (fields warmed)"] = plan_and_wait(session)
         text = session.body_text()
         assert "Flight:" in text and " m, " in text and "Clearance" in text
         wait_for(lambda: has_node(session.page, "/plan/trajectory"), 30, "the path, drawn after the summary")
@@ -225,7 +226,7 @@ def test_restarted_studio_plans_from_disk_and_stays_responsive(start_studio, bro
         TIMINGS["camera move while planning (round trip)"] = time.perf_counter() - t1
     wait_for(lambda: first.studio.planned is not before, PLAN_TIMEOUT_S, "the plan")
     first.wait_text("Flight:")
-    TIMINGS["Plan flight -> summary, Sea World (no cache)"] = time.perf_counter() - t0
+    TIMINGS["Plan flight -> summary, Sea World (no cache; fields warmed as the page opened)"] = time.perf_counter() - t0
     planned = first.studio.planned.result
     first.close()
     first.studio.stop()
@@ -241,6 +242,36 @@ def test_restarted_studio_plans_from_disk_and_stays_responsive(start_studio, bro
     replanned = again.studio.planned.result
     assert replanned.landmarks == planned.landmarks
     assert np.array_equal(replanned.trajectory.positions_m, planned.trajectory.positions_m)
+
+
+def test_fields_warmed_in_the_background_serve_plan_flight(start_studio, browser, tmp_path, monkeypatch):
+    """With empty caches the studio computes every landmark's field in the background once Sea
+    World is open, and again for a landmark a click adds; Plan flight then computes none."""
+    from planner.field import quality
+
+    monkeypatch.setenv("FLYBY_CACHE_DIR", str(tmp_path / "cache"))
+    computed: list[str] = []
+    real = quality._compute
+    monkeypatch.setattr(quality, "_compute", lambda setup, safety: computed.append(setup.landmark) or real(setup, safety))
+    s = Session(start_studio(SEA_WORLD), browser)
+    studio = s.studio
+    scene = studio.project.scene
+    wait_for(studio.warmer.idle, 120, "the fields to be warmed")
+    assert sorted(computed) == sorted(lm.name for lm in scene.landmarks)
+    i = tallest_obstacle(scene)
+    click_building(s, i)  # an edit: one more landmark
+    wait_for(lambda: studio.project.scene.structures[i].role is Role.LANDMARK, 15, "the landmark")
+    added = studio.project.scene.structures[i].group
+    wait_for(lambda: studio.warmer.idle() and len(studio.warmer.warmed) == len(scene.landmarks) + 1, 120,
+             "the new landmark's field")
+    edited = studio.project.scene
+    assert computed[len(scene.landmarks):] == [added]  # the others' fields were on disk already
+    assert studio.warmer.warmed == [quality.field_key(edited, lm.name) for lm in edited.landmarks]
+    del computed[:]
+    plan_and_wait(s)
+    s.close()
+    assert computed == [], "Plan flight computed fields the studio had warmed"
+    assert set(studio.planned.result.fields) == {lm.name for lm in edited.landmarks}
 
 
 def test_london_opens_batched(start_studio, browser):

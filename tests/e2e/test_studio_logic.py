@@ -29,7 +29,9 @@ from app.studio.overlays import simplify_path
 from app.studio.plan import PlanRunner
 from app.studio.preview import slider_end
 from app.studio.state import Change, Project
-from planner import DronePicture, RequestError, load_scene, save_scene
+from app.studio.warm import FieldWarmer
+from planner import DronePicture, Planner, RequestError, load_scene, save_scene
+from planner.field.quality import field_key
 from planner.scene import GeoOrigin, Pose, Role, Scene, Structure, Surface
 
 
@@ -107,6 +109,90 @@ def test_plan_runner_drops_results_whose_inputs_changed(scene):
     assert finished.wait(5)
     runner.close()
     assert done == [2]
+
+
+def _landmarked(scene: Scene, *indices: int) -> Scene:
+    project = Project(scene)
+    for i in indices:
+        project.toggle_landmark(i)
+    return project.scene
+
+
+class _Fields:
+    """A stand-in field computation that records what it was asked and can be held at a landmark."""
+
+    def __init__(self, block: str | None = None):
+        self.done: list[tuple[str, str]] = []  # (scene name, landmark)
+        self.block, self.blocked, self.go = block, threading.Event(), threading.Event()
+
+    def __call__(self, scene: Scene, name: str) -> None:
+        if name == self.block:
+            self.blocked.set()
+            assert self.go.wait(5)
+        self.done.append((scene.name, name))
+
+
+def _settle(warmer: FieldWarmer) -> None:
+    for _ in range(200):
+        if warmer.idle():
+            return
+        threading.Event().wait(0.02)
+    raise AssertionError("the warmer did not settle")
+
+
+def test_warmer_computes_every_landmark_and_an_edit_supersedes_the_rest(scene, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLYBY_CACHE_DIR", str(tmp_path))
+    first = _landmarked(dataclasses.replace(scene, name="first"), 0, 1, 2)
+    names = [lm.name for lm in first.landmarks]
+    fields = _Fields(block=names[0])
+    warmer = FieldWarmer(Planner(), compute=fields)
+    warmer.request(first)
+    assert fields.blocked.wait(5)
+    edited = _landmarked(dataclasses.replace(scene, name="edited"), 2)
+    warmer.request(edited)  # an edit while the first landmark's field is computed
+    fields.go.set()
+    _settle(warmer)
+    warmer.close()
+    # the field in progress ends; the rest of the old scene is dropped; the edit's fields are done
+    assert fields.done == [("first", names[0]), ("edited", edited.landmarks[0].name)]
+    assert warmer.warmed == [field_key(edited, edited.landmarks[0].name)]
+
+
+def test_warmer_waits_for_an_opening_tab_and_hands_over_to_a_plan(scene, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLYBY_CACHE_DIR", str(tmp_path))
+    landmarked = _landmarked(scene, 0, 1)
+    names = [lm.name for lm in landmarked.landmarks]
+    fields = _Fields(block=names[0])
+    warmer = FieldWarmer(Planner(), compute=fields)
+    warmer.hold("tab")
+    warmer.request(landmarked)
+    threading.Event().wait(0.2)
+    assert fields.done == [] and not fields.blocked.is_set()  # nothing while the tab opens
+    warmer.release("tab")
+    assert fields.blocked.wait(5)
+    entered = threading.Event()
+
+    def plan() -> None:
+        with warmer.paused():
+            entered.set()
+            threading.Event().wait(0.3)  # no field is started while a plan runs
+
+    planning = threading.Thread(target=plan)
+    planning.start()
+    assert not entered.wait(0.2), "the plan did not wait for the field in progress"
+    fields.go.set()
+    assert entered.wait(5)
+    planning.join(5)
+    _settle(warmer)
+    warmer.close()
+    assert fields.done == [(scene.name, names[0])]  # the plan computes the rest itself
+
+
+def test_warmer_is_off_without_the_disk_cache(scene):
+    fields = _Fields()
+    warmer = FieldWarmer(Planner(disk_cache=False), compute=fields)
+    warmer.request(_landmarked(scene, 0))
+    assert not warmer.enabled and warmer.idle() and fields.done == []
 
 
 def test_drone_camera_sees_a_landmark(scene):
