@@ -8,7 +8,7 @@ import shapely
 from shapely.geometry import Point, box
 
 from planner import GeoOrigin, RequestError, Role, Scene, Structure
-from planner.field.saliency import landmark_saliency
+from planner.field.saliency import landmark_saliency, landmark_surface
 
 
 def scene_of(*structures: Structure) -> Scene:
@@ -96,6 +96,19 @@ def test_surfaces_buried_in_a_neighbour_are_dropped() -> None:
     roof = s.normals[:, 2] > 0.5
     assert s.points[roof, 0].min() > -5  # no roof under the hall
     assert s.area_m2.sum() == pytest.approx(20 * 30 + 30 * 30 + 3 * 30 * 60, rel=0.05)  # roof, east, W+N+S
+
+
+def test_surface_alone_is_the_salient_surface_without_saliency() -> None:
+    """landmark_surface (the shot metrics' rays) gives landmark_saliency's samples exactly, for a
+    landmark of parts on a podium beside a neighbour, at the shot metrics' count and the field's."""
+    neighbour = Structure(box(40, -15, 60, 15), 30.0, name="Next door")
+    scene = scene_of(part(box(-40, -40, 40, 40), 15.0, "Podium"), part(box(-10, -10, 10, 10), 70.0, "Shaft"),
+                     part(Point(25, 25).buffer(8), 40.0, "Drum"), neighbour)
+    for samples in (200, 500):
+        full, bare = landmark_saliency(scene, "Tower", samples=samples), landmark_surface(scene, "Tower", samples=samples)
+        for name in ("points", "normals", "area_m2"):
+            np.testing.assert_array_equal(getattr(bare, name), getattr(full, name))
+        assert not hasattr(bare, "saliency")
 
 
 def test_unknown_landmark_is_a_request_error() -> None:

@@ -101,6 +101,13 @@ def landmark_saliency(scene: Scene, landmark: str, *, samples: int = SAMPLES_PER
     return SalientSurface(surface.points, surface.normals, surface.area_m2, saliency, spacing, sigma)
 
 
+def landmark_surface(scene: Scene, landmark: str, *, samples: int = SAMPLES_PER_LANDMARK) -> Surface:
+    """The surface samples of :func:`landmark_saliency`, without the saliency: what the shot
+    metrics cast rays to (the features cost as much again to find on a landmark of many parts)."""
+    prisms = _Prisms(landmark_structures(scene, landmark))
+    return _sample_about(prisms, samples, _neighbours(scene, landmark))[0]
+
+
 class _Prisms:
     """The footprint polygons of a group of structures as flat arrays, with a spatial index."""
 

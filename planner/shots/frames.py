@@ -37,7 +37,7 @@ from shapely.geometry import box
 from shapely.strtree import STRtree
 
 from planner.field.camera import Camera
-from planner.field.saliency import landmark_centre, landmark_saliency, landmark_structures, polygons
+from planner.field.saliency import landmark_centre, landmark_structures, landmark_surface, polygons
 from planner.safety import prism_meshes
 from planner.scene import Role, Scene, Structure
 
@@ -130,7 +130,7 @@ class ShotMeter:
             vert_owner = np.repeat(np.arange(len(prisms)), [len(v) for v, _ in prisms])
             owner = np.concatenate([vert_owner, vert_owner[edges[:, 0]]])
             order = np.argsort(owner, kind="stable")  # each structure's vertices, then its edges
-            surface = landmark_saliency(self.scene, name, samples=self.samples)
+            surface = landmark_surface(self.scene, name, samples=self.samples)
             self._landmarks[name] = _Landmark(verts, edges, order, owner[order], len(prisms),
                                               landmark_centre(structures), surface.points,
                                               surface.normals, surface.area_m2,
