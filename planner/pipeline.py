@@ -38,6 +38,7 @@ from planner.scene import Pose, Role, Scene
 Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
 MOVE_THREADS = min(2, os.cpu_count() or 1)
+FIELD_THREADS = min(2, os.cpu_count() or 1)  # landmarks whose fields are computed at once
 CLEARANCE_REACH_M = 60.0  # structures farther from the flight than this do not set its clearance
 CLEARANCE_BATCH = 64  # points measured at a time by min_clearance
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
@@ -155,13 +156,16 @@ class Planner:
 
         t = time.perf_counter()
         fields = {}
-        for i, name in enumerate(names):
-            report("field", i / len(names))
-            key = ("field", skey, name)
-            found = self.memory.get(key)
-            fields[name] = found if found is not None else self.memory.put(
-                key, compute_field(scene, name, safety, cache=self.disk_cache),
-                disk_key=field_key(scene, name) if self.disk_cache else None)
+        # landmarks' fields are independent: one's setup (saliency, horizon maps, viewing space),
+        # which runs on one core, overlaps another's render, which uses them all
+        pool = ThreadPoolExecutor(FIELD_THREADS)
+        try:
+            pending = {name: pool.submit(self._field, scene, skey, name, safety) for name in names}
+            for i, name in enumerate(names):
+                report("field", i / len(names))
+                fields[name] = pending[name].result()
+        finally:
+            pool.shutdown(cancel_futures=True)  # a superseded plan stops here
         timings["field"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -276,6 +280,14 @@ class Planner:
     @staticmethod
     def _disk_key(key: tuple, code: tuple[str, ...]) -> str:
         return f"{key[0]}-" + cache.digest([cache.source_version(*code), *key])[:32]
+
+    def _field(self, scene: Scene, skey: str, name: str, safety: Safety) -> ViewQualityField:
+        key = ("field", skey, name)
+        found = self.memory.get(key)
+        if found is None:
+            found = self.memory.put(key, compute_field(scene, name, safety, cache=self.disk_cache),
+                                    disk_key=field_key(scene, name) if self.disk_cache else None)
+        return found
 
     def _moves(self, scene: Scene, skey: str, name: str, field: ViewQualityField, safety: Safety,
                mine: tuple) -> MoveSet:

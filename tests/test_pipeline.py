@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 from planner import KeyView, PlanningError, Pose, RequestError, Trajectory, fly, pipeline
 from planner.field.camera import Camera
+from planner.field.quality import compute_field
 from planner.pipeline import without_landmarks
 from tests.planning_fixtures import (
     angle_diff_deg,
@@ -134,6 +135,17 @@ def test_timings_cover_every_stage(plans, name):
     assert set(stages) | {"total"} <= set(timings)
     assert all(timings[s] >= 0.0 for s in stages)
     assert sum(timings[s] for s in stages) <= timings["total"] + 1e-6
+
+
+def test_fields_computed_at_once_are_the_fields_computed_one_by_one(plans):
+    """The field stage computes FIELD_THREADS landmarks at once, their chunks on one shared pool
+    of render threads: every value is the one a lone compute_field gives (bit for bit)."""
+    scene, result = sample_scene("sea_world"), plans.result("sea_world")
+    assert pipeline.FIELD_THREADS >= 1 and len(result.fields) == 5
+    for name, got in result.fields.items():
+        want = compute_field(scene, name, plans.safety("sea_world"), cache=False)
+        assert got.quality.tobytes() == want.quality.tobytes() and (got.inside == want.inside).all()
+        assert got.scale == want.scale
 
 
 @pytest.mark.parametrize("name", ["sea_world", "single_tower"])

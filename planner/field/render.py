@@ -33,6 +33,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -151,8 +152,7 @@ class SaliencyRenderer:
         if WORKERS == 1 or len(chunks) == 1:
             parts = list(map(render, chunks))
         else:
-            with ThreadPoolExecutor(WORKERS) as pool:  # numpy releases the GIL in the heavy loops
-                parts = list(pool.map(render, chunks))
+            parts = list(_workers().map(render, chunks))  # numpy releases the GIL in the heavy loops
         return ViewTerms(*(np.concatenate([p[i] for p in parts]) for i in range(4)))
 
     def _render(self, pos: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -229,6 +229,21 @@ class SaliencyRenderer:
         span_v = np.maximum.reduce(v, axis=0) - np.minimum.reduce(v, axis=0)
         fill = np.maximum(span_u * (fx / self.camera.width), span_v * (fy / self.camera.height))
         return np.where(np.logical_and.reduce(z > NEAR_M, axis=0), fill, np.inf)
+
+
+_WORKERS: ThreadPoolExecutor | None = None
+_WORKERS_LOCK = threading.Lock()
+
+
+def _workers() -> ThreadPoolExecutor:
+    """The WORKERS render threads, one pool for every renderer: landmarks rendered at once (the
+    pipeline's field threads, the moves' threads) queue their chunks here rather than each
+    starting WORKERS threads of its own, so the cores are never oversubscribed."""
+    global _WORKERS
+    with _WORKERS_LOCK:
+        if _WORKERS is None:
+            _WORKERS = ThreadPoolExecutor(WORKERS, thread_name_prefix="flyby-render")
+        return _WORKERS
 
 
 def _single_thread_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
