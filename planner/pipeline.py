@@ -89,12 +89,25 @@ def _digest(*parts: object) -> str:
 
 def scene_key(scene: Scene) -> str:
     """Hash of the geometry and settings every stage depends on (not the flight request)."""
-    st = scene.structures
+    terrain = [scene.terrain.digest] if scene.terrain is not None else []
+    return cache.digest([*_structure_parts(scene.structures), repr(scene.settings), *terrain])
+
+
+_PARTS: list[tuple[tuple, list]] = []  # the last structure tuples hashed (held, so ids stay unique)
+
+
+def _structure_parts(st: tuple) -> list:
+    """What :func:`scene_key` hashes of the structures: footprints, heights, roles. An edit of
+    the request keeps the scene's tuple of (frozen) structures, so the plans of an editing
+    session do not encode a city's thousands of footprints again (London: 15 ms, twice a plan)."""
+    for held, parts in _PARTS:
+        if held is st:
+            return parts
     footprints = shapely.to_wkb(np.array([s.footprint for s in st], dtype=object)) if st else []
     numbers = np.array([(s.height_m, s.base_m) for s in st], float)
-    terrain = [scene.terrain.digest] if scene.terrain is not None else []
-    return cache.digest([*footprints, numbers.tobytes(), repr([(s.role.value, s.group) for s in st]),
-                         repr(scene.settings), *terrain])
+    parts = [*footprints, numbers.tobytes(), repr([(s.role.value, s.group) for s in st])]
+    _PARTS[:] = [(st, parts), *_PARTS[:1]]
+    return parts
 
 
 @dataclass(frozen=True)

@@ -174,8 +174,10 @@ class Safety:
         out = np.full(len(a), -1, dtype=np.int64)
         if not self.zones or len(a) == 0:
             return out
-        lines = shapely.linestrings(np.stack([a[:, :2], b[:, :2]], axis=1))
+        exact = np.flatnonzero(~self.raster.above_cells(a, b))
+        lines = shapely.linestrings(np.stack([a[exact, :2], b[exact, :2]], axis=1))
         si, zi = self.tree.query(lines, predicate="intersects")
+        si = exact[si]
         if len(si) == 0:
             return out
         za, zb = a[si, 2], b[si, 2]
@@ -205,8 +207,10 @@ class Safety:
         """The first place where the straight legs through ``points`` leave the flyable space."""
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         alt = self.out_of_altitude(pts)
-        zone_pt = self.zone_index(pts)
         seg = self.segment_zone_index(pts[:-1], pts[1:]) if len(pts) > 1 else np.empty(0, int)
+        zone_pt = np.full(len(pts), -1, dtype=np.int64)
+        inside = self.in_zone(pts)  # the raster settles most vertices; which zone only for those in one
+        zone_pt[inside] = self.zone_index(pts[inside])
         found: list[Violation] = []
         if alt.any():
             i = int(np.argmax(alt))
@@ -433,6 +437,20 @@ class HeightRaster:
         j = np.floor((xy[:, 1] - self.y0) / self.cell).astype(np.int64)
         ok = (i >= 0) & (j >= 0) & (i < self.covered.shape[1]) & (j < self.covered.shape[0])
         return i, j, ok
+
+    def above_cells(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """True where the segment a->b is higher than every zone meeting the cells of its bounding
+        box, when that box spans at most two cells each way (a flight's half-metre legs): such a
+        segment meets no zone, without the exact test (M,)."""
+        ia, ja, on_a = self.cells_of(a)
+        ib, jb, on_b = self.cells_of(b)
+        near = np.flatnonzero(on_a & on_b & (np.abs(ia - ib) <= 1) & (np.abs(ja - jb) <= 1))
+        ia, ja, ib, jb = ia[near], ja[near], ib[near], jb[near]
+        t = self.touched
+        top = np.maximum(np.maximum(t[ja, ia], t[jb, ib]), np.maximum(t[ja, ib], t[jb, ia]))
+        out = np.zeros(len(a), dtype=bool)
+        out[near] = np.minimum(a[near, 2], b[near, 2]) > top
+        return out
 
     def classify(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(inside, unsure) for grounded zones."""

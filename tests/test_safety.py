@@ -184,6 +184,26 @@ def test_segments_agree_with_dense_sampling(data: st.DataObject) -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
+def test_short_legs_the_height_raster_clears_are_clear_by_the_exact_test(data: st.DataObject) -> None:
+    """Legs within two raster cells each way (a flight's half-metre legs) higher than every zone
+    meeting their cells skip the exact test: the same answer, leg by leg, as testing them all."""
+    world = data.draw(worlds())
+    if not world.solid:
+        return
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    a = data.draw(probe_points(world))
+    b = a + rng.normal(0.0, world.safety.raster.cell, a.shape)
+    b[::3, 2] = a[::3, 2]  # level legs
+    exact = Safety.of(world.scene)
+    exact.raster.above_cells = lambda a, b: np.zeros(len(a), bool)  # every leg to the exact test
+    cleared = world.safety.raster.above_cells(a, b)
+    assert cleared.any() and not cleared.all()
+    np.testing.assert_array_equal(world.safety.segment_zone_index(a, b), exact.segment_zone_index(a, b))
+    assert (exact.segment_zone_index(a[cleared], b[cleared]) == -1).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
 def test_polyline_violation_is_the_first_real_one(data: st.DataObject) -> None:
     world = data.draw(worlds())
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))

@@ -314,8 +314,11 @@ class RoutePlanner:
 
     def _path(self, level: float, a: int, b: int, terrain: bool = True) -> np.ndarray | None:
         """2D polyline from endpoint a to b at a level, or None when unreachable there."""
-        self._search(level, terrain, [a])
-        dist, pred = self._from[(level, terrain)][a]
+        found = self._from.get((level, terrain), {}).get(a)  # a thousand calls a plan: no set per call
+        if found is None:
+            self._search(level, terrain, [a])
+            found = self._from[(level, terrain)][a]
+        dist, pred = found
         if not np.isfinite(dist[b]):
             return None
         nodes = [b]
