@@ -7,6 +7,7 @@ whatever the pipeline returns for the current revision is drawn; anything older 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import ipaddress
@@ -15,6 +16,7 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.request
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -132,6 +134,7 @@ class Studio:
         self.runner: PlanRunner = PlanRunner(
             self._run_pipeline, is_current=lambda rev: rev == self.project.revision,
             on_progress=self.panels.set_progress, on_done=self._planned, on_error=self._plan_failed)
+        threading.Thread(target=fetch_page, args=(self.server,), name="flyby-page", daemon=True).start()
         self.server.on_client_connect(self._connected)
         self.server.on_client_disconnect(self._disconnected)
         self.project.subscribe(self._changed)
@@ -428,6 +431,18 @@ class Studio:
         except RuntimeError:  # viser removed the widgets of a tab that closed meanwhile
             if preview.client.client_id in self.server.get_clients():
                 raise
+
+
+def fetch_page(server: viser.ViserServer) -> None:
+    """Ask the server for its own page once, as a browser would (gzip): viser reads its 0.8 MB
+    client page and compresses it on the first request (about 40 ms), then serves it from memory,
+    so the user's first page open does not wait for that."""
+    host = server.get_host()
+    host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else f"[{host}]" if ":" in host else host
+    url = f"http://{host}:{server.get_port()}/"
+    request = urllib.request.Request(url, headers={"Accept-Encoding": "gzip"})
+    with contextlib.suppress(OSError), urllib.request.urlopen(request, timeout=10) as response:
+        response.read()
 
 
 def summary_text(flight: Flight) -> str:

@@ -11,7 +11,8 @@ seconds Chromium's page (renderer) and GPU (SwiftShader) processes spent until t
 were up, and the load average. The plan columns time a click on "Plan flight", made as soon as
 the tab's panels are up, with caches that were empty when the studio started, until the summary
 is in the page, and the planner's own part of it: the rest is the studio's (drawing the result,
-the page applying it). Each row is one of two studios ("fields"): "plan", Plan flight computes
+the page applying it); "chr cpu s" is the CPU Chromium (all its processes) spent meanwhile, the
+share of the two cores the planner did not have. Each row is one of two studios ("fields"): "plan", Plan flight computes
 every stage (the studio's field warmer off); "warm", the studio computed the landmarks' fields
 in the background from the moment the scene was open (app.studio.warm), "warm" saying how many
 of them were done by the time the panels were up (the click waits for the one in progress).
@@ -59,9 +60,9 @@ _SUMMARY_SCRIPT = """() => { window.__flybySummary = null; const look = () => {
   else setTimeout(look, 10); }; look(); }"""
 
 
-def plan_cold(session) -> tuple[float, float]:
+def plan_cold(session) -> tuple[float, float, float]:
     """Seconds from a click on "Plan flight" (caches empty when the studio started) to the
-    summary in the page, and the planner's own seconds of it."""
+    summary in the page, the planner's own seconds of it, and Chromium's CPU seconds meanwhile."""
     from tests.e2e.harness import wait_for
 
     studio = session.studio
@@ -77,11 +78,13 @@ def plan_cold(session) -> tuple[float, float]:
 
     studio.planner.plan = timed
     session.page.evaluate(_SUMMARY_SCRIPT)
+    cpu0 = sum(chromium_cpu_s().values())
     t0 = time.time()
     session.button("Plan flight").click()
     shown = wait_for(lambda: session.page.evaluate("() => window.__flybySummary"), 600, "the summary")
+    cpu = sum(chromium_cpu_s().values()) - cpu0
     wait_for(lambda: studio.filmed is not None, 600, "the shots")
-    return shown / 1000 - t0, planner_s[-1]
+    return shown / 1000 - t0, planner_s[-1], cpu
 
 
 def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -> None:
@@ -93,7 +96,7 @@ def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -
     from tests.e2e.harness import Session, launch
 
     header = (f"{'scene':12} {'bldg':>5} {'fields':>6} {'visible s':>9} {'page ms':>7} {'long ms':>10} "
-              f"{'page cpu s':>10} {'gpu cpu s':>9} {'warm':>5} {'plan s':>6} {'planner s':>9} {'load':>9}")
+              f"{'page cpu s':>10} {'gpu cpu s':>9} {'warm':>5} {'plan s':>6} {'planner s':>9} {'chr cpu s':>9} {'load':>9}")
     print(header)
     print("-" * len(header))
     for _ in range(repeat):
@@ -112,12 +115,12 @@ def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -
                             after = chromium_cpu_s()
                             cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
                             warmed = f"{len(studio.warmer.warmed)}/{len(scene.landmarks)}" if warm else "-"
-                            plan_s, planner_s = plan_cold(session) if plan else (float("nan"), float("nan"))
+                            plan_s, planner_s, chrome_s = plan_cold(session) if plan else (float("nan"),) * 3
                             tl = session.page_timeline
                             print(f"{name:12} {len(scene.structures):5d} {'warm' if warm else 'plan':>6} "
                                   f"{session.scene_visible_s:9.2f} {tl['shown_ms']:7.0f} {tl['long_ms']:6.0f}/{tl['long_n']:<3d} "
                                   f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} {warmed:>5} "
-                                  f"{plan_s:6.2f} {planner_s:9.2f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
+                                  f"{plan_s:6.2f} {planner_s:9.2f} {chrome_s:9.2f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
                             session.close()
                             browser.close()
                     finally:
