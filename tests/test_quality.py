@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -18,7 +20,7 @@ from shapely.geometry import box
 from app.cli import main as flyby
 from planner import cache as disk_cache
 from planner import GeoOrigin, RequestError, Role, Safety, Scene, Settings, Structure
-from planner.field import quality
+from planner.field import quality, render
 from planner.field.camera import Camera, look_at, view_direction
 from planner.field.occlusion import HorizonOcclusion
 from planner.field.quality import compute_field, max_viewing_distance, view_quality
@@ -182,6 +184,42 @@ def test_apparent_extent_is_the_larger_projected_side_of_the_landmark() -> None:
     many = np.vstack([pos, inside] * 40)
     alone = renderer.terms(pos[1:2], np.zeros(1), np.zeros(1)).fill
     assert renderer.terms(many, np.zeros(len(many)), np.zeros(len(many))).fill[1] == alone[0]
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="thread priorities are a Linux feature")
+def test_render_threads_run_at_their_callers_priority(monkeypatch) -> None:
+    """Renders share one pool of threads per caller priority: a low-priority caller (the studio's
+    field warmer) renders on low-priority threads, then the planner on its own, equal values."""
+    monkeypatch.setattr(render, "WORKERS", 2)
+    monkeypatch.setattr(render, "_WORKERS", {})
+    renderer = quality.make_renderer(quality._Setup.of(scene_of(TOWER), "Tower", None))
+    pos = np.column_stack([np.linspace(-150, 150, 1200), np.full(1200, -120.0), np.full(1200, 40.0)])
+    heading, tilt = look_at(pos, np.array([0.0, 0.0, 30.0]))
+    seen: dict[str, set[tuple[int, int]]] = {"low": set(), "own": set()}
+    phase = ["low"]
+    real = render.SaliencyRenderer._render
+
+    def spy(self, *args):
+        me = threading.get_native_id()
+        seen[phase[0]].add((me, os.getpriority(os.PRIO_PROCESS, me)))
+        return real(self, *args)
+
+    monkeypatch.setattr(render.SaliencyRenderer, "_render", spy)
+    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    out = {}
+
+    def low() -> None:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), own + 5)
+        out["low"] = renderer.raw_quality(pos, heading, tilt)
+
+    worker = threading.Thread(target=low)
+    worker.start()
+    worker.join()
+    phase[0] = "own"
+    out["own"] = renderer.raw_quality(pos, heading, tilt)
+    assert {nice for _, nice in seen["low"]} == {own + 5} and {nice for _, nice in seen["own"]} == {own}
+    assert not {t for t, _ in seen["low"]} & {t for t, _ in seen["own"]}  # two pools
+    assert out["low"].tobytes() == out["own"].tobytes()
 
 
 def test_composition_weights_favour_centre_and_thirds() -> None:

@@ -231,19 +231,27 @@ class SaliencyRenderer:
         return np.where(np.logical_and.reduce(z > NEAR_M, axis=0), fill, np.inf)
 
 
-_WORKERS: ThreadPoolExecutor | None = None
+_WORKERS: dict[int, ThreadPoolExecutor] = {}  # by the nice value of the threads that use them
 _WORKERS_LOCK = threading.Lock()
 
 
 def _workers() -> ThreadPoolExecutor:
-    """The WORKERS render threads, one pool for every renderer: landmarks rendered at once (the
-    pipeline's field threads, the moves' threads) queue their chunks here rather than each
-    starting WORKERS threads of its own, so the cores are never oversubscribed."""
-    global _WORKERS
+    """WORKERS render threads shared by every renderer called at the caller's CPU priority.
+
+    Landmarks rendered at once (the pipeline's field threads, the moves' threads) queue their
+    chunks on one pool rather than each starting WORKERS threads, so the cores are never
+    oversubscribed. A pool's threads are started by its callers and so inherit their nice value
+    (Linux): background work at a low priority (the studio's field warmer) keeps its own pool
+    and does not take the planner's, nor lend it its priority.
+    """
+    try:
+        nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    except (AttributeError, OSError):
+        nice = 0
     with _WORKERS_LOCK:
-        if _WORKERS is None:
-            _WORKERS = ThreadPoolExecutor(WORKERS, thread_name_prefix="flyby-render")
-        return _WORKERS
+        if nice not in _WORKERS:
+            _WORKERS[nice] = ThreadPoolExecutor(WORKERS, thread_name_prefix=f"flyby-render-nice{nice}")
+        return _WORKERS[nice]
 
 
 def _single_thread_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
