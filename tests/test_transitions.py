@@ -65,6 +65,20 @@ def test_route_goes_around_a_wall_of_tall_buildings_not_through_it():
         assert detour <= route.length_m <= 1.25 * detour
 
 
+def test_a_route_asked_both_ways_is_found_once_and_flown_back_reversed():
+    """The chain asks for u's exit to v's entry and for reversed v to reversed u: the same two
+    points (here also given twice). The way back is the way there reversed, as short as
+    routing it on its own."""
+    endpoints = [WEST, EAST, EAST, (120.0, 60.0, 40.0)]
+    safety, (there, back, back_too, other) = routes_between(WALL, endpoints, [(0, 1), (1, 0), (2, 0), (0, 3)])
+    np.testing.assert_array_equal(back.points, there.points[::-1])
+    assert back_too.length_m == back.length_m == there.length_m
+    assert_sound_route(safety, back, EAST, WEST)
+    _, (alone,) = routes_between(WALL, [EAST, WEST], [(0, 1)])
+    assert back.length_m == pytest.approx(alone.length_m, abs=1e-6)
+    assert other.points[-1, 1] == 60.0
+
+
 def test_route_climbs_when_the_only_way_is_over():
     # a closed courtyard of 40 m buildings (zones up to 60 m) around the first endpoint
     ring = ring_of_blocks(0.0, 0.0, 70.0, 40.0, "Low wall")

@@ -337,6 +337,28 @@ class RoutePlanner:
         return np.arange(lowest, top + 1e-9, LEVEL_STEP_M)
 
     def routes(self, pairs: list[tuple[int, int]]) -> list[Route | None]:
+        """The shortest safe route for each endpoint pair (a, b) found among the levels
+        (:meth:`_routes`), each route between two points found once: the chain asks for both
+        ways between two moves' ends (u's exit to v's entry, and reversed v's exit to reversed
+        u's entry), and the way back is the route reversed."""
+        _, place = np.unique(self.endpoints, axis=0, return_inverse=True)
+        place = place.ravel()
+        first: dict[tuple[int, int], int] = {}  # unordered pair of places -> its pair asked first
+        own, twin_of = [], []
+        for k, (a, b) in enumerate(pairs):
+            found = first.setdefault((min(place[a], place[b]), max(place[a], place[b])), k)
+            if found == k:
+                own.append(k)
+            twin_of.append(found)
+        routed = dict(zip(own, self._routes([pairs[k] for k in own])))
+        out = []
+        for k, t in enumerate(twin_of):
+            r = routed[t]
+            same_way = r is None or place[pairs[k][0]] == place[pairs[t][0]]
+            out.append(r if same_way else Route(r.points[::-1].copy(), r.length_m, r.level_m, r.climbs))
+        return out
+
+    def _routes(self, pairs: list[tuple[int, int]]) -> list[Route | None]:
         """The shortest safe route for each endpoint pair (a, b) found among the levels.
 
         First every pair tries the level of its lower endpoint, keeping between the two
