@@ -11,7 +11,7 @@ import pytest
 from shapely.geometry import box
 
 from planner import ShotMeter, compute_flight, measure_flight
-from planner.field.camera import Camera
+from planner.field.camera import Camera, look_at
 from planner.field.saliency import landmark_saliency
 from planner.shots.frames import SURFACE_SAMPLES, scene_meter
 from planner.shots.report import Bar, camera_rates, frame_samples, runs, shortfalls, shots_table
@@ -151,6 +151,27 @@ def test_crop_without_coverage_is_the_crop() -> None:
     assert np.isnan(check.coverage).all()
     for name in ("centred", "in_shot", "occlusion"):
         np.testing.assert_array_equal(getattr(check, name), getattr(full, name))
+
+
+def test_rays_within_a_box_meet_only_its_structures_and_hit_the_same() -> None:
+    """frames(within=box) casts against the structures meeting the box (a wall inside it, a tower
+    far outside left out): the same metrics as the whole mesh for poses in the box, and poses
+    outside it (rays leaving the box) fall back to the whole mesh."""
+    m = meter(block(-60, -52, 0, -50, 30.0, "Wall"), block(400, 400, 420, 420, 90.0, "Far"),
+              block(-300, -60, -280, 60, 90.0, "West"))
+    box_xy = np.array([[-200.0, -200.0], [200.0, 200.0]])
+    rng = np.random.default_rng(9)
+    inside = np.c_[rng.uniform(-190, 190, 30), rng.uniform(-190, -20, 30), rng.uniform(5, 100, 30)]
+    outside = np.c_[rng.uniform(-500, -320, 10), rng.uniform(-40, 40, 10), rng.uniform(5, 60, 10)]
+    for pos in (inside, outside):
+        heading, tilt = look_at(pos, np.zeros(3))
+        whole, boxed = m.frames("Box", pos, heading, tilt), m.frames("Box", pos, heading, tilt, within=box_xy)
+        for name in ("crop", "coverage", "centred", "in_shot", "occlusion"):
+            np.testing.assert_array_equal(getattr(boxed, name), getattr(whole, name))
+    assert (whole.occlusion > 0.5).any()  # from the west the West block hides the box
+    mesh, owner = m._mesh_within(box_xy)
+    names = {m.scene.structures[i].name for i in np.unique(owner)}
+    assert names == {"Box", "Wall"}
 
 
 def test_one_meter_per_scene_until_what_it_measures_changes() -> None:

@@ -736,7 +736,7 @@ def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Saf
     rows = _candidate_anchors(keys, len(mine))
     groups = [_generate(frame, keys, key_views, np.array([r[:w] for r in rows if (r >= 0).sum() == w]))
               for w in sorted({int((r >= 0).sum()) for r in rows})]
-    check = ShotCheck(scene, landmark)
+    check = ShotCheck(scene, landmark, field=field)
     moves, considered, collided = _best_per_category(frame, field, safety, groups, check, bool(mine))
     if not moves:
         reason = (f"all {considered} candidate moves enter a no-fly zone or leave the flight altitudes"

@@ -90,13 +90,18 @@ class ShotMeter:
         self.frame = box(-self.tan_half[0], -self.tan_half[1], self.tan_half[0], self.tan_half[1])
         self._cameras = None if cameras is None else np.asarray(cameras, float).reshape(-1, 3)
         self._landmarks: dict[str, _Landmark] = {}
+        self._boxed: dict[tuple, tuple[trimesh.Trimesh, np.ndarray] | None] = {}  # meshes by box
+        self._lock = threading.Lock()
 
     def frames(self, landmark: str, positions: np.ndarray, heading_deg: np.ndarray,
-               tilt_deg: np.ndarray, *, coverage: bool = True) -> Frames:
+               tilt_deg: np.ndarray, *, coverage: bool = True, within: np.ndarray | None = None) -> Frames:
         """The metrics of ``landmark`` seen from N poses.
 
         ``coverage=False`` (the move check, which reads only crop) leaves coverage NaN, so that a
         frame holding the whole silhouette has crop 0 without uniting the structures' silhouettes.
+        ``within``, a (2,2) plan box [lo, hi] that holds the landmark and usually the poses (the
+        move check: its field's grid), casts the rays against a mesh of the structures meeting
+        it alone, kept for the next call; poses outside it use the whole mesh (the same hits).
         """
         lm = self._landmark(landmark)
         pos = np.asarray(positions, float).reshape(-1, 3)
@@ -106,7 +111,7 @@ class ShotMeter:
         tx, ty = (1.0 - 2.0 * CENTRE_MARGIN) * np.array(self.tan_half)
         with np.errstate(divide="ignore", invalid="ignore"):
             centred = (z[:, 0] > 0) & (np.abs(x[:, 0]) <= tx * z[:, 0]) & (np.abs(y[:, 0]) <= ty * z[:, 0])
-        in_shot, occlusion = self._visibility(lm, pos, heading, tilt)
+        in_shot, occlusion = self._visibility(lm, pos, heading, tilt, within)
         return Frames(crop, cover, centred, in_shot, occlusion)
 
     def in_shot(self, landmark: str, positions: np.ndarray, heading_deg: np.ndarray,
@@ -187,8 +192,8 @@ class ShotMeter:
         outside[frame[(np.abs(xy[:, 0]) > tx) | (np.abs(xy[:, 1]) > ty)]] = True
         return shapely.convex_hull(out).reshape(n, lm.count), ~outside
 
-    def _visibility(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray,
-                    tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _visibility(self, lm: _Landmark, pos: np.ndarray, heading: np.ndarray, tilt: np.ndarray,
+                    within: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(in_shot, occlusion) per pose, from rays to the camera-facing samples in the frame."""
         facing = np.einsum("nsk,sk->ns", pos[:, None, :] - lm.points[None], lm.normals) > 0
         x, y, z = self.camera.to_camera(lm.points, pos, heading, tilt)
@@ -196,7 +201,7 @@ class ShotMeter:
         framed = facing & (z > 0) & (np.abs(x) <= tx * z) & (np.abs(y) <= ty * z)
         n, s = np.nonzero(framed)
         hidden = np.zeros(framed.shape, bool)
-        hidden[n, s] = self._hidden(pos[n], lm.points[s] + _PULL_M * lm.normals[s], lm.members)
+        hidden[n, s] = self._hidden(pos[n], lm.points[s] + _PULL_M * lm.normals[s], lm.members, within)
         area = lm.area[None, :]
         seen = ((framed & ~hidden) * area).sum(axis=1)
         in_frame = (framed * area).sum(axis=1)
@@ -205,12 +210,19 @@ class ShotMeter:
             occlusion = np.where(in_frame > 0, (hidden * area).sum(axis=1) / in_frame, np.nan)
         return in_shot & (seen > 0), occlusion
 
-    def _hidden(self, origins: np.ndarray, targets: np.ndarray, members: np.ndarray) -> np.ndarray:
+    def _hidden(self, origins: np.ndarray, targets: np.ndarray, members: np.ndarray,
+                within: np.ndarray | None = None) -> np.ndarray:
         """True where the first structure a ray from origin to target hits is not the landmark and
-        lies before the target."""
-        if len(origins) == 0 or self._mesh is None:
+        lies before the target. A ray whose ends lie in the box ``within`` stays in it (the box is
+        convex), so only the structures meeting the box can block it."""
+        if len(origins) == 0:
             return np.zeros(len(origins), bool)
-        mesh, owner = self._mesh
+        ends = np.vstack([origins[:, :2], targets[:, :2]])
+        held = within is not None and bool(np.all((ends >= within[0]) & (ends <= within[1])))
+        built = self._mesh_within(within) if held else self._mesh
+        if built is None:
+            return np.zeros(len(origins), bool)
+        mesh, owner = built
         d = targets - origins
         dist = np.linalg.norm(d, axis=1)
         loc, ray, tri = mesh.ray.intersects_location(origins, d / dist[:, None], multiple_hits=False)
@@ -222,10 +234,21 @@ class ShotMeter:
 
     @cached_property
     def _mesh(self) -> tuple[trimesh.Trimesh, np.ndarray] | None:
+        """One mesh of every structure that can block a view (in the cameras' region, if given)."""
+        return self._build_mesh(self._region())
+
+    def _mesh_within(self, box_xy: np.ndarray) -> tuple[trimesh.Trimesh, np.ndarray] | None:
+        """The mesh of the structures meeting ``box_xy``, built once per box."""
+        key = tuple(np.asarray(box_xy, float).ravel())
+        with self._lock:
+            if key not in self._boxed:
+                self._boxed[key] = self._build_mesh(np.asarray(box_xy, float))
+            return self._boxed[key]
+
+    def _build_mesh(self, box_xy: np.ndarray | None) -> tuple[trimesh.Trimesh, np.ndarray] | None:
         """One mesh of every structure that can block a view, and of the terrain (ridges hide too),
-        with each triangle's structure index (-1: the terrain)."""
+        with each triangle's structure index (-1: the terrain); only what meets ``box_xy`` if given."""
         kept = [i for i, s in enumerate(self.scene.structures) if s.role is not Role.IGNORED]
-        box_xy = self._region()
         if box_xy is not None and kept:
             (x0, y0), (x1, y1) = box_xy
             b = shapely.bounds(np.array([self.scene.structures[i].footprint for i in kept], dtype=object))
