@@ -62,6 +62,8 @@ from planner.shots.video import Timeline, render_video
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"  # the repository's scenes/
 DEFAULT_SCENE = SCENES_DIR / "sea_world.geojson"
 MAX_UPLOAD_BYTES = 64 * 1024 * 1024
+WARM_AFTER_S = 3.0  # with no tab open by then, the fields are warmed anyway (app.studio.warm)
+_STARTING = "starting"  # the warmer's hold until the first tab has drawn the scene
 
 
 def _check_upload(base: str, content: bytes, what: str) -> None:
@@ -95,8 +97,14 @@ class Studio:
         self.project = Project(scene)
         self.planner = Planner()
         # the landmarks' fields computed ahead of Plan flight (app.studio.warm; off: the benchmark's
-        # "Plan flight computes everything" row)
+        # "Plan flight computes everything" row), from when the first tab has drawn the scene or
+        # WARM_AFTER_S went by with none: not beside the first page open, where a low-priority thread
+        # holding the GIL while the system runs others would hold back the page's first messages
         self.warmer = FieldWarmer(self.planner, enabled=warm_fields)
+        self.warmer.hold(_STARTING)
+        timer = threading.Timer(WARM_AFTER_S, self.warmer.release, args=(_STARTING,))
+        timer.daemon = True
+        timer.start()
         self.planned: Planned | None = None
         # shot metrics and storyboard of self.planned (frames STORYBOARD_WIDTH wide), measured
         # after the path is drawn so that an edit shows its new path at once
@@ -404,6 +412,7 @@ class Studio:
     def _add_panels(self, client: viser.ClientHandle) -> None:
         """The tab has drawn the scene: give it its preview and show it the panels."""
         self.warmer.release(client.client_id)
+        self.warmer.release(_STARTING)
         with self._draw_lock:
             if client.client_id not in self.hovers:  # the tab closed meanwhile
                 return

@@ -9,7 +9,9 @@ loads it instead of computing it. The rules that keep it out of the way:
 
 - **low priority**: the worker's thread runs at nice 10, below the page, the planner and the
   viser server; it waits while a tab is opening (from its connection until it has drawn the
-  scene), since that is when the page needs both cores;
+  scene), since that is when the page needs both cores, and the studio holds it until its first
+  tab has drawn the scene (:class:`~app.studio.server.Studio`): a low-priority thread can hold
+  the GIL while the system runs others, and the page's first messages would wait for it;
 - **superseded**: the newest scene wins; work for an older one stops at the next landmark (a
   field in progress is not interrupted: it is at most one landmark's work);
 - **handed over**: a plan pauses it for as long as it runs, dropping what is pending, and waits

@@ -8,14 +8,15 @@ building node and the start view were drawn). On a shared machine the wall time 
 the row adds the page's own clock at that moment ("page ms", from navigation start) and its
 main-thread long tasks until then (total ms / count), steadier than the wall time, the CPU
 seconds Chromium's page (renderer) and GPU (SwiftShader) processes spent until the tab's panels
-were up, and the load average. The plan columns time a click on "Plan flight", made as soon as
-the tab's panels are up, with caches that were empty when the studio started, until the summary
+were up, and the load average. The plan columns time a click on "Plan flight", with caches that
+were empty when the studio started, until the summary
 is in the page, and the planner's own part of it: the rest is the studio's (drawing the result,
 the page applying it); "chr cpu s" is the CPU Chromium (all its processes) spent meanwhile, the
-share of the two cores the planner did not have. Each row is one of two studios ("fields"): "plan", Plan flight computes
-every stage (the studio's field warmer off); "warm", the studio computed the landmarks' fields
-in the background from the moment the scene was open (app.studio.warm), "warm" saying how many
-of them were done by the time the panels were up (the click waits for the one in progress).
+share of the two cores the planner did not have. Each row is one of two studios ("fields"):
+"plan", Plan flight computes every stage (the studio's field warmer off), clicked as soon as the
+tab's panels are up; "warm", the studio computes the landmarks' fields in the background once
+the tab has drawn the scene (app.studio.warm), and the click comes when they are done, "wait s"
+after the panels were up: the pause a user must take for Plan flight to find them all.
 """
 
 from __future__ import annotations
@@ -93,10 +94,10 @@ def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -
     from app.studio.server import Studio
     from planner.cache import flush_writes
     from planner.io import load_scene
-    from tests.e2e.harness import Session, launch
+    from tests.e2e.harness import Session, launch, wait_for
 
     header = (f"{'scene':12} {'bldg':>5} {'fields':>6} {'visible s':>9} {'page ms':>7} {'long ms':>10} "
-              f"{'page cpu s':>10} {'gpu cpu s':>9} {'warm':>5} {'plan s':>6} {'planner s':>9} {'chr cpu s':>9} {'load':>9}")
+              f"{'page cpu s':>10} {'gpu cpu s':>9} {'wait s':>6} {'plan s':>6} {'planner s':>9} {'chr cpu s':>9} {'load':>9}")
     print(header)
     print("-" * len(header))
     for _ in range(repeat):
@@ -114,12 +115,15 @@ def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -
                             session = Session(studio, browser)
                             after = chromium_cpu_s()
                             cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
-                            warmed = f"{len(studio.warmer.warmed)}/{len(scene.landmarks)}" if warm else "-"
+                            t = time.perf_counter()
+                            if warm:  # the user's pause after the page is up that warming needs
+                                wait_for(studio.warmer.idle, 600, "the fields to be warmed")
+                            wait = f"{time.perf_counter() - t:5.2f}" if warm else "-"
                             plan_s, planner_s, chrome_s = plan_cold(session) if plan else (float("nan"),) * 3
                             tl = session.page_timeline
                             print(f"{name:12} {len(scene.structures):5d} {'warm' if warm else 'plan':>6} "
                                   f"{session.scene_visible_s:9.2f} {tl['shown_ms']:7.0f} {tl['long_ms']:6.0f}/{tl['long_n']:<3d} "
-                                  f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} {warmed:>5} "
+                                  f"{cpu.get('renderer', 0.0):10.2f} {cpu.get('gpu-process', 0.0):9.2f} {wait:>6} "
                                   f"{plan_s:6.2f} {planner_s:9.2f} {chrome_s:9.2f} {load0:4.1f}-{os.getloadavg()[0]:<4.1f}", flush=True)
                             session.close()
                             browser.close()
