@@ -8,7 +8,7 @@ import shapely
 from shapely.geometry import Point, box
 
 from planner import GeoOrigin, RequestError, Role, Scene, Structure
-from planner.field.saliency import landmark_saliency, landmark_surface
+from planner.field.saliency import landmark_saliency, landmark_structures, landmark_surface
 
 
 def scene_of(*structures: Structure) -> Scene:
@@ -109,6 +109,25 @@ def test_surface_alone_is_the_salient_surface_without_saliency() -> None:
         for name in ("points", "normals", "area_m2"):
             np.testing.assert_array_equal(getattr(bare, name), getattr(full, name))
         assert not hasattr(bare, "saliency")
+
+
+def test_ends_below_is_searchsorted_within_each_ring() -> None:
+    """The wall sampler finds each sample's edge for every ring in one sort: the same index as
+    np.searchsorted in its own ring, ties (an arc length equal to an edge's end) included."""
+    from planner.field.saliency import _ends_below, _Prisms
+
+    scene = scene_of(part(box(-40, -40, 40, 40).difference(box(-10, -10, 10, 10)), 15.0, "Courtyard"),
+                     part(Point(60, 0).buffer(8), 40.0, "Drum"), part(box(80, 0, 81, 3), 5.0, "Post"))
+    sides = _Prisms(landmark_structures(scene, "Tower")).sides
+    rng = np.random.default_rng(2)
+    ring = np.repeat(np.arange(len(sides.ring_start)), 40)
+    last = sides.end[sides.ring_start + sides.ring_edges - 1]
+    arc = rng.uniform(0, 1.1, len(ring)) * last[ring]
+    arc[::5] = sides.end[sides.ring_start[ring[::5]] + rng.integers(0, 3, len(ring[::5]))]  # on an end
+    got = _ends_below(sides, arc, ring)
+    for r in range(len(sides.ring_start)):
+        ends = sides.end[sides.ring_start[r]:sides.ring_start[r] + sides.ring_edges[r]]
+        np.testing.assert_array_equal(got[ring == r], np.searchsorted(ends, arc[ring == r]))
 
 
 def test_unknown_landmark_is_a_request_error() -> None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -125,6 +126,11 @@ class _Prisms:
         self.area = float(sum(p.area + p.length * max(t - b, 0.0)
                               for p, b, t in zip(self.polys, self.base, self.top)))
 
+    @cached_property
+    def sides(self) -> _Sides:
+        """The outline of the walls, for :func:`_wall_samples` (not needed of neighbours)."""
+        return _Sides.of(self)
+
     def within(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(point, polygon) index pairs with the point strictly inside the polygon."""
         pi, qi = self.tree.query(shapely.points(xy))  # bounding boxes, then exact on prepared polygons
@@ -173,13 +179,12 @@ def _sample_about(prisms: _Prisms, samples: int, neighbours: _Prisms | None = No
 def _sample(prisms: _Prisms, spacing: float, neighbours: _Prisms | None = None) -> Surface:
     """Walls and roofs sampled about every ``spacing``, samples buried in other prisms (the
     landmark's own or its ``neighbours``) dropped."""
-    walls = [_walls(r, b, t, spacing) + (o,) for r, b, t, o in zip(prisms.rings, prisms.base, prisms.top, prisms.owner)]
-    walls = [w for w in walls if len(w[0])]
+    wall_pts, wall_nrm, wall_area, wall_owner = _wall_samples(prisms, spacing)
     roof_pts, roof_area, roof_owner = _roofs(prisms, spacing)
-    pts = np.concatenate([w[0] for w in walls] + [roof_pts])
-    nrm = np.concatenate([w[1] for w in walls] + [np.tile([0.0, 0.0, 1.0], (len(roof_pts), 1))])
-    area = np.concatenate([w[2] for w in walls] + [roof_area])
-    owner = np.concatenate([np.full(len(w[0]), w[3]) for w in walls] + [roof_owner])
+    pts = np.concatenate([wall_pts, roof_pts])
+    nrm = np.concatenate([wall_nrm, np.tile([0.0, 0.0, 1.0], (len(roof_pts), 1))])
+    area = np.concatenate([wall_area, roof_area])
+    owner = np.concatenate([wall_owner, roof_owner])
     probe = pts + _BURIED_EPS_M * nrm
     keep = ~prisms.buried(probe, owner)
     if neighbours is not None:
@@ -199,49 +204,103 @@ def _rings(poly: Polygon) -> list[np.ndarray]:
     return out
 
 
-_Samples = tuple[np.ndarray, np.ndarray, np.ndarray]  # points, normals, areas
+@dataclass(frozen=True)
+class _Sides:
+    """The rings of a group's walled prisms (rising, with rings) as flat arrays: what sampling them
+    needs that does not depend on the spacing, prepared once for the spacing passes.
+
+    Each ring's edges start at a sharp corner (any vertex when none is); a side runs from one
+    sharp corner to the next. Edges (E), sides (D) and rings (R) are numbered ring by ring.
+    """
+
+    a: np.ndarray  # (E,2) edge starts
+    b: np.ndarray  # (E,2) edge ends
+    length: np.ndarray  # (E,)
+    end: np.ndarray  # (E,) arc length along its ring at the edge's end
+    normal: np.ndarray  # (E,2) outward
+    edge_ring: np.ndarray  # (E,)
+    side_start: np.ndarray  # (D,) arc length along its ring where the side starts
+    side_len: np.ndarray  # (D,)
+    side_ring: np.ndarray  # (D,)
+    ring_start: np.ndarray  # (R,) first edge
+    ring_edges: np.ndarray  # (R,) edge count
+    ring_prism: np.ndarray  # (R,) index into the group's prisms
+
+    @classmethod
+    def of(cls, prisms: _Prisms) -> _Sides:
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in ("a", "b", "length", "end", "normal", "side_start",
+                                                               "side_len", "ring_prism")}
+        for k, rings in enumerate(prisms.rings):
+            if prisms.top[k] - prisms.base[k] <= 0:
+                continue
+            for ring, sharp in rings:
+                shift = int(np.argmax(sharp)) if sharp.any() else 0
+                a = np.roll(ring[:-1], -shift, axis=0)
+                b = np.roll(ring[1:], -shift, axis=0)
+                sharp = np.roll(sharp, -shift)
+                sharp[0] = True
+                length = np.linalg.norm(b - a, axis=1)
+                end = np.cumsum(length)
+                d = (b - a) / length[:, None]
+                found = dict(a=a, b=b, length=length, end=end,
+                             normal=np.column_stack([d[:, 1], -d[:, 0]]),  # right of a CCW exterior / CW hole
+                             side_start=(end - length)[sharp], side_len=np.bincount(np.cumsum(sharp) - 1, length),
+                             ring_prism=np.array([k]))
+                for key, value in found.items():
+                    parts[key].append(value)
+        if not parts["a"]:
+            empty = np.empty(0)
+            return cls(np.empty((0, 2)), np.empty((0, 2)), empty, empty, np.empty((0, 2)), np.empty(0, int), empty,
+                       empty, np.empty(0, int), np.empty(0, int), np.empty(0, int), np.empty(0, int))
+        ring_edges = np.array([len(a) for a in parts["a"]])
+        ring_sides = np.array([len(d) for d in parts["side_len"]])
+        rings = np.arange(len(ring_edges))
+        flat = {key: np.concatenate(value) for key, value in parts.items()}
+        return cls(flat["a"], flat["b"], flat["length"], flat["end"], flat["normal"], np.repeat(rings, ring_edges),
+                   flat["side_start"], flat["side_len"], np.repeat(rings, ring_sides),
+                   np.cumsum(ring_edges) - ring_edges, ring_edges, flat["ring_prism"])
 
 
-def _walls(rings: list[tuple[np.ndarray, np.ndarray]], base: float, top: float, spacing: float) -> _Samples:
-    """Wall samples of one prism, about ``spacing`` apart along each ring and up its height."""
-    rise = top - base
-    if rise <= 0 or not rings:
-        return np.empty((0, 3)), np.empty((0, 3)), np.empty(0)
-    xy, normal, width = (np.concatenate(parts) for parts in zip(*(_ring_samples(r, sharp, spacing)
-                                                                  for r, sharp in rings)))
-    nz = max(1, math.ceil(rise / spacing))
-    z = base + (np.arange(nz) + 0.5) * rise / nz
-    pts = np.column_stack([np.repeat(xy, nz, axis=0), np.tile(z, len(xy))])
-    normals = np.column_stack([np.repeat(normal, nz, axis=0), np.zeros(len(pts))])
-    return pts, normals, np.repeat(width * rise / nz, nz)
-
-
-def _ring_samples(ring: np.ndarray, sharp: np.ndarray, spacing: float) -> _Samples:
-    """Points about ``spacing`` apart along a closed ring, with outward normals and widths.
+def _wall_samples(prisms: _Prisms, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Wall samples of every prism (points, normals, areas, owners), about ``spacing`` apart along
+    each ring and up its prism's height; prism by prism, ring by ring, each point bottom to top.
 
     Each side between two sharp corners is sampled evenly by arc length, so that the many short
     edges of a curved or detailed outline do not each demand a sample, while the straight sides
-    of a box are sampled identically (symmetric boxes get symmetric samples).
+    of a box are sampled identically (symmetric boxes get symmetric samples). All rings at once.
     """
-    shift = int(np.argmax(sharp)) if sharp.any() else 0
-    a = np.roll(ring[:-1], -shift, axis=0)
-    b = np.roll(ring[1:], -shift, axis=0)
-    sharp = np.roll(sharp, -shift)
-    sharp[0] = True
-    length = np.linalg.norm(b - a, axis=1)
-    end = np.cumsum(length)
-    side = np.cumsum(sharp) - 1
-    side_start = (end - length)[sharp]
-    side_len = np.bincount(side, length)
-    count = np.maximum(1, np.rint(side_len / spacing)).astype(int)
+    s = prisms.sides
+    count = np.maximum(1, np.rint(s.side_len / spacing)).astype(int)
     which = np.repeat(np.arange(len(count)), count)
     j = np.arange(len(which)) - np.repeat(np.cumsum(count) - count, count)
-    arc = side_start[which] + (j + 0.5) * side_len[which] / count[which]
-    edge = np.minimum(np.searchsorted(end, arc), len(a) - 1)
-    t = (arc - (end[edge] - length[edge])) / length[edge]
-    d = (b - a) / length[:, None]
-    normal = np.column_stack([d[:, 1], -d[:, 0]])  # right of a CCW exterior / CW hole: outward
-    return a[edge] + t[:, None] * (b[edge] - a[edge]), normal[edge], (side_len / count)[which]
+    arc = s.side_start[which] + (j + 0.5) * s.side_len[which] / count[which]
+    ring = s.side_ring[which]
+    edge = s.ring_start[ring] + np.minimum(_ends_below(s, arc, ring), s.ring_edges[ring] - 1)
+    t = (arc - (s.end[edge] - s.length[edge])) / s.length[edge]
+    xy = s.a[edge] + t[:, None] * (s.b[edge] - s.a[edge])
+    width = (s.side_len / count)[which]
+    prism = s.ring_prism[ring]
+    rise = prisms.top - prisms.base
+    nz = np.maximum(1, np.ceil(rise / spacing)).astype(int)
+    reps = nz[prism]
+    level = np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps)
+    up = np.repeat(prism, reps)
+    pts = np.column_stack([np.repeat(xy, reps, axis=0), prisms.base[up] + (level + 0.5) * rise[up] / nz[up]])
+    normals = np.column_stack([np.repeat(s.normal[edge], reps, axis=0), np.zeros(len(pts))])
+    return pts, normals, np.repeat(width * rise[prism] / nz[prism], reps), prisms.owner[up]
+
+
+def _ends_below(s: _Sides, arc: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """How many edges of its ring end before each arc length (``np.searchsorted`` within each
+    ring), by one sort of every ring's edge ends and arc lengths: comparisons only, so exact."""
+    value = np.concatenate([s.end, arc])
+    owner = np.concatenate([s.edge_ring, ring])
+    is_end = np.r_[np.ones(len(s.end), bool), np.zeros(len(arc), bool)]
+    order = np.lexsort((is_end, value, owner))  # by ring, then value; an arc before an end equal to it
+    before = np.cumsum(is_end[order]) - is_end[order]
+    at = np.empty(len(order), np.int64)
+    at[order] = np.arange(len(order))
+    return before[at[len(s.end):]] - s.ring_start[ring]
 
 
 def _roofs(prisms: _Prisms, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
