@@ -186,8 +186,8 @@ class SaliencyRenderer:
         unoccluded = (solid_all * ok) @ self.value
         # the unoccluded pairs in the frame, view by view, gathered by flat index (a boolean
         # mask over the product's strided rows costs several times more, once per quantity)
-        counts = np.count_nonzero(ok, axis=1)
         pair = np.flatnonzero(ok)
+        counts = np.diff(np.searchsorted(pair, n_samples * np.arange(n_views + 1)))  # pairs by view
         view = np.repeat(np.arange(n_views, dtype=np.int64), counts)
         right = pair + (4 * n_samples) * view  # the pair's right coordinate in the product
         flat = product.ravel()
