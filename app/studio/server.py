@@ -62,7 +62,7 @@ from planner.shots.video import Timeline, render_video
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"  # the repository's scenes/
 DEFAULT_SCENE = SCENES_DIR / "sea_world.geojson"
 MAX_UPLOAD_BYTES = 64 * 1024 * 1024
-WARM_AFTER_S = 3.0  # with no tab open by then, the fields are warmed anyway (app.studio.warm)
+WARM_AFTER_S = 10.0  # with no tab drawn by then (none opened, or a slow one), the fields are warmed anyway
 _STARTING = "starting"  # the warmer's hold until the first tab has drawn the scene
 
 
