@@ -226,7 +226,8 @@ def test_restarted_studio_plans_from_disk_and_stays_responsive(start_studio, bro
         TIMINGS["camera move while planning (round trip)"] = time.perf_counter() - t1
     wait_for(lambda: first.studio.planned is not before, PLAN_TIMEOUT_S, "the plan")
     first.wait_text("Flight:")
-    TIMINGS["Plan flight -> summary, Sea World (no cache; fields warmed as the page opened)"] = time.perf_counter() - t0
+    # clicked as the panels come up, when the field warmer has barely begun
+    TIMINGS["Plan flight -> summary, Sea World (no cache)"] = time.perf_counter() - t0
     planned = first.studio.planned.result
     first.close()
     first.studio.stop()
