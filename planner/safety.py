@@ -382,9 +382,9 @@ class HeightRaster:
         self.x0, self.y0 = x0 - 2 * self.cell, y0 - 2 * self.cell
         nx = int(np.ceil((x1 - self.x0) / self.cell)) + 2
         ny = int(np.ceil((y1 - self.y0) / self.cell)) + 2
-        self.covered = np.full((ny, nx), -np.inf, dtype=np.float32)
-        self.crossed = np.full((ny, nx), -np.inf, dtype=np.float32)
-        self.touched = np.full((ny, nx), -np.inf, dtype=np.float32)
+        # covered, crossed and touched are planes of one array: one window update per zone
+        tops_grid = np.full((3, ny, nx), -np.inf, dtype=np.float32)
+        self.covered, self.crossed, self.touched = tops_grid
         # only scenes with lifted zones pay for their two grids (None: no lifted zone)
         self.lifted_low = None if grounded.all() else np.full((ny, nx), np.inf, dtype=np.float32)
         self.lifted_high = None if grounded.all() else np.full((ny, nx), -np.inf, dtype=np.float32)
@@ -398,22 +398,23 @@ class HeightRaster:
         # per zone, the value each mask class (0 outside, 1 inside, 2 on the boundary's 3-cell
         # stroke) gives each grid, -inf (inf for lifted_low) where the zone leaves it alone
         nothing, floor = np.float32(-np.inf), np.float32(np.inf)
+        by_class = np.full((3, 3), nothing, np.float32)  # (covered, crossed, touched) x class
         for zi, (a, b, c, d) in enumerate(zip(i0.tolist(), j0.tolist(), i1.tolist(), j1.tolist())):
             mask = np.zeros((d - b, c - a), np.uint8)
             own = rings[first_ring[zi]:first_ring[zi + 1]]
             cv2.fillPoly(mask, own, 1, lineType=cv2.LINE_8, shift=_SHIFT)
             cv2.polylines(mask, own, True, 2, thickness=3, lineType=cv2.LINE_8, shift=_SHIFT)
             top = tops[zi]
-            grids = [(self.touched, np.maximum, (nothing, top, top))]
-            if grounded[zi]:
-                grids += [(self.covered, np.maximum, (nothing, top, nothing)),
-                          (self.crossed, np.maximum, (nothing, nothing, top))]
-            else:
-                grids += [(self.lifted_low, np.minimum, (floor, bottoms[zi], bottoms[zi])),
-                          (self.lifted_high, np.maximum, (nothing, top, top))]
-            for grid, keep, by_class in grids:
-                win = grid[b:d, a:c]
-                keep(win, np.array(by_class, np.float32).take(mask), out=win)
+            on_ground = grounded[zi]
+            by_class[0, 1] = by_class[1, 2] = top if on_ground else nothing
+            by_class[2, 1:] = top
+            win = tops_grid[:, b:d, a:c]
+            np.maximum(win, by_class.take(mask, axis=1), out=win)
+            if not on_ground:
+                for grid, keep, value in ((self.lifted_low, np.minimum, (floor, bottoms[zi], bottoms[zi])),
+                                          (self.lifted_high, np.maximum, (nothing, top, top))):
+                    win = grid[b:d, a:c]
+                    keep(win, np.array(value, np.float32).take(mask), out=win)
 
     def _window_rings(self, zones: list[Polygon], i0: np.ndarray, j0: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Every zone's rings in its window's fixed-point cell coordinates (OpenCV's sub-pixel
