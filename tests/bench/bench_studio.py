@@ -16,7 +16,7 @@ share of the two cores the planner did not have. Each row is one of two studios 
 "plan", Plan flight computes every stage (the studio's field warmer off), clicked as soon as the
 tab's panels are up; "warm", the studio computes the landmarks' fields in the background once
 the tab has drawn the scene (app.studio.warm), and the click comes when they are done, "wait s"
-after the panels were up: the pause a user must take for Plan flight to find them all.
+after the tab had drawn the scene: the pause a user must take for Plan flight to find them all.
 """
 
 from __future__ import annotations
@@ -88,6 +88,26 @@ def plan_cold(session) -> tuple[float, float, float]:
     return shown / 1000 - t0, planner_s[-1], cpu
 
 
+def _mark_ready_and_warmed(studio) -> dict[str, float]:
+    """Times (perf_counter) when the first tab had drawn the scene, and when the warmer last
+    finished a field: the pause a user needs for Plan flight to find every field warmed."""
+    marks: dict[str, float] = {}
+    add_panels, compute = studio._add_panels, studio.warmer._compute
+
+    def ready(client):
+        marks.setdefault("ready", time.perf_counter())
+        return add_panels(client)
+
+    def warmed(scene, name):
+        try:
+            return compute(scene, name)
+        finally:
+            marks["warmed"] = time.perf_counter()
+
+    studio._add_panels, studio.warmer._compute = ready, warmed
+    return marks
+
+
 def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -> None:
     from playwright.sync_api import sync_playwright
 
@@ -107,6 +127,7 @@ def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -
                 with tempfile.TemporaryDirectory(prefix="flyby-bench-cold-") as cold:
                     os.environ["FLYBY_CACHE_DIR"] = cold  # empty caches as the studio starts
                     studio = Studio(scene, host="127.0.0.1", port=0, warm_fields=warm)
+                    marks = _mark_ready_and_warmed(studio)
                     try:
                         with sync_playwright() as pw:
                             browser = launch(pw)
@@ -115,10 +136,9 @@ def run(names: list[str], repeat: int, plan: bool, variants: tuple[bool, ...]) -
                             session = Session(studio, browser)
                             after = chromium_cpu_s()
                             cpu = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
-                            t = time.perf_counter()
                             if warm:  # the user's pause after the page is up that warming needs
                                 wait_for(studio.warmer.idle, 600, "the fields to be warmed")
-                            wait = f"{time.perf_counter() - t:5.2f}" if warm else "-"
+                            wait = f"{marks['warmed'] - marks['ready']:5.2f}" if warm else "-"
                             plan_s, planner_s, chrome_s = plan_cold(session) if plan else (float("nan"),) * 3
                             tl = session.page_timeline
                             print(f"{name:12} {len(scene.structures):5d} {'warm' if warm else 'plan':>6} "
