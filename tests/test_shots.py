@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 from shapely.geometry import box
 
 from planner import ShotMeter, compute_flight, measure_flight
@@ -134,6 +135,30 @@ def test_landmark_of_several_parts_is_their_united_silhouette() -> None:
     # A's 15 x 40 m (B's 5 x 20 m there lie in front of A) and the spire, 612 of the 1412.
     moved = pair().frames("Pair", np.array([(90.0 * TX - 15.0, -100.0, 20.0)]), 0.0, 0.0)
     assert moved.crop[0] == pytest.approx(612 / 1412, abs=0.01)
+
+
+def test_convex_prisms_of_several_structures() -> None:
+    """Each structure's prism over its footprint's convex hull: its hull points at the base and at
+    the top, every vertex on three edges (two along its ring, one vertical), edges within it."""
+    from shapely import affinity
+
+    from planner.shots.frames import _convex_prisms
+
+    ell = affinity.rotate(box(0, 0, 40, 10).union(box(0, 0, 10, 30)), 25.0)
+    parts = [Structure(box(-10, -10, 10, 10), 40.0), Structure(ell, 25.0, base_m=5.0),
+             Structure(box(50, 0, 52, 3), 70.0, base_m=40.0)]
+    verts, edges, owner = _convex_prisms(parts)
+    assert (owner[edges[:, 0]] == owner[edges[:, 1]]).all()
+    assert (np.bincount(edges.ravel(), minlength=len(verts)) == 3).all()
+    for k, s in enumerate(parts):
+        v = verts[owner == k]
+        hull = shapely.convex_hull(s.footprint)
+        assert len(v) == 2 * (len(hull.exterior.coords) - 1)
+        assert set(v[:, 2]) == {s.base_m, s.height_m}
+        bottom = shapely.Polygon(v[v[:, 2] == s.base_m, :2])
+        assert bottom.area == pytest.approx(hull.area) and bottom.equals(hull)
+        vertical = edges[(owner[edges[:, 0]] == k) & (verts[edges[:, 0], 2] != verts[edges[:, 1], 2])]
+        np.testing.assert_array_equal(verts[vertical[:, 0], :2], verts[vertical[:, 1], :2])
 
 
 def test_crop_without_coverage_is_the_crop() -> None:

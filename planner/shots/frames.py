@@ -128,15 +128,12 @@ class ShotMeter:
     def _landmark(self, name: str) -> _Landmark:
         if name not in self._landmarks:
             structures = landmark_structures(self.scene, name)
-            prisms = [_convex_prism(s) for s in _outermost(structures)]
-            starts = np.cumsum([0] + [len(v) for v, _ in prisms[:-1]])
-            verts = np.concatenate([v for v, _ in prisms])
-            edges = np.concatenate([e + k for (_, e), k in zip(prisms, starts)])
-            vert_owner = np.repeat(np.arange(len(prisms)), [len(v) for v, _ in prisms])
+            outer = _outermost(structures)
+            verts, edges, vert_owner = _convex_prisms(outer)
             owner = np.concatenate([vert_owner, vert_owner[edges[:, 0]]])
             order = np.argsort(owner, kind="stable")  # each structure's vertices, then its edges
             surface = landmark_surface(self.scene, name, samples=self.samples)
-            self._landmarks[name] = _Landmark(verts, edges, order, owner[order], len(prisms),
+            self._landmarks[name] = _Landmark(verts, edges, order, owner[order], len(outer),
                                               landmark_centre(structures), surface.points,
                                               surface.normals, surface.area_m2,
                                               np.array(self.scene.landmark(name).members))
@@ -322,15 +319,32 @@ def _outermost(structures: Sequence[Structure]) -> list[Structure]:
     return [s for i, s in enumerate(structures) if i not in drop]
 
 
-def _convex_prism(s: Structure) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (2k,3) and edges (3k,2) of the prism over the convex hull of a footprint."""
-    ring = np.asarray(shapely.convex_hull(s.footprint).exterior.coords)[:-1, :2]
-    k = len(ring)
-    verts = np.vstack([np.c_[ring, np.full(k, s.base_m)], np.c_[ring, np.full(k, max(s.height_m, s.base_m))]])
-    i = np.arange(k)
-    j = (i + 1) % k
-    edges = np.vstack([np.c_[i, j], np.c_[i + k, j + k], np.c_[i, i + k]])
-    return verts, edges
+def _convex_prisms(structures: Sequence[Structure]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The prisms over the convex hulls of the footprints: vertices (V,3), edges (E,2) and each
+    vertex's structure (V,). Structure by structure, its k hull points at the base then at the
+    top, and its k bottom, k top and k vertical edges."""
+    hulls = shapely.get_exterior_ring(shapely.convex_hull(np.array([s.footprint for s in structures], dtype=object)))
+    xy, ring = shapely.get_coordinates(hulls, return_index=True)
+    k = np.bincount(ring, minlength=len(structures)) - 1  # without the closing point
+    first = np.cumsum(k + 1) - (k + 1)
+    start = 2 * (np.cumsum(k) - k)  # each structure's first vertex
+    base = np.array([s.base_m for s in structures], float)
+    top = np.array([max(s.height_m, s.base_m) for s in structures], float)
+    owner = np.repeat(np.arange(len(structures)), 2 * k)
+    local = np.arange(len(owner)) - np.repeat(start, 2 * k)  # 0..2k-1 within the structure
+    lower = local < k[owner]
+    point = first[owner] + np.where(lower, local, local - k[owner])
+    verts = np.column_stack([xy[point], np.where(lower, base[owner], top[owner])])
+    edge_owner = np.repeat(np.arange(len(structures)), 3 * k)
+    e = np.arange(len(edge_owner)) - np.repeat(3 * (np.cumsum(k) - k), 3 * k)  # 0..3k-1 within it
+    kk = k[edge_owner]
+    i = e % kk
+    j = (i + 1) % kk
+    lift = np.where(e < kk, 0, kk)  # bottom ring, then top ring, then verticals from the bottom
+    a = i + lift * (e < 2 * kk)
+    b = np.where(e < 2 * kk, j + lift, i + kk)
+    edges = np.column_stack([a, b]) + start[edge_owner, None]
+    return verts, edges, owner
 
 
 _METERS: OrderedDict[tuple, tuple[tuple, ShotMeter]] = OrderedDict()  # by what a meter reads of a scene
