@@ -46,6 +46,7 @@ MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a
 # an edit to any of it invalidates their disk entries
 _MOVES_CODE = ("planner.moves", *FIELD_CODE)
 _EDGES_CODE = _MOVES_CODE + ("planner.chain.polylines", "planner.chain.routes", "planner.chain.transitions")
+_ROUTES_CODE = ("planner.chain.routes",)  # the route graphs' distance maps and corners (and what it imports)
 
 
 @dataclass(frozen=True)
@@ -372,7 +373,8 @@ class Planner:
         if not build:
             return None
         if clearance is None:
-            clearance = self.memory.put(("clearance", skey), LevelClearance(safety), grows=True)
+            disk_key = self._disk_key(("clearance", skey), _ROUTES_CODE) if self.disk_cache else None
+            clearance = self.memory.put(("clearance", skey), LevelClearance(safety, disk_key), grows=True)
         return self.memory.put(key, ZoneGraphs(safety, shapely.box(*np.round(lo, -1), *np.round(hi, -1)),
                                                clearance), grows=True)
 

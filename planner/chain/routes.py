@@ -23,6 +23,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Polygon
 
+from planner import cache
 from planner.chain.polylines import arc_lengths, interp, resample, split, stack
 from planner.safety import Safety
 from planner.terrain import TerrainLimits
@@ -67,14 +68,20 @@ class _LevelGraph:
         # regions meeting the same zones share corners and sight lines (the terrain is cut to the region)
         key = (level_m, tuple(tall)) if self.terrain is None else None
         if key is None or key not in clearance.corner_graphs:
-            grown = shapely.union_all(clearance.grown[tall]) if tall else Polygon()
-            grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
-            if self.terrain is not None:
-                grown = shapely.union_all([grown, self.terrain.outline])
-            corners = _convex_corners(grown)
-            i, j = np.triu_indices(len(corners), 1)
-            ok = self.visible(corners[i], corners[j])
-            self.shared = _Sights(corners, (i[ok], j[ok]))
+            stored = clearance.recall("corners", key) if key is not None else None
+            if stored is not None:
+                self.shared = _Sights(stored["corners"], (stored["i"], stored["j"]))
+            else:
+                grown = shapely.union_all(clearance.grown[tall]) if tall else Polygon()
+                grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
+                if self.terrain is not None:
+                    grown = shapely.union_all([grown, self.terrain.outline])
+                corners = _convex_corners(grown)
+                i, j = np.triu_indices(len(corners), 1)
+                ok = self.visible(corners[i], corners[j])
+                self.shared = _Sights(corners, (i[ok], j[ok]))
+                if key is not None:
+                    clearance.keep("corners", key, dict(corners=corners, i=i[ok], j=j[ok]))
             if key is not None:
                 clearance.corner_graphs[key] = self.shared
                 while len(clearance.corner_graphs) > CORNER_GRAPHS_KEPT:
@@ -184,12 +191,18 @@ class _Sights:
 class LevelClearance:
     """Per altitude level, metres from each raster cell to the nearest one a zone that tall
     touches, and the corner graphs: the same for every region, so the region graphs of a scene
-    share them."""
+    share them.
+
+    With a ``disk_key`` (the scene's, with the code's version) both are also kept on disk: a
+    restarted studio's first edit routes on them instead of building them again (London: 0.5 s
+    of distance maps, unions and corner sight lines).
+    """
 
     _NOT_OWNED = ("safety",)
 
-    def __init__(self, safety: Safety):
+    def __init__(self, safety: Safety, disk_key: str | None = None):
         self.safety = safety
+        self.disk_key = disk_key
         self._free: dict[float, np.ndarray] = {}
         # (level, zones met) -> corners and sight lines, for _LevelGraph
         self.corner_graphs: OrderedDict[tuple, _Sights] = OrderedDict()
@@ -210,10 +223,26 @@ class LevelClearance:
         # cells and share one map (over terrain the levels reach far above every building)
         tops = self.safety.tops[self.safety.tops >= level_m]
         key = float(tops.min()) if len(tops) else np.inf
-        if key not in self._free:
-            self._free[key] = self._distances(level_m) if len(tops) else \
-                np.full(self.safety.raster.touched.shape, np.iinfo(np.uint16).max, dtype=np.uint16)
+        if key not in self._free and len(tops):
+            stored = self.recall("free", key)
+            self._free[key] = stored["free"] if stored is not None else self._distances(level_m)
+            if stored is None:
+                self.keep("free", key, dict(free=self._free[key]))
+        elif key not in self._free:
+            self._free[key] = np.full(self.safety.raster.touched.shape, np.iinfo(np.uint16).max, dtype=np.uint16)
         return self._free[key]
+
+    def _entry(self, what: str, key: object) -> str:
+        return f"routes-{what}-" + cache.digest([self.disk_key, repr(key)])[:32]
+
+    def recall(self, what: str, key: object) -> dict[str, np.ndarray] | None:
+        """Arrays kept on disk under (what, key) for this scene, or None (also without a disk key)."""
+        found = cache.load_object(self._entry(what, key)) if self.disk_key else None
+        return found if isinstance(found, dict) else None
+
+    def keep(self, what: str, key: object, arrays: dict[str, np.ndarray]) -> None:
+        if self.disk_key:
+            cache.save_object_later(self._entry(what, key), arrays)
 
     def _distances(self, level_m: float) -> np.ndarray:
         raster = self.safety.raster
