@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import http.client
 import io
 import ipaddress
 import re
@@ -450,7 +451,7 @@ def fetch_page(server: viser.ViserServer) -> None:
     host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else f"[{host}]" if ":" in host else host
     url = f"http://{host}:{server.get_port()}/"
     request = urllib.request.Request(url, headers={"Accept-Encoding": "gzip"})
-    with contextlib.suppress(OSError), urllib.request.urlopen(request, timeout=10) as response:
+    with contextlib.suppress(OSError, http.client.HTTPException), urllib.request.urlopen(request, timeout=10) as response:
         response.read()
 
 

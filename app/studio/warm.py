@@ -106,11 +106,14 @@ class FieldWarmer:
         with self._cond:
             return self._busy is None and not (self._todo and self._pauses == 0)
 
-    def close(self) -> None:
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Stop the worker, after the field in progress (it writes to the disk cache: a studio
+        stopped and another started on a new cache folder must not find it there)."""
         with self._cond:
             self._closed = True
             self._scene, self._todo = None, []
             self._cond.notify_all()
+            self._cond.wait_for(lambda: self._busy is None, timeout_s)
 
     def _loop(self) -> None:
         self._thread_id = threading.get_native_id()

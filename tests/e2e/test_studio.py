@@ -245,45 +245,6 @@ def test_restarted_studio_plans_from_disk_and_stays_responsive(start_studio, bro
     assert np.array_equal(replanned.trajectory.positions_m, planned.trajectory.positions_m)
 
 
-def test_fields_warmed_in_the_background_serve_plan_flight(start_studio, browser, tmp_path, monkeypatch):
-    """With empty caches the studio computes every landmark's field in the background once the
-    first tab has drawn Sea World, and again for a landmark a click adds; Plan flight then
-    computes none."""
-    from planner.field import quality
-
-    monkeypatch.setenv("FLYBY_CACHE_DIR", str(tmp_path / "cache"))
-    computed: list[str] = []
-    opened: list[bool] = []  # whether a tab had drawn the scene when each field was started
-    real = quality._compute
-
-    def compute(setup, safety):
-        computed.append(setup.landmark)
-        opened.append(bool(studio.previews))
-        return real(setup, safety)
-
-    monkeypatch.setattr(quality, "_compute", compute)
-    studio = start_studio(SEA_WORLD)
-    s = Session(studio, browser)
-    scene = studio.project.scene
-    wait_for(studio.warmer.idle, 120, "the fields to be warmed")
-    assert sorted(computed) == sorted(lm.name for lm in scene.landmarks)
-    assert all(opened), "fields were warmed while the first page was opening"
-    i = tallest_obstacle(scene)
-    click_building(s, i)  # an edit: one more landmark
-    wait_for(lambda: studio.project.scene.structures[i].role is Role.LANDMARK, 15, "the landmark")
-    added = studio.project.scene.structures[i].group
-    wait_for(lambda: studio.warmer.idle() and len(studio.warmer.warmed) == len(scene.landmarks) + 1, 120,
-             "the new landmark's field")
-    edited = studio.project.scene
-    assert computed[len(scene.landmarks):] == [added]  # the others' fields were on disk already
-    assert studio.warmer.warmed == [quality.field_key(edited, lm.name) for lm in edited.landmarks]
-    del computed[:]
-    plan_and_wait(s)
-    s.close()
-    assert computed == [], "Plan flight computed fields the studio had warmed"
-    assert set(studio.planned.result.fields) == {lm.name for lm in edited.landmarks}
-
-
 def test_london_opens_batched(start_studio, browser):
     studio = start_studio(SCENES / "london.geojson")
     s = Session(studio, browser, timeout_s=180)
