@@ -196,7 +196,8 @@ class SaliencyRenderer:
         inv = np.float32(1.0) / depth
         col = ((flat.take(right) * inv) * np.float32(fx * k) + np.float32(wide * k / 2.0)).astype(np.int32)  # table cell
         row = ((flat.take(right + n_samples) * inv) * np.float32(-fy * k) + np.float32(high * k / 2.0)).astype(np.int32)
-        pixel = (view.astype(np.int32) * high + (row >> _LUT_SHIFT)) * wide + (col >> _LUT_SHIFT)  # >> floors like //
+        # >> floors like //; as intp, an index for both uses below that is cast once
+        pixel = ((view.astype(np.int32) * high + (row >> _LUT_SHIFT)) * wide + (col >> _LUT_SHIFT)).astype(np.intp)
         zbuf = np.full(n_views * wide * high, np.inf, dtype=np.float32)
         np.minimum.at(zbuf, pixel, depth)
         # a surface at a grazing angle spans about a pixel footprint of depth within one pixel
@@ -209,8 +210,11 @@ class SaliencyRenderer:
             level += (depth < edge).view(np.int8)
         table = self.weights
         weight = table.ravel().take((level.astype(np.int32) * table.shape[1] + row) * table.shape[2] + col)
-        # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w
-        framed = _sum_by_view(solid * value * weight * shown, counts)
+        # solid angle a (n . (c - p)) / |c - p|^3, times saliency and I^w, in place
+        framed = solid * value
+        framed *= weight
+        framed *= shown
+        framed = _sum_by_view(framed, counts)
         with np.errstate(divide="ignore", invalid="ignore"):
             visible = np.where(in_frame > 0, unoccluded / in_frame, 0.0)
         return framed, whole, self._fill(ext), visible
