@@ -251,6 +251,31 @@ def test_sample_interpolates_inside_and_is_zero_outside(tower) -> None:
     assert lo - 1e-6 <= mid <= hi + 1e-6
 
 
+def test_sample_is_scipys_trilinear_interpolation_renormalised_over_the_inside_corners(tower) -> None:
+    """The one-pass sample against two map_coordinates (order 1, zeros beyond the grid), at
+    random points in and around the grid (a voxel past every side) and at voxel centres."""
+    from scipy.ndimage import map_coordinates
+
+    _, field = tower
+    rng = np.random.default_rng(7)
+    shape = np.array(field.inside.shape)
+    pts = rng.uniform(field.grid_origin_m - 2 * field.voxel_m, field.grid_origin_m + (shape + 1) * field.voxel_m,
+                      (20000, 3))
+    pts = np.vstack([pts, field.points()[::7]])
+    idx = ((pts - field.grid_origin_m) / field.voxel_m).T
+    num = map_coordinates(field.quality.astype(float), idx, order=1, mode="grid-constant", cval=0.0)
+    den = map_coordinates(field.inside.astype(float), idx, order=1, mode="grid-constant", cval=0.0)
+    near = np.rint(idx).astype(np.int64)
+    ok = np.all((near >= 0) & (near < shape[:, None]), axis=0)
+    ok[ok] = field.inside[tuple(near[:, ok])]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        expected = np.where(ok & (den > 0), num / den, 0.0)
+    got = field.sample(pts)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(got == 0.0, expected == 0.0)
+    assert 0.1 < (expected > 0).mean() < 0.9
+
+
 def test_cache_hit_returns_identical_arrays_fast(private_cache, monkeypatch) -> None:
     scene = scene_of(TOWER, BLOCK)
     start = time.perf_counter()

@@ -38,7 +38,6 @@ from functools import cached_property
 
 import numpy as np
 import shapely
-from scipy.ndimage import map_coordinates
 
 from planner import cache as disk_cache
 from planner.errors import PlanningError, RequestError
@@ -84,19 +83,42 @@ class ViewQualityField:
         """Trilinear quality at arbitrary points (K,), over inside voxels only; 0 outside S(m).
 
         Weights are renormalised over the inside corners, so that points next to a no-fly zone
-        (where the best views are) are not dragged towards the zeros inside it.
+        (where the best views are) are not dragged towards the zeros inside it. Beyond the grid
+        the corners count as 0 (a point a rounding error past the last layer still
+        interpolates). One pass over the eight corners gives both sums, from grids padded with
+        a layer of zeros: what two ``scipy.ndimage.map_coordinates`` (order 1, grid-constant)
+        give, to rounding, at under half the cost (the moves sample it a hundred thousand times
+        a replan).
         """
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        idx = ((pts - self.grid_origin_m) / self.voxel_m).T
-        # grid-constant: a point a rounding error past the last layer still interpolates
-        num = map_coordinates(self.quality.astype(float), idx, order=1, mode="grid-constant", cval=0.0)
-        den = map_coordinates(self.inside.astype(float), idx, order=1, mode="grid-constant", cval=0.0)
+        idx = (pts - self.grid_origin_m) / self.voxel_m
+        low = np.floor(idx)
+        frac = idx - low
+        shape = np.array(self.inside.shape)
+        low = low.astype(np.int64)
         near = np.rint(idx).astype(np.int64)
-        shape = np.array(self.inside.shape)[:, None]
-        ok = np.all((near >= 0) & (near < shape), axis=0)
-        ok[ok] = self.inside[tuple(near[:, ok])]
+        ok = np.all((near >= 0) & (near < shape), axis=1)  # beyond it the corners are all padding
+        ok[ok] = self.inside[tuple(near[ok].T)]
+        quality, inside = self._padded
+        strides = np.array([quality.shape[1] * quality.shape[2], quality.shape[2], 1])
+        first = (np.clip(low, -1, shape - 1) + 1) @ strides  # the padded grid's corner (0, 0, 0)
+        num, den = np.zeros(len(pts)), np.zeros(len(pts))
+        for dx in (0, 1):
+            wx = frac[:, 0] if dx else 1.0 - frac[:, 0]
+            for dy in (0, 1):
+                wxy = wx * (frac[:, 1] if dy else 1.0 - frac[:, 1])
+                for dz in (0, 1):
+                    w = wxy * (frac[:, 2] if dz else 1.0 - frac[:, 2])
+                    at = first + (dx * strides[0] + dy * strides[1] + dz)
+                    num += w * quality.take(at)
+                    den += w * inside.take(at)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(ok & (den > 0), num / den, 0.0)
+
+    @cached_property
+    def _padded(self) -> tuple[np.ndarray, np.ndarray]:
+        """Q and S(m) as floats with a layer of zeros around (what :meth:`sample` reads)."""
+        return np.pad(self.quality.astype(float), 1), np.pad(self.inside.astype(float), 1)
 
     def default_views(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Default view (heading_deg, tilt_deg) at points: at C_m from above, else level towards it."""
