@@ -108,7 +108,7 @@ def _smooth(pieces: list[_Piece]) -> tuple[Trajectory, np.ndarray]:
     n = len(c)
     knots = np.r_[np.zeros(k), np.linspace(0.0, 1.0, n - k + 1), np.ones(k)]
     spline = BSpline(knots, c, k)
-    greville = np.array([knots[i + 1 : i + k + 1].mean() for i in range(n)])
+    greville = np.lib.stride_tricks.sliding_window_view(knots[1:], k)[:n].mean(axis=1)  # knots i+1..i+k
     dense_u = np.linspace(0.0, 1.0, max(int(_arc(c)[-1] / (SAMPLE_STEP_M / 4)), 2 * n))
     dense = spline(dense_u)
     s = _arc(dense)
@@ -119,7 +119,7 @@ def _smooth(pieces: list[_Piece]) -> tuple[Trajectory, np.ndarray]:
     heading = np.interp(u, greville, c_head)
     tilt = np.clip(np.interp(u, greville, c_tilt), -90.0, 0.0)
     piece_of = c_owner[np.clip(np.searchsorted(greville, u), 0, n - 1)]
-    labels = np.array([pieces[i].label for i in piece_of], dtype=object)
+    labels = np.array([p.label for p in pieces], dtype=object)[piece_of]
     heading = ((heading + 180.0) % 360.0) - 180.0
     heading = np.where(heading == -180.0, 180.0, heading)
     return Trajectory(pos, heading, tilt, labels.astype(str)), piece_of
