@@ -99,7 +99,8 @@ class ViewQualityField:
         near = np.rint(idx).astype(np.int64)
         ok = np.all((near >= 0) & (near < shape), axis=1)  # beyond it the corners are all padding
         ok[ok] = self.inside[tuple(near[ok].T)]
-        quality, inside = self._padded
+        # padded per call (a few hundred kilobytes): a field in the planner's memory cache keeps its size
+        quality, inside = np.pad(self.quality.astype(float), 1), np.pad(self.inside.astype(float), 1)
         strides = np.array([quality.shape[1] * quality.shape[2], quality.shape[2], 1])
         first = (np.clip(low, -1, shape - 1) + 1) @ strides  # the padded grid's corner (0, 0, 0)
         num, den = np.zeros(len(pts)), np.zeros(len(pts))
@@ -114,11 +115,6 @@ class ViewQualityField:
                     den += w * inside.take(at)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(ok & (den > 0), num / den, 0.0)
-
-    @cached_property
-    def _padded(self) -> tuple[np.ndarray, np.ndarray]:
-        """Q and S(m) as floats with a layer of zeros around (what :meth:`sample` reads)."""
-        return np.pad(self.quality.astype(float), 1), np.pad(self.inside.astype(float), 1)
 
     def default_views(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Default view (heading_deg, tilt_deg) at points: at C_m from above, else level towards it."""
