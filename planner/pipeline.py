@@ -14,9 +14,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import itertools
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -37,8 +35,6 @@ from planner.scene import Pose, Role, Scene
 
 Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
-MOVE_THREADS = min(2, os.cpu_count() or 1)
-FIELD_THREADS = min(2, os.cpu_count() or 1)  # landmarks whose fields are computed at once
 CLEARANCE_REACH_M = 60.0  # structures farther from the flight than this do not set its clearance
 CLEARANCE_BATCH = 64  # points measured at a time by min_clearance
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
@@ -170,30 +166,17 @@ class Planner:
 
         t = time.perf_counter()
         fields = {}
-        # landmarks' fields are independent: one's setup (saliency, horizon maps, viewing space),
-        # which runs on one core, overlaps another's render, which uses them all
-        pool = ThreadPoolExecutor(FIELD_THREADS)
-        try:
-            pending = {name: pool.submit(self._field, scene, skey, name, safety) for name in names}
-            for i, name in enumerate(names):
-                report("field", i / len(names))
-                fields[name] = pending[name].result()
-        finally:
-            pool.shutdown(cancel_futures=True)  # a superseded plan stops here
+        for i, name in enumerate(names):
+            report("field", i / len(names))
+            fields[name] = self._field(scene, skey, name, safety)
         timings["field"] = time.perf_counter() - t
 
         t = time.perf_counter()
         moves = {}
-        pool = ThreadPoolExecutor(MOVE_THREADS)  # landmarks' moves are independent
-        try:
-            pending = {name: pool.submit(self._moves, scene, skey, name, fields[name], safety,
-                                         tuple(k for k in req.keyviews if k.landmark == name))
-                       for name in names}
-            for i, name in enumerate(names):
-                report("moves", i / len(names))
-                moves[name] = pending[name].result()
-        finally:
-            pool.shutdown(cancel_futures=True)  # a superseded plan stops here
+        for i, name in enumerate(names):
+            report("moves", i / len(names))
+            moves[name] = self._moves(scene, skey, name, fields[name], safety,
+                                      tuple(k for k in req.keyviews if k.landmark == name))
         timings["moves"] = time.perf_counter() - t
         warnings: list[str] = [w for name in names for w in moves[name].warnings]
 

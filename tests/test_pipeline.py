@@ -139,11 +139,11 @@ def test_timings_cover_every_stage(plans, name):
     assert sum(timings[s] for s in stages) <= timings["total"] + 1e-6
 
 
-def test_fields_computed_at_once_are_the_fields_computed_one_by_one(plans):
-    """The field stage computes FIELD_THREADS landmarks at once, their chunks on one shared pool
-    of render threads: every value is the one a lone compute_field gives (bit for bit)."""
+def test_a_plans_fields_are_the_fields_a_lone_compute_field_gives(plans):
+    """The plan's fields, rendered on the shared pool of render threads and kept in the caches,
+    hold every value a lone compute_field gives (bit for bit)."""
     scene, result = sample_scene("sea_world"), plans.result("sea_world")
-    assert pipeline.FIELD_THREADS >= 1 and len(result.fields) == 5
+    assert len(result.fields) == 5
     for name, got in result.fields.items():
         want = compute_field(scene, name, plans.safety("sea_world"), cache=False)
         assert got.quality.tobytes() == want.quality.tobytes() and (got.inside == want.inside).all()

@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,8 +57,6 @@ COARSE_STEP_M = 4.0  # sample spacing when scoring every candidate, at least hal
 FROM_POLAR_TOL_M = 1e-4  # bracket width at which a control pose is placed
 FROM_POLAR_BISECTIONS = 6  # halvings of the ray before regula falsi takes over
 HEADING_SMOOTH_M = 6.0  # path length over which the camera heading is averaged
-SCORE_THREADS = min(2, os.cpu_count() or 1)  # candidate batches are costed on this many threads
-PARALLEL_CANDIDATES = 64  # candidates worth costing on more than one thread
 SAMPLE_RUNG = 1.25  # coarse sample counts are rounded up to a ladder of this ratio
 CELL_POINTS_BETWEEN = 1  # coarse samples: view cells also looked up this many times between
 MIN_COARSE_SAMPLES = 128  # short candidates: dense enough to see a cell corner they cut
@@ -492,9 +488,7 @@ def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
     Each candidate gets its own sample count, from its length and raised until no step is
     longer; with ``rungs`` the counts are rounded up to a ladder of ratio SAMPLE_RUNG, so that
     candidates of similar length are sampled and costed together. A candidate's values do not
-    depend on the others. Returns (candidate indices, their scores) per batch; the batches are
-    costed on SCORE_THREADS threads when there is enough work (numpy, scipy and shapely release
-    the GIL).
+    depend on the others. Returns (candidate indices, their scores) per batch.
     """
     chords = np.linalg.norm(np.diff(cand.controls, axis=1), axis=2).sum(axis=1)
     counts = _counts(np.minimum(np.ceil(1.6 * chords / max_step_m), 4000), min_samples, rungs)
@@ -519,10 +513,7 @@ def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
         scores = _costs(frame, field, safety, cand.take(idx), samples, steps, between)
         return idx, scores | dict(ctrl_u=ctrl_u, step=float(steps.mean()))
 
-    if SCORE_THREADS < 2 or len(batches) < 2 or len(chords) < PARALLEL_CANDIDATES:
-        return [cost(b) for b in batches]
-    with ThreadPoolExecutor(SCORE_THREADS) as pool:
-        return list(pool.map(cost, batches))
+    return [cost(b) for b in batches]
 
 
 def _counts(n: np.ndarray, least: int, rungs: bool) -> np.ndarray:
@@ -684,9 +675,9 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
             unsafe += 1
         return None, unsafe
 
-    # categories are independent: measured on two threads (ray casting and numpy release the GIL)
-    with ThreadPoolExecutor(min(SCORE_THREADS, max(1, len(queue)))) as pool:
-        chosen = list(pool.map(lambda item: select(*item), queue.items()))
+    # One thread: measured quiet, threads over categories or batches made the stage slower
+    # (Sea World 0.69 -> 0.43 s without them; the work holds the GIL between numpy calls).
+    chosen = [select(regions, ranked) for regions, ranked in queue.items()]
     collided += sum(unsafe for _, unsafe in chosen)
     moves = {m.regions: m for m, _ in chosen if m is not None}
     return [moves[r] for r in sorted(moves)], considered, collided
