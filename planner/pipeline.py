@@ -37,6 +37,7 @@ Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
 CLEARANCE_REACH_M = 60.0  # structures farther from the flight than this do not set its clearance
 CLEARANCE_BATCH = 64  # points measured at a time by min_clearance
+CLEARANCE_RUN = 32  # successive points whose nearby zones min_clearance looks up together
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
 # code that moves and transitions depend on (and what it imports, which source_version follows):
 # an edit to any of it invalidates their disk entries
@@ -386,8 +387,7 @@ def _least_structure_clearance(safety: Safety, pts: np.ndarray, reach_m: float) 
     a least clearance that far out is measured at every point.
     """
     near_m = max(reach_m - safety.radius_m, 1.0)  # the reach Safety.clearance queries zones with
-    reach = shapely.box(pts[:, 0] - near_m, pts[:, 1] - near_m, pts[:, 0] + near_m, pts[:, 1] + near_m)
-    pi, si = safety.tree.query(reach)  # a superset of the zones within near_m of each point
+    pi, si = _near_pairs(safety, pts, near_m)  # a superset of the zones within near_m of each point
     box = shapely.bounds(np.array([s.footprint for s in safety.structures], dtype=object))[si]
     gap = np.maximum(np.maximum(box[:, :2] - pts[pi, :2], pts[pi, :2] - box[:, 2:]), 0.0)
     z = pts[pi, 2]
@@ -403,6 +403,26 @@ def _least_structure_clearance(safety: Safety, pts: np.ndarray, reach_m: float) 
         batch = pts[order[start:start + CLEARANCE_BATCH]]
         best = min(best, float(safety.clearance(batch, reach_m, terrain=False).min()))
     return best if best < near_m else float(safety.clearance(pts, reach_m, terrain=False).min())
+
+
+def _near_pairs(safety: Safety, pts: np.ndarray, near_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(point, structure) index pairs: every zone whose bounding box is within ``near_m`` of a
+    point on both plan axes, and some farther ones.
+
+    The zone tree is queried with one box per run of CLEARANCE_RUN successive points (a flight's
+    samples are metres apart), not one per point (Sea World's 2,390 flight points: 9 -> 5.5 ms
+    CPU for the least clearance). A zone that only the run's box reaches is more than ``near_m``
+    from the point on one axis, so its lower bound in :func:`_least_structure_clearance` is
+    beyond ``near_m`` and bounds nothing: the bounds are the same as with a box per point.
+    """
+    starts = np.arange(0, len(pts), CLEARANCE_RUN)
+    lo = np.minimum.reduceat(pts[:, :2], starts, axis=0) - near_m
+    hi = np.maximum.reduceat(pts[:, :2], starts, axis=0) + near_m
+    ri, si = safety.tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+    first = starts[ri]
+    lens = np.minimum(CLEARANCE_RUN, len(pts) - first)
+    offset = np.arange(lens.sum()) - np.repeat(np.cumsum(lens) - lens, lens)
+    return np.repeat(first, lens) + offset, np.repeat(si, lens)
 
 
 def plan(scene: Scene, *, progress: Progress | None = None, planner: Planner | None = None) -> PlanResult:
