@@ -340,6 +340,26 @@ def test_a_replan_through_a_key_view_costs_the_cheapest_candidates_of_each_categ
         assert not missed, f"{regions} regions: the cheapest {[int(np.flatnonzero(cheapest == i)[0]) for i in missed]} not costed"
 
 
+@pytest.mark.parametrize("name", ["sea_world", "fig1_three_landmarks"])
+def test_each_candidate_is_sampled_once_at_most_a_step_apart(plans, name):
+    """The estimate raises the sample count of a candidate whose parameter steps are too long and
+    samples it again: each candidate comes back once, in one batch, no step longer than asked
+    (a raised count equal to one still to be sampled in the same pass had it sampled twice)."""
+    scene, landmark, kv = _moved_key_view(plans, name)
+    field, safety = plans.result(name).fields[landmark], plans.safety(name)
+    frame = LandmarkFrame.of(scene, landmark)
+    keys, _ = select_key_views(frame, field, scene.settings.safety_radius_m, np.array([kv.pose.xyz]))
+    views = np.column_stack(look_at(keys, frame.centroid))
+    rows = _candidate_anchors(keys, 1)
+    through = _generate(frame, keys, views, rows[(rows >= 0).all(axis=1)])
+    step = 3.0 * max(COARSE_STEP_M, field.voxel_m / 2.0)
+    scored = _score(frame, field, safety, through, step, 32, True, CELL_POINTS_BETWEEN)
+    idx = np.concatenate([i for i, _ in scored])
+    assert np.array_equal(np.sort(idx), np.arange(len(through.controls)))
+    for _, c in scored:
+        assert np.linalg.norm(np.diff(c["positions"], axis=1), axis=2).max() <= step
+
+
 @pytest.mark.parametrize("pose, problem", [
     (Pose((0.0, 30.0, 50.0), 180.0, -10.0), "inside the no-fly zone of Harbour Tower"),
     (Pose((55.0, -45.0, 60.0), -50.0, 20.0), "tilt 20° is outside the gimbal range"),

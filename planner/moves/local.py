@@ -494,9 +494,9 @@ def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
     counts = _counts(np.minimum(np.ceil(1.6 * chords / max_step_m), 4000), min_samples, rungs)
     batches, todo = [], np.arange(len(chords))
     while len(todo):
-        redo = []
-        for n in np.unique(counts[todo]):
-            idx = todo[counts[todo] == n]
+        redo, now = [], counts[todo]  # a count raised below is sampled in the next pass, once
+        for n in np.unique(now):
+            idx = todo[now == n]
             samples, ctrl_u = _sample_splines(cand.controls[idx], int(n))
             steps = np.sqrt((np.diff(samples, axis=1) ** 2).sum(axis=2))
             longest = steps.max(axis=1)
