@@ -102,9 +102,12 @@ class Terrain:
     def distance(self, points: np.ndarray, reach_m: float = 60.0) -> np.ndarray:
         """Distance (m) from each point (N, 3) to the ground surface, capped at ``reach_m``.
 
-        Measured to samples of the surface a quarter cell apart (at most a million), so it may
-        overstate the true distance by a sample's half-diagonal; for reporting clearance, never
-        for safety (that is :class:`TerrainLimits`).
+        Measured to samples of the surface a quarter cell apart (at most a million over the
+        points' bounding box), so it may overstate the true distance by a sample's half-diagonal;
+        for reporting clearance, never for safety (that is :class:`TerrainLimits`). Only the
+        samples within ``reach_m`` of a point on both plan axes (and a sample more) can be
+        nearer than ``reach_m``, so only those are sampled and searched: the same distances,
+        without the rest of the box (a flight's band is a fraction of it).
         """
         from scipy.spatial import cKDTree
 
@@ -113,8 +116,17 @@ class Terrain:
             return np.empty(0)
         lo, hi = pts[:, :2].min(axis=0) - reach_m, pts[:, :2].max(axis=0) + reach_m
         step = max(self.cell / 4.0, math.sqrt(float(np.prod(hi - lo)) / 1e6))
-        gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step))
-        xy = np.column_stack([gx.ravel(), gy.ravel()])
+        ax, ay = np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step)
+        # each point's box of sample indices [i0, i1) x [j0, j1), one sample wider each way,
+        # marked by +1/-1 at its corners and summed up both axes
+        i0, j0 = np.maximum(np.floor((pts[:, :2] - reach_m - lo) / step).astype(np.int64) - 1, 0).T
+        i1, j1 = np.minimum(np.ceil((pts[:, :2] + reach_m - lo) / step).astype(np.int64) + 2,
+                            [len(ax), len(ay)]).T
+        near = np.zeros((len(ay) + 1, len(ax) + 1), np.int32)
+        for j, i, sign in ((j0, i0, 1), (j1, i1, 1), (j1, i0, -1), (j0, i1, -1)):
+            np.add.at(near, (j, i), sign)
+        jj, ii = np.nonzero(near.cumsum(axis=0).cumsum(axis=1)[:-1, :-1] > 0)
+        xy = np.column_stack([ax[ii], ay[jj]])
         z = self.ground(xy)
         surface = np.column_stack([xy, z])[np.isfinite(z)]
         if len(surface) == 0:

@@ -233,6 +233,27 @@ def test_least_distance_to_the_terrain_is_that_of_every_point(hill_plan, lower_m
     assert scene.terrain.least_distance(points) == pytest.approx(every, abs=0.5 * scene.terrain.cell)
 
 
+@pytest.mark.parametrize("spread", ["flight", "few", "scattered"])
+def test_distance_to_the_terrain_is_to_the_nearest_sample_of_the_whole_box(hill_plan, spread):
+    """Sampling the surface only within reach of the points gives the distances of sampling all
+    of their bounding box (the same grid; a sample beyond the reach cannot be the nearest)."""
+    from scipy.spatial import cKDTree
+
+    scene, _, result, _ = hill_plan
+    t, reach = scene.terrain, 60.0
+    points = {"flight": result.trajectory.positions_m[::3], "few": result.trajectory.positions_m[:40],
+              "scattered": result.trajectory.positions_m[::5] + np.random.default_rng(3).normal(0, 40, (1, 3))}[spread]
+    lo, hi = points[:, :2].min(axis=0) - reach, points[:, :2].max(axis=0) + reach
+    step = max(t.cell / 4.0, np.sqrt(np.prod(hi - lo) / 1e6))
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step))
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    z = t.ground(xy)
+    whole, _ = cKDTree(np.column_stack([xy, z])[np.isfinite(z)]).query(points, distance_upper_bound=reach)
+    got = t.distance(points, reach)
+    assert np.array_equal(got, np.minimum(whole, reach))
+    assert (got < reach).any()
+
+
 def test_least_distance_over_a_slope_is_across_it_not_straight_down():
     """Over a 45-degree slope the nearest ground is h / sqrt(2) away, not the height h."""
     slope = plane(a=1.0, b=0.0, c=200.0)
