@@ -384,17 +384,13 @@ def _least_structure_clearance(safety: Safety, pts: np.ndarray, reach_m: float) 
     the height above its top (or below its base); points are measured in the order of that
     lower bound until it reaches the least clearance found (New York: 64 of 2,500 points,
     0.2 -> 0.02 s). Structures beyond the reach of the zone query bound a point by that reach;
-    a least clearance that far out is measured at every point.
+    a least clearance that far out is what measuring every point together gives: the distance
+    to every structure near any point (:func:`_least_distance_to`).
     """
     near_m = max(reach_m - safety.radius_m, 1.0)  # the reach Safety.clearance queries zones with
     pi, si = _near_pairs(safety, pts, near_m)  # a superset of the zones within near_m of each point
-    box = shapely.bounds(np.array([s.footprint for s in safety.structures], dtype=object))[si]
-    gap = np.maximum(np.maximum(box[:, :2] - pts[pi, :2], pts[pi, :2] - box[:, 2:]), 0.0)
-    z = pts[pi, 2]
-    above = np.maximum(z - np.array([s.height_m for s in safety.structures])[si],
-                       np.array([s.base_m for s in safety.structures])[si] - z)
     bound = np.full(len(pts), near_m)
-    np.minimum.at(bound, pi, np.maximum(np.hypot(gap[:, 0], gap[:, 1]), above))
+    np.minimum.at(bound, pi, _lower_bounds(safety, pts, pi, si))
     order = np.argsort(bound, kind="stable")
     best = np.inf
     for start in range(0, len(order), CLEARANCE_BATCH):
@@ -402,7 +398,37 @@ def _least_structure_clearance(safety: Safety, pts: np.ndarray, reach_m: float) 
             break
         batch = pts[order[start:start + CLEARANCE_BATCH]]
         best = min(best, float(safety.clearance(batch, reach_m, terrain=False).min()))
-    return best if best < near_m else float(safety.clearance(pts, reach_m, terrain=False).min())
+    return best if best < near_m else _least_distance_to(safety, pts, reach_m)
+
+
+def _least_distance_to(safety: Safety, pts: np.ndarray, reach_m: float) -> float:
+    """``safety.clearance(pts, reach_m, terrain=False).min()``: the least distance to the
+    structures near any of the points, measured in the order of the same lower bound as
+    :func:`_least_structure_clearance` (over all those structures) until it reaches the least
+    found (fig1's key-view replan, clearance 49 m: 2,591 -> 64 points measured)."""
+    near = safety.structures_near(pts, reach_m)
+    if not len(near):
+        return float(reach_m)
+    pi, si = np.repeat(np.arange(len(pts)), len(near)), np.tile(near, len(pts))
+    bound = _lower_bounds(safety, pts, pi, si).reshape(len(pts), len(near)).min(axis=1)
+    order = np.argsort(bound, kind="stable")
+    best = float(reach_m)
+    for start in range(0, len(order), CLEARANCE_BATCH):
+        if bound[order[start]] >= best:
+            break
+        best = min(best, float(safety.distance_to(pts[order[start:start + CLEARANCE_BATCH]], near, reach_m).min()))
+    return best
+
+
+def _lower_bounds(safety: Safety, pts: np.ndarray, pi: np.ndarray, si: np.ndarray) -> np.ndarray:
+    """Per (point, structure) pair, at most the point's distance to the structure's prism: the
+    plan distance to its footprint's bounding box or the height above its top (below its base)."""
+    box = shapely.bounds(np.array([s.footprint for s in safety.structures], dtype=object))[si]
+    gap = np.maximum(np.maximum(box[:, :2] - pts[pi, :2], pts[pi, :2] - box[:, 2:]), 0.0)
+    z = pts[pi, 2]
+    above = np.maximum(z - np.array([s.height_m for s in safety.structures])[si],
+                       np.array([s.base_m for s in safety.structures])[si] - z)
+    return np.maximum(np.hypot(gap[:, 0], gap[:, 1]), above)
 
 
 def _near_pairs(safety: Safety, pts: np.ndarray, near_m: float) -> tuple[np.ndarray, np.ndarray]:

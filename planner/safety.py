@@ -256,14 +256,25 @@ class Safety:
         return out
 
     def _structure_clearance(self, points: np.ndarray, reach_m: float) -> np.ndarray:
-        import fcl
-
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
             return np.empty(0)
+        return self.distance_to(pts, self.structures_near(pts, reach_m), reach_m)
+
+    def structures_near(self, points: np.ndarray, reach_m: float = 60.0) -> np.ndarray:
+        """Sorted indices of the structures :meth:`clearance` measures ``points`` (N,3) against:
+        those whose no-fly zone is within ``reach_m`` - r_s of a point in plan."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
         _, near = self.tree.query(shapely.points(pts[:, :2]), predicate="dwithin",
                                   distance=max(reach_m - self.radius_m, 1.0))
-        near = np.unique(near)
+        return np.unique(near)
+
+    def distance_to(self, points: np.ndarray, near: np.ndarray, reach_m: float = 60.0) -> np.ndarray:
+        """Distance (m) from each point (N,3) to the nearest surface of the structures ``near``
+        (sorted indices), capped at ``reach_m``: one collision model of them all."""
+        import fcl
+
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
         meshes = [self._mesh(i) for i in near]
         meshes = [m for m in meshes if len(m[0])]
         if not meshes:

@@ -152,10 +152,11 @@ def test_a_plans_fields_are_the_fields_a_lone_compute_field_gives(plans):
 
 
 @pytest.mark.parametrize("name", ["sea_world", "single_tower"])
-@pytest.mark.parametrize("lower_m", [0.0, 15.0, 60.0])
+@pytest.mark.parametrize("lower_m", [-30.0, 0.0, 15.0, 60.0])
 def test_min_clearance_is_the_least_clearance_of_every_point(plans, name, lower_m):
-    """The pruned least clearance equals measuring every point: the flight as planned, and
-    lowered nearer the buildings (or into them: 60 m down, where the least clearance is 0)."""
+    """The pruned least clearance equals measuring every point: the flight as planned, raised
+    30 m (a least clearance beyond the zone query's reach: single_tower's planned one is, too),
+    and lowered nearer the buildings (or into them: 60 m down, where the least clearance is 0)."""
     safety = plans.safety(name)
     points = plans.result(name).trajectory.positions_m[::3] - [0.0, 0.0, lower_m]
     assert pipeline.min_clearance(safety, points) == float(safety.clearance(points).min())
