@@ -79,6 +79,20 @@ def test_a_route_asked_both_ways_is_found_once_and_flown_back_reversed():
     assert other.points[-1, 1] == 60.0
 
 
+def test_sight_line_clearance_is_the_free_distance_on_the_grid_and_to_it_off_it():
+    """A level's clearance for sphere tracing: on the raster, the distance map of its cell (0 in
+    a blocked cell); off it, the distance to the raster's rectangle, points of both in one call."""
+    graph = ZoneGraphs(Safety.of(constructed_scene(WALL)), REGION).level(40.0)
+    r = graph.raster
+    ny, nx = r.covered.shape
+    x1, y1 = r.x0 + nx * r.cell, r.y0 + ny * r.cell
+    xy = np.array([[0.0, 0.0], [r.x0 - 30.0, 0.0], [x1 + 3.0, y1 + 4.0], [r.x0 + 0.5 * r.cell, r.y0 + 0.5 * r.cell], [0.5 * (r.x0 + x1), r.y0 - 7.0]])
+    got = graph._clearance(xy)
+    assert got[0] == 0.0, "inside the wall's zone"
+    np.testing.assert_allclose(got[[1, 2, 4]], [30.0, 5.0, 7.0])
+    assert got[3] == graph.free_m[0, 0] * graph.free_unit_m > 0.0, "the raster's corner cell"
+
+
 def test_route_climbs_when_the_only_way_is_over():
     # a closed courtyard of 40 m buildings (zones up to 60 m) around the first endpoint
     ring = ring_of_blocks(0.0, 0.0, 70.0, 40.0, "Low wall")

@@ -127,12 +127,14 @@ class _LevelGraph:
         grid's rectangle away (not infinitely: the sight line may cross the grid further on).
         """
         ci, cj, on = self.raster.cells_of(xy)
-        r = self.raster
-        ny, nx = r.covered.shape
-        dx = np.maximum.reduce([r.x0 - xy[:, 0], xy[:, 0] - (r.x0 + nx * r.cell), np.zeros(len(xy))])
-        dy = np.maximum.reduce([r.y0 - xy[:, 1], xy[:, 1] - (r.y0 + ny * r.cell), np.zeros(len(xy))])
-        out = np.maximum(np.hypot(dx, dy), 1e-3)  # off the grid is never blocked
+        out = np.empty(len(xy))
         out[on] = self.free_m[cj[on], ci[on]] * self.free_unit_m
+        if not on.all():  # sight lines mostly stay on the grid: the rest measured apart
+            r, off = self.raster, xy[~on]
+            ny, nx = r.covered.shape
+            dx = np.maximum(np.maximum(r.x0 - off[:, 0], off[:, 0] - (r.x0 + nx * r.cell)), 0.0)
+            dy = np.maximum(np.maximum(r.y0 - off[:, 1], off[:, 1] - (r.y0 + ny * r.cell)), 0.0)
+            out[~on] = np.maximum(np.hypot(dx, dy), 1e-3)  # off the grid is never blocked
         return out
 
     def sight(self, points: np.ndarray) -> list[np.ndarray]:
