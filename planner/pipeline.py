@@ -321,7 +321,6 @@ class Planner:
             endpoint_of = {(i, "exit"): i for i in range(len(nodes))}
             endpoint_of.update({(i, "entry"): len(nodes) + i for i in range(len(nodes))})
             table = transition_table(nodes, fields, RoutePlanner(graphs, points), endpoint_of, todo)
-            graphs.keep_sights()
             for b in missing:
                 rows, cols = groups[b[0]], groups[b[1]]
                 block = EdgeBlock(table.cost[np.ix_(rows, cols)].copy(),

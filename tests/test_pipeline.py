@@ -250,28 +250,23 @@ def test_changing_one_key_view_replans_only_that_landmark(plans, monkeypatch):
 
 def test_a_restarted_planner_routes_a_key_view_edit_on_the_route_graphs_on_disk(plans, monkeypatch):
     """A new Planner (a restarted studio) builds no distance map and no corner graph for its
-    first edit, and traces sight lines only from the edit's new endpoints, about as many as the
-    session's planner: the session's graphs and sight lines are on disk. Its flight is the one
-    the session's planner routes on what it holds in memory."""
+    first edit: the session's are on disk. Its flight is the one the session's planner routes
+    on the graphs it holds in memory."""
     scene, base = sample_scene("sea_world"), plans.result("sea_world")
     landmark = "Ocean Tower"
     kv = KeyView(landmark, _key_view_on(base.moves[landmark].candidates[0], 0.3, 4.0, -2.0))
     flush_writes()  # what the session planned is on disk
-    built, traced = [], []
+    built = []
     real_distances, real_corners = routes.LevelClearance._distances, routes._convex_corners
-    real_trace = routes._sphere_trace
     monkeypatch.setattr(routes.LevelClearance, "_distances",
                         lambda self, level: built.append(level) or real_distances(self, level))
     monkeypatch.setattr(routes, "_convex_corners", lambda geom: built.append(geom) or real_corners(geom))
-    monkeypatch.setattr(routes, "_sphere_trace", lambda a, *rest: traced.append(len(a)) or real_trace(a, *rest))
     restarted = pipeline.Planner().plan(with_request(scene, keyviews=(kv,)))
     assert not built, "the restarted planner rebuilt route graphs"
-    restarted_lines, traced[:] = sum(traced), []
     real_recall = pipeline.Planner._recall
     monkeypatch.setattr(pipeline.Planner, "_recall",  # the edit's moves and edges routed again
                         lambda self, key, code: None if key[0] in ("moves", "edges") else real_recall(self, key, code))
     session = plans.planner("sea_world").plan(with_request(scene, keyviews=(kv,)))
-    assert restarted_lines <= 1.1 * sum(traced), "the restarted planner traced the known endpoints' sight lines again"
     np.testing.assert_array_equal(restarted.trajectory.positions_m, session.trajectory.positions_m)
     np.testing.assert_allclose(restarted.trajectory.heading_deg, session.trajectory.heading_deg, atol=1e-9)
     assert plans.safety("sea_world").polyline_violation(restarted.trajectory.positions_m) is None

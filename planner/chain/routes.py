@@ -54,7 +54,7 @@ class _LevelGraph:
     regions that meet the same zones share all of that (:class:`_Sights`).
     """
 
-    _NOT_OWNED = ("raster", "free_m", "clearance")  # the safety's and the LevelClearance's (cache.nbytes_of)
+    _NOT_OWNED = ("raster", "free_m")  # the safety's and the LevelClearance's (cache.nbytes_of)
 
     def __init__(self, safety: Safety, level_m: float, region: Polygon, clearance: LevelClearance,
                  terrain: bool = True):
@@ -71,7 +71,6 @@ class _LevelGraph:
             stored = clearance.recall("corners", key) if key is not None else None
             if stored is not None:
                 self.shared = _Sights(stored["corners"], (stored["i"], stored["j"]))
-                self.shared.restore(clearance.recall("sights", key))
             else:
                 grown = shapely.union_all(clearance.grown[tall]) if tall else Polygon()
                 grown = shapely.simplify(shapely.buffer(grown, 1.0, join_style="mitre"), 0.9)
@@ -91,13 +90,6 @@ class _LevelGraph:
             self.shared = clearance.corner_graphs[key]
             clearance.corner_graphs.move_to_end(key)
         self.corners, self.corner_edges = self.shared.corners, self.shared.corner_edges
-        self.key, self.clearance = key, clearance
-
-    def keep_sights(self) -> None:
-        """Put the last endpoints' sight lines on disk (with the corners, when the scene has a disk
-        key): a restarted studio's first edit then traces only its new endpoints'."""
-        if self.key is not None:
-            self.clearance.keep("sights", self.key, self.shared.saved())
 
     def visible(self, a: np.ndarray, b: np.ndarray, skip_a: np.ndarray | float = 0.0,
                 skip_b: np.ndarray | float = 0.0) -> np.ndarray:
@@ -196,23 +188,6 @@ class _Sights:
         self.of_point: dict[bytes, np.ndarray] = {}
         self.ends: dict[bytes, int] = {}  # the last endpoints' indices, by coordinates ...
         self.ends_seen = np.zeros((0, 0), dtype=bool)  # ... and which pairs i < j saw each other
-
-    def saved(self) -> dict[str, np.ndarray]:
-        """The last endpoints (E, 2), which corners each sees and which pairs saw each other."""
-        keys = list(self.ends)
-        ends = np.array([np.frombuffer(k) for k in keys]).reshape(-1, 2)
-        none = np.zeros(len(self.corners), dtype=bool)  # without corners no point's sight is traced
-        seen = np.array([self.of_point.get(k, none) for k in keys], dtype=bool).reshape(len(keys), len(self.corners))
-        return dict(ends=ends, seen=seen, ends_seen=self.ends_seen)
-
-    def restore(self, stored: dict[str, np.ndarray] | None) -> None:
-        """Sight lines :meth:`saved` (by this code, for the same corners), if any."""
-        if stored is None or stored["seen"].shape[1:] != (len(self.corners),):
-            return
-        keys = [row.tobytes() for row in np.ascontiguousarray(stored["ends"], dtype=float)]
-        self.of_point.update(zip(keys, stored["seen"]))
-        self.ends = {k: i for i, k in enumerate(keys)}
-        self.ends_seen = stored["ends_seen"]
 
 
 class LevelClearance:
@@ -336,11 +311,6 @@ class ZoneGraphs:
         self.region = region
         self.clearance = clearance or LevelClearance(safety)
         self._levels: dict[tuple[float, bool], _LevelGraph] = {}
-
-    def keep_sights(self) -> None:
-        """:meth:`_LevelGraph.keep_sights` of every level built so far."""
-        for graph in self._levels.values():
-            graph.keep_sights()
 
     def level(self, level_m: float, terrain: bool = True) -> _LevelGraph:
         """The graph of one level; ``terrain=False`` leaves the terrain out (zones only)."""
