@@ -411,19 +411,22 @@ class Studio:
                                               on_ready=lambda: self._add_panels(client))
 
     def _add_panels(self, client: viser.ClientHandle) -> None:
-        """The tab has drawn the scene: give it its preview and show it the panels."""
-        self.warmer.release(client.client_id)
-        self.warmer.release(_STARTING)
-        with self._draw_lock:
-            if client.client_id not in self.hovers:  # the tab closed meanwhile
-                return
-            with self.panel_root:
-                preview = Preview(client, order=5)
-            self.previews[client.client_id] = preview
-            if self.playback is not None:
-                self._preview(preview, self.project.scene)
-            # to this tab alone (viser internals, as the hover script: test_studio guards them)
-            client._websock_connection.queue_message(GuiUpdateMessage(self.panel_root._impl.uuid, {"visible": True}))
+        """The tab has drawn the scene: give it its preview and show it the panels; then the field
+        warmer may start (the panels are the tab's last start-up work)."""
+        try:
+            with self._draw_lock:
+                if client.client_id not in self.hovers:  # the tab closed meanwhile
+                    return
+                with self.panel_root:
+                    preview = Preview(client, order=5)
+                self.previews[client.client_id] = preview
+                if self.playback is not None:
+                    self._preview(preview, self.project.scene)
+                # to this tab alone (viser internals, as the hover script: test_studio guards them)
+                client._websock_connection.queue_message(GuiUpdateMessage(self.panel_root._impl.uuid, {"visible": True}))
+        finally:
+            self.warmer.release(client.client_id)
+            self.warmer.release(_STARTING)
 
     def _disconnected(self, client: viser.ClientHandle) -> None:
         self.warmer.release(client.client_id)
