@@ -422,11 +422,10 @@ def _least_distance_to(safety: Safety, pts: np.ndarray, reach_m: float) -> float
 def _lower_bounds(safety: Safety, pts: np.ndarray, pi: np.ndarray, si: np.ndarray) -> np.ndarray:
     """Per (point, structure) pair, at most the point's distance to the structure's prism: the
     plan distance to its footprint's bounding box or the height above its top (below its base)."""
-    box = shapely.bounds(np.array([s.footprint for s in safety.structures], dtype=object))[si]
-    gap = np.maximum(np.maximum(box[:, :2] - pts[pi, :2], pts[pi, :2] - box[:, 2:]), 0.0)
+    box = safety.prism_bounds[si]
+    gap = np.maximum(np.maximum(box[:, :2] - pts[pi, :2], pts[pi, :2] - box[:, 2:4]), 0.0)
     z = pts[pi, 2]
-    above = np.maximum(z - np.array([s.height_m for s in safety.structures])[si],
-                       np.array([s.base_m for s in safety.structures])[si] - z)
+    above = np.maximum(z - box[:, 5], box[:, 4] - z)
     return np.maximum(np.hypot(gap[:, 0], gap[:, 1]), above)
 
 

@@ -116,6 +116,14 @@ class Safety:
         return inside
 
     @cached_property
+    def prism_bounds(self) -> np.ndarray:
+        """(N, 6) per structure: its footprint's plan bounding box (x0, y0, x1, y1), its base and
+        its top, from which distances to its prism are bounded below."""
+        boxes = shapely.bounds(np.array([s.footprint for s in self.structures], dtype=object)).reshape(-1, 4)
+        heights = np.array([(s.base_m, s.height_m) for s in self.structures], float).reshape(-1, 2)
+        return np.hstack([boxes, heights])
+
+    @cached_property
     def raster(self) -> HeightRaster:
         """Zone tops on a grid, for fast conservative tests (built on first use)."""
         return HeightRaster(self.zones, self.tops, self.bottoms)

@@ -242,11 +242,11 @@ _WORKERS_LOCK = threading.Lock()
 def _workers() -> ThreadPoolExecutor:
     """WORKERS render threads shared by every renderer called at the caller's CPU priority.
 
-    Landmarks rendered at once (the pipeline's field threads, the moves' threads) queue their
-    chunks on one pool rather than each starting WORKERS threads, so the cores are never
-    oversubscribed. A pool's threads are started by its callers and so inherit their nice value
-    (Linux): background work at a low priority (the studio's field warmer) keeps its own pool
-    and does not take the planner's, nor lend it its priority.
+    Renderers used at once (the planner's and the studio's field warmer, each on its own
+    thread) queue their chunks on a pool rather than each starting WORKERS threads, so the
+    cores are not oversubscribed. A pool's threads are started by its callers and so inherit
+    their nice value (Linux): background work at a low priority (the studio's field warmer)
+    keeps its own pool and does not take the planner's, nor lend it its priority.
     """
     try:
         nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
