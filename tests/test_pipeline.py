@@ -272,6 +272,38 @@ def test_a_restarted_planner_routes_a_key_view_edit_on_the_route_graphs_on_disk(
     assert plans.safety("sea_world").polyline_violation(restarted.trajectory.positions_m) is None
 
 
+def test_an_edit_flies_the_same_whatever_was_planned_before_it(tmp_path, monkeypatch):
+    """Caches may only make a plan faster. The same edit, planned by: a session's Planner that
+    began from another process's plan on disk and planned another drag first; a restarted
+    Planner, after yet another drag was written to disk; a new Planner with nothing cached.
+    One flight."""
+    monkeypatch.setenv("FLYBY_CACHE_DIR", str(tmp_path / "history"))
+    scene = sample_scene("sea_world")
+    base = pipeline.Planner().plan(scene)  # an earlier process
+    flush_writes()
+    landmark = base.landmarks[0]
+    candidates = base.moves[landmark].candidates
+    drag = {f: with_request(scene, keyviews=(KeyView(landmark, _key_view_on(candidates[-1], f, 3.0, -1.0)),))
+            for f in (0.2, 0.8)}
+    request = with_request(scene, keyviews=(KeyView(landmark, _key_view_on(candidates[0], 0.5, -4.0, -2.0)),))
+    session = pipeline.Planner()
+    session.plan(scene)
+    session.plan(drag[0.2])
+    edited = session.plan(request)
+    session.plan(drag[0.8])  # the last plan on disk is another one
+    flush_writes()
+    restarted = pipeline.Planner().plan(request)  # a studio restarted on its autosaved edit
+    monkeypatch.setenv("FLYBY_CACHE_DIR", str(tmp_path / "empty"))
+    fresh = pipeline.Planner().plan(request)
+    flush_writes()
+    for result in (edited, restarted):
+        assert result.chosen == fresh.chosen
+        assert result.chain.cost == pytest.approx(fresh.chain.cost, rel=1e-12)  # summed in another order
+        np.testing.assert_array_equal(result.trajectory.positions_m, fresh.trajectory.positions_m)
+        np.testing.assert_allclose(result.trajectory.heading_deg, fresh.trajectory.heading_deg, atol=1e-9)
+        np.testing.assert_allclose(result.trajectory.tilt_deg, fresh.trajectory.tilt_deg, atol=1e-9)
+
+
 @pytest.mark.parametrize("change, message", [
     (dict(start=None), "needs a start view and an end view"),
     (dict(end=None), "needs a start view and an end view"),
