@@ -21,6 +21,7 @@ import hashlib
 import importlib
 import importlib.util
 import json
+import math
 import os
 import re
 import tempfile
@@ -332,14 +333,29 @@ def _module_file(parts: list) -> Path | None:
 def save_object(key: str, obj: object, directory: Path | None = None) -> Path:
     """Store a tree of frozen dataclasses, tuples, dicts, arrays and scalars under ``key``.
 
-    Arrays go into the npz as they are; the structure is a JSON document beside them. Only
-    dataclasses of this package are rebuilt on loading (no pickle: the cache directory is
-    just files).
+    The structure is a JSON document; the arrays' bytes go one after the other into a single
+    array beside it (an entry holds a hundred small route arrays: written one npz member each,
+    the members' headers took most of the time, Sea World's edges 2 -> 0.5 ms each). Only
+    dataclasses of this package are rebuilt on loading (no pickle: the cache directory is just
+    files).
     """
-    arrays: dict[str, np.ndarray] = {}
+    arrays: list[tuple[int, np.ndarray]] = []  # (where its bytes start, array)
     tree = _encode(obj, arrays)
-    arrays["__tree__"] = np.array(json.dumps(tree, allow_nan=True))
-    return save(key, arrays, directory)
+    data = np.zeros(_end(arrays), np.uint8)
+    for start, a in arrays:
+        data[start:start + a.nbytes] = np.ascontiguousarray(a).reshape(-1).view(np.uint8)
+    return save(key, {"__tree__": np.array(json.dumps(tree, allow_nan=True)), "__data__": data}, directory)
+
+
+_ALIGN = 16  # each array's bytes start at a multiple of this in the data, so loaded views are aligned
+
+
+def _end(arrays: list[tuple[int, np.ndarray]]) -> int:
+    """Where the next array's bytes start."""
+    if not arrays:
+        return 0
+    start, last = arrays[-1]
+    return start + -(-last.nbytes // _ALIGN) * _ALIGN
 
 
 _PENDING: dict[str, object] = {}  # key -> object queued for the writer thread
@@ -382,53 +398,75 @@ def load_object(key: str) -> object | None:
         if key in _PENDING:
             return _PENDING[key]
     arrays = load(key)
-    if arrays is None or "__tree__" not in arrays:
+    if arrays is None or "__tree__" not in arrays or "__data__" not in arrays:
         return None
     try:
-        return _decode(json.loads(str(arrays["__tree__"])), arrays)
+        return _decode(json.loads(str(arrays["__tree__"])), arrays["__data__"])
     except (KeyError, TypeError, ValueError, AttributeError, ImportError):
         return None  # written by other code: a miss
 
 
-def _encode(obj: object, arrays: dict[str, np.ndarray]) -> object:
+_FIELDS: dict[type, tuple[str, ...]] = {}  # a dataclass's fields set by its constructor
+
+
+def _encode(obj: object, arrays: list[tuple[int, np.ndarray]]) -> object:
+    """A JSON tree of ``obj``: scalars as they are, containers, arrays and dataclasses as dicts
+    saying which (arrays by where their bytes are: appended to ``arrays``)."""
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
     if isinstance(obj, np.ndarray):
-        name = f"a{len(arrays)}"
-        arrays[name] = obj
-        return {"array": name}
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        cls = type(obj)
-        return {"class": f"{cls.__module__}:{cls.__qualname__}",
-                "fields": {f.name: _encode(getattr(obj, f.name), arrays)
-                           for f in dataclasses.fields(obj) if f.init}}
+        if obj.dtype.hasobject:
+            raise TypeError("cannot store an array of objects in the cache")
+        arrays.append((_end(arrays), obj))
+        return {"array": [arrays[-1][0], obj.dtype.str, list(obj.shape)]}
     if isinstance(obj, (tuple, list)):
         return {"tuple" if isinstance(obj, tuple) else "list": [_encode(v, arrays) for v in obj]}
+    cls = type(obj)
+    if cls not in _FIELDS and dataclasses.is_dataclass(cls):
+        _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls) if f.init)
+    if cls in _FIELDS:
+        return {"class": f"{cls.__module__}:{cls.__qualname__}",
+                "fields": {name: _encode(getattr(obj, name), arrays) for name in _FIELDS[cls]}}
     if isinstance(obj, dict):
         return {"dict": [[_encode(k, arrays), _encode(v, arrays)] for k, v in obj.items()]}
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if obj is None or isinstance(obj, (bool, int, float, str)):
-        return {"value": obj}
+    if isinstance(obj, np.generic) and isinstance(value := obj.item(), (bool, int, float, str)):
+        return value
     raise TypeError(f"cannot store a {type(obj).__name__} in the cache")
 
 
-def _decode(tree: dict, arrays: dict[str, np.ndarray]) -> object:
+_CLASSES: dict[str, type] = {}  # "module:qualname" -> the class, once looked up
+
+
+def _decode(tree: object, data: np.ndarray) -> object:
+    """The object :func:`_encode` described; its arrays are views of ``data``."""
+    if not isinstance(tree, dict):
+        return tree
     if "array" in tree:
-        return arrays[tree["array"]]
+        start, dtype, shape = tree["array"]
+        dt = np.dtype(dtype)
+        return data[start:start + dt.itemsize * math.prod(shape)].view(dt).reshape(shape)
     if "class" in tree:
-        module, _, qualname = tree["class"].partition(":")
+        return _class(tree["class"])(**{k: _decode(v, data) for k, v in tree["fields"].items()})
+    if "tuple" in tree:
+        return tuple(_decode(v, data) for v in tree["tuple"])
+    if "list" in tree:
+        return [_decode(v, data) for v in tree["list"]]
+    if "dict" in tree:
+        return {_hashable(_decode(k, data)): _decode(v, data) for k, v in tree["dict"]}
+    raise ValueError(f"not a stored object: {sorted(tree)}")
+
+
+def _class(name: str) -> type:
+    """The class named ``module:qualname``, only from this package."""
+    if name not in _CLASSES:
+        module, _, qualname = name.partition(":")
         if module.split(".")[0] != __name__.split(".")[0]:
-            raise ValueError(f"refusing to build {tree['class']}")
+            raise ValueError(f"refusing to build {name}")
         cls: object = importlib.import_module(module)
         for part in qualname.split("."):
             cls = getattr(cls, part)
-        return cls(**{k: _decode(v, arrays) for k, v in tree["fields"].items()})  # type: ignore[operator]
-    if "tuple" in tree:
-        return tuple(_decode(v, arrays) for v in tree["tuple"])
-    if "list" in tree:
-        return [_decode(v, arrays) for v in tree["list"]]
-    if "dict" in tree:
-        return {_hashable(_decode(k, arrays)): _decode(v, arrays) for k, v in tree["dict"]}
-    return tree["value"]
+        _CLASSES[name] = cls  # type: ignore[assignment]
+    return _CLASSES[name]
 
 
 def _hashable(key: object) -> object:
@@ -514,14 +552,34 @@ class MemoryCache:
             self.evictions += 1
 
 
+_UNCOUNTED = (bool, int, float, type, enum.Enum, type(None))  # no bytes of their own (shared, small)
+_BULK = 16  # containers at least this long are looked at by kinds of values first
+
+
 def nbytes_of(obj: object) -> int:
     """Bytes an object holds: numpy buffers (each counted once), geometry coordinates, and a
     rough per-object overhead; attributes a class lists in ``_NOT_OWNED`` are references to
-    things owned (and counted) elsewhere."""
+    things owned (and counted) elsewhere.
+
+    Long containers of only numbers or only geometries (a city's zones: thousands) are taken in
+    one step, not value by value: the same count, several times faster (:meth:`MemoryCache.settle`
+    measures a scene's growing values after every plan).
+    """
     seen: set[int] = set()
     total = 0
-    geometries = []
+    geometries: dict[int, shapely.Geometry] = {}  # by id: each counted once
     stack = [obj]
+
+    def push(values: Iterable) -> None:
+        if len(values) >= _BULK:  # type: ignore[arg-type]
+            kinds = set(map(type, values))
+            if all(issubclass(k, _UNCOUNTED) for k in kinds):
+                return
+            if all(issubclass(k, shapely.Geometry) for k in kinds):
+                geometries.update(zip(map(id, values), values))
+                return
+        stack.extend(values)
+
     while stack:
         o = stack.pop()
         if isinstance(o, np.ndarray):
@@ -531,22 +589,23 @@ def nbytes_of(obj: object) -> int:
                 seen.add(id(o))
                 total += o.nbytes + 112
                 if o.dtype == object:
-                    stack.extend(o.ravel().tolist())
+                    push(o.ravel().tolist())
             continue
-        if id(o) in seen or o is None or isinstance(o, (bool, int, float, type, enum.Enum)):
+        if isinstance(o, _UNCOUNTED) or id(o) in seen:
+            continue
+        if isinstance(o, shapely.Geometry):
+            geometries[id(o)] = o
             continue
         seen.add(id(o))
         if isinstance(o, (str, bytes)):
             total += 49 + len(o)
-        elif isinstance(o, shapely.Geometry):
-            geometries.append(o)
         elif isinstance(o, dict):
             total += 64 + 48 * len(o)
-            stack.extend(o.keys())
-            stack.extend(o.values())
+            push(o.keys())
+            push(o.values())
         elif isinstance(o, (tuple, list, set, frozenset)):
             total += 56 + 8 * len(o)
-            stack.extend(o)
+            push(o)
         elif hasattr(o, "__dict__") or hasattr(type(o), "__slots__"):
             skip = getattr(type(o), "_NOT_OWNED", ())
             attrs = dict(vars(o)) if hasattr(o, "__dict__") else {}
@@ -558,5 +617,6 @@ def nbytes_of(obj: object) -> int:
         else:
             total += 64
     if geometries:
-        total += 100 * len(geometries) + 16 * int(shapely.get_num_coordinates(np.array(geometries)).sum())
+        coords = shapely.get_num_coordinates(np.fromiter(geometries.values(), object, len(geometries)))
+        total += 100 * len(geometries) + 16 * int(coords.sum())
     return total

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 
 from planner import MoveSet, Pose, cache, pipeline
 from planner.chain.routes import Route
@@ -90,6 +91,39 @@ def test_nbytes_counts_shared_buffers_once_and_skips_what_is_not_owned():
             self.mine, self.view, self.borrowed = a, a[10:], _array(5)
 
     assert MB < cache.nbytes_of(Holder()) < 1.01 * MB
+
+
+def test_nbytes_takes_long_runs_of_geometries_and_numbers_alike_and_once():
+    boxes = [shapely.box(i, 0.0, i + 1.0, 1.0) for i in range(40)]  # 5 coordinates each
+    zones = np.empty(len(boxes), dtype=object)
+    zones[:] = boxes
+
+    class Holder:
+        def __init__(self):
+            self.boxes, self.zones, self.numbers = boxes, zones, [float(i) for i in range(40)]
+            self.mixed = [*boxes[:20], np.zeros(3), "a"]  # not all geometries: one by one
+
+    want = (56 + 8 * 40) + (zones.nbytes + 112) + (56 + 8 * 40) + (56 + 8 * 22) + (24 + 112) + (49 + 1) \
+        + 40 * (100 + 16 * 5) + 56
+    assert cache.nbytes_of(Holder()) == want, "each box once, whichever container holds it"
+    assert cache.nbytes_of(boxes) == (56 + 8 * 40) + 40 * (100 + 16 * 5)
+
+
+def test_stored_arrays_keep_dtype_shape_and_values_and_objects_are_refused():
+    arrays = {"f": np.linspace(0.0, 1.0, 7).reshape(7, 1), "t": np.arange(12.0).reshape(3, 4).T,
+              "b": np.array([True, False, True]), "i": np.arange(5, dtype=np.int16), "u": np.array(["move:a", "x"]),
+              "scalar": np.array(2.5), "empty": np.zeros((0, 3)), "big": np.arange(10_000, dtype=np.uint16),
+              "nan": np.array([np.nan, np.inf])}
+    cache.save_object("test-arrays", {"all": arrays, "n": np.float64(1.5), "k": np.int64(3)})
+    back = cache.load_object("test-arrays")
+    assert back["n"] == 1.5 and back["k"] == 3
+    for name, a in arrays.items():
+        got = back["all"][name]
+        assert got.dtype == a.dtype and got.shape == a.shape, name
+        assert np.array_equal(got, a, equal_nan=a.dtype.kind == "f"), name
+        assert got.flags.aligned, name
+    with pytest.raises(TypeError, match="array of objects"):
+        cache.save_object("test-objects", np.array([None, 1], dtype=object))
 
 
 def test_objects_round_trip_through_the_disk_cache(plans):
