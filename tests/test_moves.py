@@ -18,6 +18,7 @@ from planner.moves.local import (
     CELL_POINTS_BETWEEN,
     COARSE_STEP_M,
     ESTIMATE_FROM,
+    INTERMEDIATE,
     LAYERS,
     MIN_CELLS,
     MIN_COARSE_SAMPLES,
@@ -25,7 +26,10 @@ from planner.moves.local import (
     LandmarkFrame,
     _candidate_anchors,
     _coarse,
+    _cells_seen,
     _generate,
+    _generate_groups,
+    _regions_seen,
     _score,
     e_axis,
     e_quality,
@@ -267,6 +271,24 @@ def test_cells_and_regions(slab_frame):
     assert sorted(f.cells(np.c_[edges, np.full(4, 30.0)])) == [0, 1, 2, 3]
 
 
+@pytest.mark.parametrize("top", [True, False], ids=["top-region", "no-top-region"])
+def test_cells_and_regions_seen_along_rows_are_the_distinct_ones(slab_frame, tower, top):
+    """The cell sets (bits) or-ed along each row count what the distinct labels of the row are:
+    view cells, and their regions, never a cell -1 (outside the layers)."""
+    f = LandmarkFrame.of(tower[0], TOWER) if top else slab_frame
+    assert f.has_top_region == top
+    rng = np.random.default_rng(3)
+    rows = f.centroid + rng.uniform([-150, -150, -50], [150, 150, 90], (300, 40, 3))
+    rows[:5, :, 2] = 5.0  # rows wholly below h_min: no cell at all
+    cells = f.cells(rows)
+    assert (cells == -1).any() and (cells >= LAYERS * SECTORS).any() == top
+    seen = _cells_seen(f, rows)
+    for row, bits, regions in zip(cells, seen, _regions_seen(seen)):
+        assert int(bits).bit_count() == len(set(row[row >= 0]))
+        assert regions == len(set(f.region_of(row[row >= 0])))
+    assert (np.bitwise_count(seen[:5]) == 0).all()
+
+
 def test_polar_round_trip(slab_frame):
     rng = np.random.default_rng(7)
     psi, phi, dist = rng.uniform(-179, 179, 40), rng.uniform(-20, 70, 40), rng.uniform(5, 60, 40)
@@ -338,6 +360,42 @@ def test_a_replan_through_a_key_view_costs_the_cheapest_candidates_of_each_categ
         cheapest = sel[np.argsort(every["cost"][sel])][:framing.TRIES]
         missed = [i for i in cheapest if through.controls[i].tobytes() not in costed]
         assert not missed, f"{regions} regions: the cheapest {[int(np.flatnonzero(cheapest == i)[0]) for i in missed]} not costed"
+
+
+def test_candidates_through_a_key_view_generated_together_are_those_generated_alone(plans):
+    """Groups of candidates (from or to the key view, and through it) share their pieces: placed
+    once for all, each group's control points are still the ones it gets alone, bit for bit,
+    the anchors among them exactly."""
+    scene, landmark, kv = _moved_key_view(plans, "sea_world")
+    field = plans.result("sea_world").fields[landmark]
+    frame = LandmarkFrame.of(scene, landmark)
+    keys, _ = select_key_views(frame, field, scene.settings.safety_radius_m, np.array([kv.pose.xyz]))
+    views = np.column_stack(look_at(keys, frame.centroid))
+    rows = _candidate_anchors(keys, 1)
+    width = (rows >= 0).sum(axis=1)
+    groups = [rows[width == 2][:, :2], rows[width == 3]]
+    together = _generate_groups(frame, keys, views, groups)
+    for rows_, alone, both in zip(groups, (_generate(frame, keys, views, g) for g in groups), together):
+        assert len(both.controls) == 2 * len(rows_)  # either way round
+        np.testing.assert_array_equal(both.controls, alone.controls)
+        np.testing.assert_array_equal(both.views, alone.views)
+        np.testing.assert_array_equal(both.controls[:, ::INTERMEDIATE + 1], keys[np.tile(rows_, (2, 1))])
+    # a piece's poses: (ψ, φ, d) interpolated between its key views, ψ swept the row's way round
+    f = np.arange(1, INTERMEDIATE + 1) / (INTERMEDIATE + 1)
+    psi, phi, dist = frame.polar(keys)
+    for c in (0, 7, len(groups[1]), len(groups[1]) + 7):  # rows 0 and 7, swept one way then the other
+        row = groups[1][c % len(groups[1])]
+        for k, (a, b) in enumerate(zip(row[:-1], row[1:])):
+            sweep = (psi[b] - psi[a]) % 360.0 - (360.0 if c >= len(groups[1]) else 0.0)
+            poses = frame.from_polar(psi[a] + f * sweep, phi[a] + f * (phi[b] - phi[a]), dist[a] + f * (dist[b] - dist[a]))
+            span = slice(k * (INTERMEDIATE + 1) + 1, (k + 1) * (INTERMEDIATE + 1))
+            np.testing.assert_array_equal(together[1].controls[c, span], poses)
+    # the piece from the key view to j is the same in [key, j] and in [i, key, j]
+    j = groups[1][0, 2]
+    start = np.flatnonzero((groups[0][:, 0] == 0) & (groups[0][:, 1] == j))[0]
+    for way in (0, 1):  # the first rows of either way round
+        np.testing.assert_array_equal(together[0].controls[way * len(groups[0]) + start],
+                                      together[1].controls[way * len(groups[1]), INTERMEDIATE + 1:])
 
 
 @pytest.mark.parametrize("name", ["sea_world", "fig1_three_landmarks"])

@@ -85,40 +85,65 @@ class ViewQualityField:
         Weights are renormalised over the inside corners, so that points next to a no-fly zone
         (where the best views are) are not dragged towards the zeros inside it. Beyond the grid
         the corners count as 0 (a point a rounding error past the last layer still
-        interpolates). One pass over the eight corners gives both sums, from grids padded with
-        a layer of zeros: what two ``scipy.ndimage.map_coordinates`` (order 1, grid-constant)
-        give, to rounding, at under half the cost (the moves sample it a hundred thousand times
-        a replan).
+        interpolates). See :class:`FieldSampler`, which a caller sampling many times keeps.
         """
-        pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        idx = (pts - self.grid_origin_m) / self.voxel_m
-        low = np.floor(idx)
-        frac = idx - low
-        shape = np.array(self.inside.shape)
-        low = low.astype(np.int64)
-        near = np.rint(idx).astype(np.int64)
-        ok = np.all((near >= 0) & (near < shape), axis=1)  # beyond it the corners are all padding
-        ok[ok] = self.inside[tuple(near[ok].T)]
-        # padded per call (a few hundred kilobytes): a field in the planner's memory cache keeps its size
-        quality, inside = np.pad(self.quality.astype(float), 1), np.pad(self.inside.astype(float), 1)
-        strides = np.array([quality.shape[1] * quality.shape[2], quality.shape[2], 1])
-        first = (np.clip(low, -1, shape - 1) + 1) @ strides  # the padded grid's corner (0, 0, 0)
-        num, den = np.zeros(len(pts)), np.zeros(len(pts))
-        for dx in (0, 1):
-            wx = frac[:, 0] if dx else 1.0 - frac[:, 0]
-            for dy in (0, 1):
-                wxy = wx * (frac[:, 1] if dy else 1.0 - frac[:, 1])
-                for dz in (0, 1):
-                    w = wxy * (frac[:, 2] if dz else 1.0 - frac[:, 2])
-                    at = first + (dx * strides[0] + dy * strides[1] + dz)
-                    num += w * quality.take(at)
-                    den += w * inside.take(at)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(ok & (den > 0), num / den, 0.0)
+        return self.sampler().sample(points)
+
+    def sampler(self) -> FieldSampler:
+        """The field's grids made ready for many :meth:`sample` calls (not kept on the field: a
+        field in the planner's memory cache keeps the size it was put with)."""
+        return FieldSampler(self)
 
     def default_views(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Default view (heading_deg, tilt_deg) at points: at C_m from above, else level towards it."""
         return look_at(points, self.centroid_m)
+
+
+class FieldSampler:
+    """:meth:`ViewQualityField.sample` from grids padded with a layer of zeros, made once.
+
+    One pass over the eight corners gives both sums of the renormalised interpolation: what two
+    ``scipy.ndimage.map_coordinates`` (order 1, grid-constant) give, to rounding, at under half
+    the cost; each axis is handled as its own column and the corners are flat indices into the
+    padded grids (the moves sample a field a hundred thousand times a replan). The padding also
+    answers whether a point's nearest voxel is inside: off the grid it is a padding zero.
+    """
+
+    def __init__(self, field: ViewQualityField):
+        self.origin, self.voxel_m = field.grid_origin_m, field.voxel_m
+        self.shape = field.inside.shape
+        self.quality = np.pad(field.quality.astype(float), 1).ravel()
+        self.inside = np.pad(field.inside.astype(float), 1).ravel()
+        _, ny, nz = (n + 2 for n in self.shape)
+        self.strides = (ny * nz, nz, 1)
+
+    def sample(self, points: np.ndarray) -> np.ndarray:
+        """Quality at points (K,): :meth:`ViewQualityField.sample`."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        first = near = 0  # flat index of the padded grid's corner (0, 0, 0), of the nearest voxel
+        frac = []
+        for axis, (n, stride) in enumerate(zip(self.shape, self.strides)):
+            idx = (pts[:, axis] - self.origin[axis]) / self.voxel_m
+            low = np.floor(idx)
+            frac.append(idx - low)
+            first = first + (np.clip(low.astype(np.int64), -1, n - 1) + 1) * stride
+            near = near + (np.clip(np.rint(idx).astype(np.int64), -1, n) + 1) * stride
+        ok = self.inside.take(near) > 0.0  # beyond the grid: padding
+        num = den = None
+        for wx, ox in ((1.0 - frac[0], 0), (frac[0], self.strides[0])):
+            for wy, oy in ((1.0 - frac[1], 0), (frac[1], self.strides[1])):
+                wxy = wx * wy
+                for wz, oz in ((1.0 - frac[2], 0), (frac[2], 1)):
+                    w = wxy * wz
+                    at = first + (ox + oy + oz)
+                    q, i = w * self.quality.take(at), w * self.inside.take(at)
+                    if num is None:
+                        num, den = q, i
+                    else:
+                        num += q
+                        den += i
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(ok & (den > 0), num / den, 0.0)
 
 
 def target_fill(shot: str) -> float:

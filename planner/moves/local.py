@@ -39,7 +39,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from planner.errors import PlanningError, RequestError
 from planner.field.camera import look_at, view_direction
-from planner.field.quality import ViewQualityField
+from planner.field.quality import FieldSampler, ViewQualityField
 from planner.field.saliency import landmark_centre, landmark_structures
 from planner.moves import framing
 from planner.moves.framing import ShotCheck
@@ -68,6 +68,8 @@ ESTIMATE_MARGIN = 0.05  # ... and all within this much of them, or twice the err
 # 0.008 on the sample scenes) is what the costed ones show: fewer and a tighter margin suffice
 REPLAN_KEEP = 16  # framing.TRIES and a few
 REPLAN_MARGIN = 0.01
+
+Sampled = ViewQualityField | FieldSampler  # what the scoring samples (a sampler: made once)
 
 
 @dataclass(frozen=True)
@@ -176,23 +178,24 @@ class LandmarkFrame:
         """View cell of each point (Fig. 6b), or -1 outside the 7 layers (any shape (..., 3)).
 
         The sector is the quadrant of the plan offset from C_m turned so that sector 0 starts at
-        compass azimuth 0 (comparisons, not an arctangent per point: the moves ask for millions).
+        compass azimuth 0 (the signs of its two coordinates, not an arctangent per point: the
+        moves ask for millions).
         """
         p = np.asarray(points, float)
         turn = np.radians(self.axis_heading_deg - 45.0)
         x, y = p[..., 0] - self.centroid[0], p[..., 1] - self.centroid[1]
         east = x * np.cos(turn) - y * np.sin(turn)
         north = x * np.sin(turn) + y * np.cos(turn)
-        # azimuth [0, 90) -> 0, [90, 180) -> 1, [180, 270) -> 2, [270, 360) -> 3
-        above_centre = int(((45.0 - self.axis_heading_deg) % 360.0) // 90.0) % SECTORS  # azimuth 0 there
-        sector = np.where(north > 0, np.where(east >= 0, 0, 3),
-                          np.where(north < 0, np.where(east > 0, 1, 2),
-                                   np.where(east > 0, 1, np.where(east < 0, 3, above_centre))))
+        # azimuth [0, 90) -> 0, [90, 180) -> 1, [180, 270) -> 2, [270, 360) -> 3; at C_m itself
+        # the sector in which azimuth 0 lies
+        above_centre = int(((45.0 - self.axis_heading_deg) % 360.0) // 90.0) % SECTORS
+        by_signs = np.array([2, 2, 1, 3, above_centre, 1, 3, 0, 0])  # (north, east) signs -1, 0, 1
+        sector = by_signs.take((3 * np.sign(north) + np.sign(east)).astype(np.int64) + 4, mode="clip")
         z = p[..., 2]
         radial = np.floor((z - self.floor_m) / self.layer_m)
-        above = LAYERS + np.floor((z - self.top_base_m) / max(self.top_layer_m, 1e-9))
-        layer = np.where(z < self.top_base_m, radial, above if self.top_layer_m > 0 else -1.0)
-        return np.where((layer >= 0) & (layer < LAYERS + TOP_LAYERS), layer * SECTORS + sector, -1).astype(np.int64)
+        above = LAYERS + np.floor((z - self.top_base_m) / self.top_layer_m) if self.top_layer_m > 0 else -1.0
+        layer = np.where(z < self.top_base_m, radial, above)
+        return np.where((layer >= 0) & (layer < LAYERS + TOP_LAYERS), layer.astype(np.int64) * SECTORS + sector, -1)
 
     @property
     def has_top_region(self) -> bool:
@@ -335,32 +338,6 @@ def _sweeps(psi_a: np.ndarray, psi_b: np.ndarray) -> np.ndarray:
     return np.stack([d, d - 360.0])
 
 
-def _control_poses(frame: LandmarkFrame, anchors: np.ndarray, sweeps: np.ndarray) -> np.ndarray:
-    """Control points through anchor poses with INTERMEDIATE interpolated poses between each pair.
-
-    anchors (C, A, 3) positions, sweeps (C, A-1) heading change per piece. Returns (C, P, 3)
-    with P = A + INTERMEDIATE * (A - 1); anchors are kept exactly.
-    """
-    n_cand, n_anchor, _ = anchors.shape
-    psi, phi, dist = frame.polar(anchors.reshape(-1, 3))
-    psi, phi, dist = (a.reshape(n_cand, n_anchor) for a in (psi, phi, dist))
-    f = np.arange(1, INTERMEDIATE + 1) / (INTERMEDIATE + 1)
-    pieces = []
-    for k in range(n_anchor - 1):
-        ipsi = psi[:, k, None] + f * sweeps[:, k, None]
-        iphi = phi[:, k, None] + f * (phi[:, k + 1, None] - phi[:, k, None])
-        idist = dist[:, k, None] + f * (dist[:, k + 1, None] - dist[:, k, None])
-        # candidates through mandatory key views share pieces: each distinct one is found once
-        polar = np.concatenate([ipsi, iphi, idist], axis=1)
-        distinct, which = np.unique(polar, axis=0, return_inverse=True)
-        d = INTERMEDIATE
-        mids = frame.from_polar(distinct[:, :d].ravel(), distinct[:, d:2 * d].ravel(),
-                                distinct[:, 2 * d:].ravel()).reshape(len(distinct), d, 3)[which.ravel()]
-        pieces += [anchors[:, k : k + 1], mids]
-    pieces.append(anchors[:, -1:])
-    return np.concatenate(pieces, axis=1)
-
-
 def _sample_splines(controls: np.ndarray, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
     """Quintic B-splines through each row of control points, sampled uniformly in the parameter.
 
@@ -466,21 +443,46 @@ class _Candidates:
 def _generate(frame: LandmarkFrame, keys: np.ndarray, key_views: np.ndarray,
               rows: np.ndarray) -> _Candidates:
     """Every candidate through the anchor rows (same width), swept either way round the landmark."""
-    anchors = keys[rows]  # (C, A, 3)
-    views = key_views[rows]
-    psi, _, _ = frame.polar(anchors.reshape(-1, 3))
-    psi = psi.reshape(anchors.shape[:2])
-    n_pieces = anchors.shape[1] - 1
-    combos = np.array([[0] * n_pieces, [1] * n_pieces])  # every piece turns the same way round
-    sweeps_all = np.stack([_sweeps(psi[:, k], psi[:, k + 1]) for k in range(n_pieces)], axis=-1)
-    sweeps = sweeps_all[combos[:, None, :], np.arange(len(rows))[None, :, None],
-                        np.arange(n_pieces)[None, None, :]].reshape(-1, n_pieces)
-    anchors = np.tile(anchors, (len(combos), 1, 1))
-    views = np.tile(views, (len(combos), 1, 1))
-    return _Candidates(_control_poses(frame, anchors, sweeps), anchors, views)
+    return _generate_groups(frame, keys, key_views, [rows])[0]
 
 
-def _score(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
+def _generate_groups(frame: LandmarkFrame, keys: np.ndarray, key_views: np.ndarray,
+                     groups: list[np.ndarray]) -> list[_Candidates]:
+    """:func:`_generate` for groups of anchor rows, one width each.
+
+    A candidate's control points are its anchors with INTERMEDIATE poses interpolated between
+    each pair (Fig. 7a): P = A + INTERMEDIATE * (A - 1) of them, the anchors kept exactly. Every
+    piece of a candidate turns the same way round. Candidates through mandatory key views share
+    their pieces (two key views and the way round), within a group and across groups: each
+    distinct one is placed once (:meth:`LandmarkFrame.from_polar` treats each point alone).
+    """
+    psi, phi, dist = frame.polar(keys)
+    turns = [np.tile(rows, (2, 1)) for rows in groups]  # every row swept either way: way 0, then 1
+    ways = [np.repeat([0, 1], len(rows)) for rows in groups]
+    # piece (a, b, way) as one code; the distinct ones, and each candidate piece's among them
+    codes = np.concatenate([((t[:, :-1] * len(keys) + t[:, 1:]) * 2 + w[:, None]).ravel()
+                            for t, w in zip(turns, ways)])
+    distinct, which = np.unique(codes, return_inverse=True)
+    a, b, way = distinct // 2 // len(keys), distinct // 2 % len(keys), distinct % 2
+    sweep = _sweeps(psi[a], psi[b])[way, np.arange(len(distinct))]
+    f = np.arange(1, INTERMEDIATE + 1) / (INTERMEDIATE + 1)
+    mids = frame.from_polar((psi[a, None] + f * sweep[:, None]).ravel(),
+                            (phi[a, None] + f * (phi[b, None] - phi[a, None])).ravel(),
+                            (dist[a, None] + f * (dist[b, None] - dist[a, None])).ravel())
+    mids = mids.reshape(len(distinct), INTERMEDIATE, 3)
+    out, start = [], 0
+    for t in turns:
+        n_cand, n_anchor = t.shape
+        piece = which[start:start + n_cand * (n_anchor - 1)].reshape(n_cand, n_anchor - 1)
+        start += piece.size
+        anchors = keys[t]
+        parts = [p for k in range(n_anchor - 1) for p in (anchors[:, k:k + 1], mids[piece[:, k]])]
+        controls = np.concatenate([*parts, anchors[:, -1:]], axis=1)
+        out.append(_Candidates(controls, anchors, key_views[t]))
+    return out
+
+
+def _score(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidates,
            max_step_m: float, min_samples: int = 32, rungs: bool = False,
            between: int = 0) -> list[tuple[np.ndarray, dict]]:
     """Sample candidates at most ``max_step_m`` apart; check, classify and cost them (eqs. 2–5).
@@ -524,7 +526,7 @@ def _counts(n: np.ndarray, least: int, rungs: bool) -> np.ndarray:
     return n.astype(np.int64)
 
 
-def _coarse(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
+def _coarse(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidates,
             step: float, replan: bool = False) -> tuple[list[_Candidates], list[dict[str, np.ndarray]], int]:
     """Batches of a group's candidates worth costing, their scores on samples ``step`` apart, and
     how many candidates were left out as colliding.
@@ -585,7 +587,7 @@ def _angles(frame: LandmarkFrame, cand: _Candidates, scored: dict[str, np.ndarra
     return heading[0], tilt[0]
 
 
-def _costs(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: _Candidates,
+def _costs(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidates,
            samples: np.ndarray, steps: np.ndarray, between: int = 0) -> dict[str, np.ndarray]:
     """Safety, view cells and E_local of sampled candidates.
 
@@ -596,8 +598,9 @@ def _costs(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
     along the samples are left to :func:`_angles`.
     """
     flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
-    f = np.arange(1, between + 1)[:, None, None] / (between + 1)
-    cells = frame.cells(np.concatenate([samples, *(samples[:, :-1] + w * np.diff(samples, axis=1) for w in f)], axis=1))
+    seen = _cells_seen(frame, samples)
+    for w in np.arange(1, between + 1) / (between + 1):
+        seen |= _cells_seen(frame, samples[:, :-1] + w * np.diff(samples, axis=1))
     quality = field.sample(samples.reshape(-1, 3)).reshape(samples.shape[:2])
     weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
                                         axis=1) / 2.0, 1e-9)
@@ -606,7 +609,7 @@ def _costs(frame: LandmarkFrame, field: ViewQualityField, safety: Safety, cand: 
     first, last = cand.views[:, 0], cand.views[:, -1]
     er = e_rot(view_direction(first[:, 0], first[:, 1]), view_direction(last[:, 0], last[:, 1]), steps.sum(axis=1))
     return dict(positions=samples, quality=quality, flyable=flyable,
-                cells=_count_distinct(cells), regions=_count_distinct(frame.region_of(cells)),
+                cells=np.bitwise_count(seen).astype(np.int64), regions=_regions_seen(seen),
                 e_quality=eq, e_axis=ea, e_rot=er, cost=eq + ea + er)  # eq. (2)
 
 
@@ -627,7 +630,8 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
     """
     coarse_step = max(COARSE_STEP_M, field.voxel_m / 2.0)
     considered = sum(len(g.controls) for g in groups)
-    passes = [_coarse(frame, field, safety, g, coarse_step, replan) for g in groups]
+    sampler = field.sampler()  # the field is sampled some fifty times
+    passes = [_coarse(frame, sampler, safety, g, coarse_step, replan) for g in groups]
     groups = [b for batches, _, _ in passes for b in batches]
     coarse = [c for _, scored, _ in passes for c in scored]
     table = [(float(c["cost"][i]), int(c["regions"][i]), gi, i)
@@ -644,7 +648,7 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
 
     def fine(regions: int, gi: int, i: int, short: float) -> LocalMove | None:
         one = groups[gi].take(np.array([i]))
-        (_, f), = _score(frame, field, safety, one, MAX_STEP_M)
+        (_, f), = _score(frame, sampler, safety, one, MAX_STEP_M)
         if not f["flyable"][0]:
             return None
         heading, tilt = _angles(frame, one, f, 0)
@@ -683,11 +687,20 @@ def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Sa
     return [moves[r] for r in sorted(moves)], considered, collided
 
 
-def _count_distinct(labels: np.ndarray) -> np.ndarray:
-    """Number of distinct non-negative labels (< 63: view cells, regions) per row: the bits of
-    their set, or-ed along the row (no sort of the thousands of samples)."""
-    bits = np.left_shift(np.int64(1), np.maximum(labels, 0), dtype=np.int64)
-    return np.bitwise_count(np.bitwise_or.reduce(np.where(labels >= 0, bits, 0), axis=1)).astype(np.int64)
+_CELL_BITS = np.r_[0, np.left_shift(1, np.arange((LAYERS + TOP_LAYERS) * SECTORS), dtype=np.int64)]  # of cell + 1
+_REGION_CELLS = [sum(1 << c for c in range(LAYERS * SECTORS) if c % SECTORS == r) for r in range(SECTORS)] \
+    + [sum(1 << c for c in range(LAYERS * SECTORS, (LAYERS + TOP_LAYERS) * SECTORS))]  # cells of each region
+
+
+def _cells_seen(frame: LandmarkFrame, points: np.ndarray) -> np.ndarray:
+    """The set of view cells (bits) each row of points (C, n, 3) visits: its bits or-ed along the
+    row (no sort of the thousands of samples)."""
+    return np.bitwise_or.reduce(_CELL_BITS.take(frame.cells(points) + 1), axis=1)
+
+
+def _regions_seen(cells: np.ndarray) -> np.ndarray:
+    """Number of viewing regions (:meth:`LandmarkFrame.region_of`) among sets of cells (bits)."""
+    return sum(((cells & bits) != 0).astype(np.int64) for bits in _REGION_CELLS)
 
 
 def validate_key_view(scene: Scene, safety: Safety, kv: KeyView) -> None:
@@ -725,8 +738,8 @@ def plan_moves(scene: Scene, landmark: str, field: ViewQualityField, safety: Saf
     for i, kv in enumerate(mine):
         key_views[i] = (kv.pose.heading_deg, kv.pose.tilt_deg)
     rows = _candidate_anchors(keys, len(mine))
-    groups = [_generate(frame, keys, key_views, np.array([r[:w] for r in rows if (r >= 0).sum() == w]))
-              for w in sorted({int((r >= 0).sum()) for r in rows})]
+    groups = _generate_groups(frame, keys, key_views, [np.array([r[:w] for r in rows if (r >= 0).sum() == w])
+                                                       for w in sorted({int((r >= 0).sum()) for r in rows})])
     check = ShotCheck(scene, landmark, field=field)
     moves, considered, collided = _best_per_category(frame, field, safety, groups, check, bool(mine))
     if not moves:
