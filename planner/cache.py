@@ -23,6 +23,7 @@ import importlib.util
 import json
 import math
 import os
+import queue
 import re
 import tempfile
 import threading
@@ -31,7 +32,7 @@ import warnings
 import zipfile
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
-from collections.abc import Hashable, Iterable, Mapping
+from collections.abc import Callable, Hashable, Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +48,11 @@ STALE_TMP_S = 3600.0  # a temporary file this old was left by a killed writer
 
 
 def cache_dir() -> Path:
-    """The cache directory (created on demand): ``$FLYBY_CACHE_DIR`` or the user cache dir."""
+    """The cache directory (created on demand): ``$FLYBY_CACHE_DIR`` or the user cache dir; for
+    work run later (:func:`run_later`), the one it was when the work was queued."""
+    later = getattr(_LATER, "directory", None)
+    if later is not None:
+        return later
     path = Path(os.environ.get(ENV_VAR) or platformdirs.user_cache_dir("flyby-studio"))
     path.mkdir(parents=True, exist_ok=True)
     return path
@@ -386,8 +391,49 @@ def save_object_later(key: str, obj: object) -> None:
     _WRITER.submit(write)
 
 
+_LATER = threading.local()  # .directory: the cache folder of the work run_later is running
+_LATER_QUEUE: queue.Queue = queue.Queue()
+_LATER_LOCK = threading.Lock()
+_LATER_STARTED: list[threading.Thread] = []
+
+
+def run_later(work: Callable[[], None]) -> None:
+    """Run ``work`` on a background thread, one piece after another: work a plan's next edit may
+    need, done ahead while the user is busy. It reads and writes the cache folder of now, not
+    of when it runs (a test or studio may have moved on to another). The thread is a daemon: a
+    process that ends (a CLI plan) does not wait for work that only a next edit would use;
+    what the work queued for the writer is still written."""
+    directory = cache_dir()
+
+    def run() -> None:
+        _LATER.directory = directory
+        try:
+            work()
+        finally:
+            _LATER.directory = None
+
+    with _LATER_LOCK:
+        if not _LATER_STARTED:
+            _LATER_STARTED.append(threading.Thread(target=_run_queued, name="flyby-later", daemon=True))
+            _LATER_STARTED[0].start()
+    _LATER_QUEUE.put(run)
+
+
+def _run_queued() -> None:
+    while True:
+        work = _LATER_QUEUE.get()
+        try:
+            work()
+        except Exception:  # noqa: BLE001 - work done ahead only saves time; the edit does it again
+            pass
+        finally:
+            _LATER_QUEUE.task_done()
+
+
 def flush_writes() -> None:
-    """Wait until every :func:`save_object_later` so far is on disk, and pruned to the limit."""
+    """Wait until every :func:`run_later` and :func:`save_object_later` so far is done, its
+    writes on disk and pruned to the limit."""
+    _LATER_QUEUE.join()
     for _ in range(2):  # the second wait covers the prunes that the writes queued
         _WRITER.submit(lambda: None).result()
 
@@ -541,6 +587,17 @@ class MemoryCache:
                     self.nbytes += size - entry[1]
                     entry[1] = size
             self._evict()
+
+    def measure(self, key: Hashable, value: object) -> None:
+        """Measure ``value`` again if it is still the entry under ``key`` (it grew after the
+        request that used it was settled: work done ahead, in the background)."""
+        with self._lock:
+            entry = self._entries.get(key)
+            if entry is not None and entry[0] is value:
+                size = nbytes_of(value)
+                self.nbytes += size - entry[1]
+                entry[1] = size
+                self._evict()
 
     def _evict(self) -> None:
         while self.nbytes > self.budget_bytes and self._entries:

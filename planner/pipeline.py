@@ -12,6 +12,7 @@ the code computing them: a restarted studio plans the same scene from disk.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import time
@@ -133,12 +134,24 @@ class Planner:
         """Plan the scene's flight request; raises RequestError / PlanningError with a reason."""
         self.memory.begin()
         cache.begin_request()
+        ahead: list[tuple[str, tuple, ZoneGraphs]] = []
         try:
-            return self._plan(scene, progress or (lambda stage, fraction: None))
+            result = self._plan(scene, progress or (lambda stage, fraction: None), ahead)
         finally:
             self.memory.settle()
+        for skey, key, graphs in ahead:  # after the plan, so that it does not wait for them
+            cache.run_later(functools.partial(self._build_ahead, skey, key, graphs))
+        return result
 
-    def _plan(self, scene: Scene, report: Progress) -> PlanResult:
+    def _build_ahead(self, skey: str, key: tuple, graphs: ZoneGraphs) -> None:
+        """The route levels an edit may need next (:meth:`ZoneGraphs.build_ahead`); the graphs
+        and the scene's level clearance are measured again in the memory cache once built. Only
+        speed depends on it: a graph is the same whether built here or on demand."""
+        if graphs.build_ahead():
+            self.memory.measure(key, graphs)
+            self.memory.measure(("clearance", skey), graphs.clearance)
+
+    def _plan(self, scene: Scene, report: Progress, ahead: list) -> PlanResult:
         t_total = time.perf_counter()
         timings: dict[str, float] = {}
         req = scene.request
@@ -192,7 +205,7 @@ class Planner:
                     ids.append(len(nodes))
                     nodes.append(Node.of_move(mv, j, rev))
             clusters.append(ids)
-        costs, routes, switch_m = self._transitions(scene, skey, safety, nodes, fields, names)
+        costs, routes, switch_m = self._transitions(scene, skey, safety, nodes, fields, names, ahead)
         timings["transitions"] = time.perf_counter() - t
 
         report("chain", 0.0)
@@ -296,13 +309,14 @@ class Planner:
         return found
 
     def _transitions(self, scene: Scene, skey: str, safety: Safety, nodes: list[Node],
-                     fields: dict[str, ViewQualityField], names: list[str]):
+                     fields: dict[str, ViewQualityField], names: list[str], ahead: list):
         """Cost matrix, routes and camera pans of every chain edge, reusing blocks whose node groups
         did not change.
 
         A group is the start view, the end view or one landmark's moves; the edges between two
         groups are cached (in memory and on disk) as one :class:`EdgeBlock`. The missing blocks'
-        edges are routed together, in one batch.
+        edges are routed together, in one batch. The route graphs used go to ``ahead`` (the
+        levels next to theirs are built after the plan).
         """
         groups = [[0], [1]] + [[i for i, n in enumerate(nodes) if n.landmark == name] for name in names]
         group_of = {i: g for g, members in enumerate(groups) for i in members}
@@ -313,7 +327,7 @@ class Planner:
         block_key = {b: ("edges", skey, gkeys[b[0]], gkeys[b[1]]) for b in wanted}
         blocks = {b: self._recall(block_key[b], _EDGES_CODE) for b in wanted}
         missing = [b for b in wanted if blocks[b] is None]
-        graphs = self._zone_graphs(scene, skey, safety, fields, build=bool(missing))
+        graphs_key, graphs = self._zone_graphs(scene, skey, safety, fields, build=bool(missing))
         if missing:
             todo = [(u, v) for u, v in pairs if blocks[(group_of[u], group_of[v])] is None]
             points = np.array([nodes[u].exit for u in range(len(nodes))] +
@@ -321,6 +335,7 @@ class Planner:
             endpoint_of = {(i, "exit"): i for i in range(len(nodes))}
             endpoint_of.update({(i, "entry"): len(nodes) + i for i in range(len(nodes))})
             table = transition_table(nodes, fields, RoutePlanner(graphs, points), endpoint_of, todo)
+            ahead.append((skey, graphs_key, graphs))
             for b in missing:
                 rows, cols = groups[b[0]], groups[b[1]]
                 block = EdgeBlock(table.cost[np.ix_(rows, cols)].copy(),
@@ -339,8 +354,9 @@ class Planner:
         return costs, routes, switch_m
 
     def _zone_graphs(self, scene: Scene, skey: str, safety: Safety, fields: dict[str, ViewQualityField],
-                     build: bool = True) -> ZoneGraphs | None:
-        """Route graphs over the area around the landmarks' viewing spaces and the views.
+                     build: bool = True) -> tuple[tuple, ZoneGraphs | None]:
+        """Route graphs over the area around the landmarks' viewing spaces and the views, with
+        their memory cache key.
 
         With ``build=False`` only what is in memory (None if not), so that a plan whose edges
         are all cached still keeps its scene's graphs from being evicted.
@@ -353,14 +369,14 @@ class Planner:
         clearance = self.memory.get(("clearance", skey))
         graphs = self.memory.get(key)
         if graphs is not None and graphs.clearance is clearance:
-            return graphs
+            return key, graphs
         if not build:
-            return None
+            return key, None
         if clearance is None:
             disk_key = self._disk_key(("clearance", skey), _ROUTES_CODE) if self.disk_cache else None
             clearance = self.memory.put(("clearance", skey), LevelClearance(safety, disk_key), grows=True)
-        return self.memory.put(key, ZoneGraphs(safety, shapely.box(*np.round(lo, -1), *np.round(hi, -1)),
-                                               clearance), grows=True)
+        return key, self.memory.put(key, ZoneGraphs(safety, shapely.box(*np.round(lo, -1), *np.round(hi, -1)),
+                                                    clearance), grows=True)
 
 
 def min_clearance(safety: Safety, points: np.ndarray, reach_m: float = CLEARANCE_REACH_M) -> float:

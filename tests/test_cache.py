@@ -11,6 +11,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -79,6 +80,23 @@ def test_memory_cache_measures_growing_values_again():
     grows["level"] = _array(4)
     memo.settle()
     assert memo.nbytes >= small + 4 * MB
+
+
+def test_memory_cache_measures_a_value_grown_after_its_request_again():
+    """Work done ahead in the background grows a value its request has settled: measured
+    again only while it is still the entry under its key."""
+    memo = cache.MemoryCache(10 * MB)
+    memo.begin()
+    grown: dict[str, np.ndarray] = {}
+    memo.put("g", grown, grows=True)
+    memo.settle()
+    memo.begin()
+    grown["level"] = _array(1)
+    memo.measure("g", grown)
+    assert memo.nbytes == cache.nbytes_of(grown) > MB
+    memo.put("g", {})
+    memo.measure("g", grown)  # replaced meanwhile: not measured, not put back
+    assert memo.get("g") == {} and memo.nbytes == cache.nbytes_of({})
 
 
 def test_nbytes_counts_shared_buffers_once_and_skips_what_is_not_owned():
@@ -218,6 +236,7 @@ def test_planner_memory_stays_within_budget_and_plans_do_not_change(plans):
         want = unbounded.plan(edited)
         assert np.array_equal(got.trajectory.positions_m, want.trajectory.positions_m)
         memo = bounded.memory
+        cache.flush_writes()  # the route levels built ahead after the plan are measured too
         # over this small budget, what is left after a request is what it used, nothing older
         assert all(entry[2] == memo._request for entry in memo._entries.values())
         assert memo.nbytes == sum(entry[1] for entry in memo._entries.values())
@@ -273,7 +292,10 @@ def test_disk_entries_of_other_code_are_not_used(plans, monkeypatch):
 
 @pytest.fixture
 def folder(tmp_path, monkeypatch):
-    """A private cache folder of this test, with the limit set through the environment."""
+    """A private cache folder of this test, with the limit set through the environment (once
+    the work earlier tests left to the background writer is done: under this test's limit, its
+    writes would prune their folder)."""
+    cache.flush_writes()
     monkeypatch.setenv(cache.ENV_VAR, str(tmp_path / "cache"))
     monkeypatch.setattr(cache, "_USED", set())
     return cache.cache_dir()
@@ -306,6 +328,19 @@ def test_the_disk_cache_stays_within_its_limit_and_removes_the_least_recently_us
     assert {"new", "e00", "e01"} <= set(left), "the most recently used entries stay"
     kept = sorted(int(k[1:]) for k in left if k.startswith("e") and k not in ("e00", "e01"))
     assert kept and kept == list(range(30 - len(kept), 30)), "the older entries went first"
+
+
+def test_work_run_later_writes_to_the_cache_folder_it_was_queued_for(folder, tmp_path, monkeypatch):
+    """Work a plan queued for later (route levels built ahead) keeps to that plan's cache
+    folder, though the process has moved on to another by the time it runs."""
+    started, release = threading.Event(), threading.Event()
+    cache.run_later(lambda: started.set() or release.wait(10))  # holds the writer
+    started.wait(10)
+    cache.run_later(lambda: cache.save_object_later("ahead", {"a": np.arange(3.0)}))
+    monkeypatch.setenv(cache.ENV_VAR, str(tmp_path / "next"))
+    release.set()
+    cache.flush_writes()
+    assert "ahead" in _sizes(folder) and not (tmp_path / "next").exists()
 
 
 def test_many_writes_stay_within_the_limit_but_never_lose_what_the_request_wrote(folder, monkeypatch):

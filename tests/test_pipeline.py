@@ -304,6 +304,40 @@ def test_an_edit_flies_the_same_whatever_was_planned_before_it(tmp_path, monkeyp
         np.testing.assert_allclose(result.trajectory.tilt_deg, fresh.trajectory.tilt_deg, atol=1e-9)
 
 
+def test_route_levels_an_edit_may_need_are_built_ahead_and_route_as_built_on_demand(plans, monkeypatch):
+    """After a plan, the route level below the lowest it used is built in the background: fig1's
+    key view moved 5 m outwards (bench_plan's edit) lowers a move's ends to the 20 m level, and
+    the session's edit then builds no graph. It flies what a planner building that level on
+    demand flies (moves, edges and route graphs all computed again)."""
+    from tests.bench.bench_plan import _moved_keyview
+
+    scene = sample_scene("fig1_three_landmarks")
+    planner, base = plans.planner("fig1_three_landmarks"), plans.result("fig1_three_landmarks")
+    flush_writes()  # the plan's work done after it
+    (graphs,) = [v[0] for k, v in planner.memory._entries.items() if k[0] == "graphs"]
+    assert (20.0, False) in graphs._levels, "the level below the plan's lowest (40 m) is built"
+    built, searched = [], []
+    real_distances, real_corners = routes.LevelClearance._distances, routes._convex_corners
+    monkeypatch.setattr(routes.LevelClearance, "_distances",
+                        lambda self, level: built.append(level) or real_distances(self, level))
+    monkeypatch.setattr(routes, "_convex_corners", lambda geom: built.append(geom) or real_corners(geom))
+    real_search = routes.RoutePlanner._search
+    monkeypatch.setattr(routes.RoutePlanner, "_search",
+                        lambda self, level, *a: searched.append(level) or real_search(self, level, *a))
+    edited = _moved_keyview(scene, base, 5.0)[0]
+    session = planner.plan(edited)
+    assert 20.0 in searched and not built, "the edit routed on the level built ahead"
+    real_recall = pipeline.Planner._recall
+    monkeypatch.setattr(pipeline.Planner, "_recall",
+                        lambda self, key, code: None if key[0] in ("moves", "edges") else real_recall(self, key, code))
+    monkeypatch.setattr(routes.LevelClearance, "recall", lambda self, what, key: None)
+    on_demand = pipeline.Planner().plan(edited)
+    assert 20.0 in built, "built on demand this time"
+    np.testing.assert_array_equal(on_demand.trajectory.positions_m, session.trajectory.positions_m)
+    np.testing.assert_array_equal(on_demand.trajectory.heading_deg, session.trajectory.heading_deg)
+    assert on_demand.chain.cost == session.chain.cost
+
+
 @pytest.mark.parametrize("change, message", [
     (dict(start=None), "needs a start view and an end view"),
     (dict(end=None), "needs a start view and an end view"),

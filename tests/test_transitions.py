@@ -93,6 +93,27 @@ def test_sight_line_clearance_is_the_free_distance_on_the_grid_and_to_it_off_it(
     assert got[3] == graph.free_m[0, 0] * graph.free_unit_m > 0.0, "the raster's corner cell"
 
 
+def test_the_levels_next_to_those_built_are_built_ahead_as_they_would_be_on_demand():
+    """After a plan the route levels one below the lowest and one above the highest built are
+    built ahead (where an edit that lowers or raises a move routes next), never below the
+    floor's level (20 m) or above the highest climb level (the 120 m ceiling); a level built
+    ahead is the graph built on demand: corners, their sight lines and the distance map."""
+    graphs = ZoneGraphs(Safety.of(constructed_scene(WALL)), REGION)
+    graphs.level(60.0), graphs.level(80.0)
+    assert graphs.ahead() == [(40.0, False), (100.0, False)]
+    assert graphs.build_ahead()
+    assert graphs.ahead() == [(20.0, False), (120.0, False)]
+    graphs.build_ahead()
+    assert graphs.ahead() == [] and not graphs.build_ahead()
+    ahead = graphs.level(40.0)
+    on_demand = ZoneGraphs(Safety.of(constructed_scene(WALL)), REGION).level(40.0)
+    assert len(ahead.corners) == 4 and len(ahead.corner_edges[0]) > 0, "the wall's four corners"
+    np.testing.assert_array_equal(ahead.corners, on_demand.corners)
+    for got, want in zip(ahead.corner_edges, on_demand.corner_edges):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(ahead.free_m, on_demand.free_m)
+
+
 def test_route_climbs_when_the_only_way_is_over():
     # a closed courtyard of 40 m buildings (zones up to 60 m) around the first endpoint
     ring = ring_of_blocks(0.0, 0.0, 70.0, 40.0, "Low wall")

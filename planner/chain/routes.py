@@ -12,6 +12,7 @@ over it; every candidate leg is then checked against the terrain exactly.
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
@@ -205,6 +206,9 @@ class LevelClearance:
     def __init__(self, safety: Safety, disk_key: str | None = None):
         self.safety = safety
         self.disk_key = disk_key
+        # held while a level graph is built: the graphs of a scene's regions fill these maps, one
+        # of them maybe in the background (ZoneGraphs.build_ahead)
+        self.lock = threading.Lock()
         self._free: dict[float, np.ndarray] = {}
         # (level, zones met) -> corners and sight lines, for _LevelGraph
         self.corner_graphs: OrderedDict[tuple, _Sights] = OrderedDict()
@@ -315,9 +319,48 @@ class ZoneGraphs:
     def level(self, level_m: float, terrain: bool = True) -> _LevelGraph:
         """The graph of one level; ``terrain=False`` leaves the terrain out (zones only)."""
         key = (level_m, terrain and self.safety.limits is not None)
-        if key not in self._levels:
-            self._levels[key] = _LevelGraph(self.safety, level_m, self.region, self.clearance, key[1])
-        return self._levels[key]
+        found = self._levels.get(key)
+        if found is None:
+            with self.clearance.lock:  # built here or, meanwhile, by build_ahead
+                found = self._levels.get(key)
+                if found is None:
+                    found = _LevelGraph(self.safety, level_m, self.region, self.clearance, key[1])
+                    self._levels[key] = found
+        return found
+
+    @cached_property
+    def climb_levels(self) -> np.ndarray:
+        """The cruise levels a route may climb to: up to the ceiling (over the highest ground)."""
+        top = self.safety.ceiling_m
+        lowest = LEVEL_STEP_M
+        if self.safety.terrain is not None:  # levels up to the ceiling over the highest ground
+            ground = _ground_in(self.safety.terrain, self.region)
+            top += float(ground.max())
+            lowest = np.ceil(float(ground.min()) / LEVEL_STEP_M) * LEVEL_STEP_M + LEVEL_STEP_M
+        return np.arange(lowest, top + 1e-9, LEVEL_STEP_M)
+
+    def ahead(self) -> list[tuple[float, bool]]:
+        """The levels next to those built (one below the lowest, one above the highest) that a
+        route could use and that are not built: where an edit that lowers or raises a move ends
+        up. A route's lowest level is its lower endpoint's, at or above the flight floor (over
+        the lowest ground of the region)."""
+        ground = _ground_in(self.safety.terrain, self.region).min() if self.safety.terrain is not None else 0.0
+        lowest = np.floor((self.safety.floor_m + ground) / LEVEL_STEP_M) * LEVEL_STEP_M
+        highest = self.climb_levels[-1] if len(self.climb_levels) else -np.inf
+        out = []
+        for terrain in sorted({t for _, t in self._levels}):
+            built = sorted(level for level, t in self._levels if t == terrain)
+            out += [(level, terrain) for level in (built[0] - LEVEL_STEP_M, built[-1] + LEVEL_STEP_M)
+                    if lowest <= level <= highest and (level, terrain) not in self._levels]
+        return out
+
+    def build_ahead(self) -> bool:
+        """Build the :meth:`ahead` levels, in the background after a plan (the next edit then
+        finds them ready; a graph is the same whenever it is built). True if any was built."""
+        todo = self.ahead()
+        for level, terrain in todo:
+            self.level(level, terrain)
+        return bool(todo)
 
 
 class RoutePlanner:
@@ -356,16 +399,6 @@ class RoutePlanner:
         while nodes[-1] != a:
             nodes.append(int(pred[nodes[-1]]))
         return self._graph[(level, terrain)][1][nodes[::-1]]
-
-    @cached_property
-    def _climb_levels(self) -> np.ndarray:
-        top = self.safety.ceiling_m
-        lowest = LEVEL_STEP_M
-        if self.safety.terrain is not None:  # levels up to the ceiling over the highest ground
-            ground = _ground_in(self.safety.terrain, self.graphs.region)
-            top += float(ground.max())
-            lowest = np.ceil(float(ground.min()) / LEVEL_STEP_M) * LEVEL_STEP_M + LEVEL_STEP_M
-        return np.arange(lowest, top + 1e-9, LEVEL_STEP_M)
 
     def routes(self, pairs: list[tuple[int, int]]) -> list[Route | None]:
         """The shortest safe route for each endpoint pair (a, b) found among the levels
@@ -415,7 +448,7 @@ class RoutePlanner:
                             if best[k] is None or best[k].length_m > 1.05 * straight[k]], dtype=np.int64)
         if self.safety.terrain is not None:  # first, so that fewer pairs need to climb below
             self._over_terrain(best, a, b, straight)
-        for level in self._climb_levels:
+        for level in self.graphs.climb_levels:
             # a climb to this level is at least as long as its plan length and its climbs, so a
             # pair whose route is already shorter gains nothing here or higher up
             known = np.array([best[k].length_m if best[k] is not None else np.inf for k in pending])
@@ -452,7 +485,7 @@ class RoutePlanner:
         tries = []
         for k in pending:
             low = float(np.floor(min(za[k], zb[k]) / LEVEL_STEP_M) * LEVEL_STEP_M)
-            tries += [(k, level) for level in [low, *[float(v) for v in self._climb_levels
+            tries += [(k, level) for level in [low, *[float(v) for v in self.graphs.climb_levels
                                                       if v > max(za[k], zb[k])][:1]]]
         for level in sorted({level for _, level in tries}):
             self._search(level, False, [a[k] for k, at in tries if at == level])
