@@ -31,13 +31,13 @@ from planner.field.quality import FIELD_CODE, ViewQualityField, compute_field, f
 from planner.flight.smoothing import SmoothingError, assemble
 from planner.flight.trajectory import Trajectory
 from planner.moves.local import LocalMove, MoveSet, plan_moves
-from planner.safety import Safety
+from planner.safety import PairDistance, Safety
 from planner.scene import Pose, Role, Scene
 
 Progress = Callable[[str, float], None]
 _RETRIES = 6  # chain re-solves after a transition or move fails to smooth safely
 CLEARANCE_REACH_M = 60.0  # structures farther from the flight than this do not set its clearance
-CLEARANCE_BATCH = 64  # points measured at a time by min_clearance
+CLEARANCE_BATCH = 64  # min_clearance measures every point of so few; pairs taken at a time
 CLEARANCE_RUN = 32  # successive points whose nearby zones min_clearance looks up together
 MEMORY_BUDGET_BYTES = 192 * 2**20  # results of earlier edits kept beyond what a plan uses
 # code that moves and transitions depend on (and what it imports, which source_version follows):
@@ -393,76 +393,82 @@ def min_clearance(safety: Safety, points: np.ndarray, reach_m: float = CLEARANCE
 
 
 def _least_structure_clearance(safety: Safety, pts: np.ndarray, reach_m: float) -> float:
-    """The least distance from the points (N,3) to a structure, within ``reach_m``.
+    """The least distance from the points (N,3) to a structure, at most ``reach_m``.
 
     The distance to a prism is at least the plan distance to its footprint's bounding box and
-    the height above its top (or below its base); points are measured in the order of that
-    lower bound until it reaches the least clearance found (New York: 64 of 2,500 points,
-    0.2 -> 0.02 s). Structures beyond the reach of the zone query bound a point by that reach;
-    a least clearance that far out is what measuring every point together gives: the distance
-    to every structure near any point (:func:`_least_distance_to`).
+    the height above its top (or below its base). (point, structure) pairs are taken in the
+    order of that bound, CLEARANCE_BATCH at a time, until it reaches the least distance found;
+    in a batch, the pairs whose prism (footprint and height range) is nearer than that are
+    measured, each against that structure alone. London's key-view replan has 50,000 pairs and
+    measures 3 (it measured 64 points against a collision model of the 29 structures near
+    them, 7 ms to build). A structure whose zone is farther than reach - r_s from a point in
+    plan is farther than the reach from it, so the zones near runs of points
+    (:func:`_near_runs`) hold every pair that can count. fcl's distance to a model is its least
+    distance to a triangle: the same value whether the model holds one structure or many.
     """
     near_m = max(reach_m - safety.radius_m, 1.0)  # the reach Safety.clearance queries zones with
-    pi, si = _near_pairs(safety, pts, near_m)  # a superset of the zones within near_m of each point
-    bound = np.full(len(pts), near_m)
-    np.minimum.at(bound, pi, _lower_bounds(safety, pts, pi, si))
-    order = np.argsort(bound, kind="stable")
-    best = np.inf
-    for start in range(0, len(order), CLEARANCE_BATCH):
-        if bound[order[start]] >= min(best, near_m):  # the rest: farther, or nothing in reach
-            break
-        batch = pts[order[start:start + CLEARANCE_BATCH]]
-        best = min(best, float(safety.clearance(batch, reach_m, terrain=False).min()))
-    return best if best < near_m else _least_distance_to(safety, pts, reach_m)
-
-
-def _least_distance_to(safety: Safety, pts: np.ndarray, reach_m: float) -> float:
-    """``safety.clearance(pts, reach_m, terrain=False).min()``: the least distance to the
-    structures near any of the points, measured in the order of the same lower bound as
-    :func:`_least_structure_clearance` (over all those structures) until it reaches the least
-    found (fig1's key-view replan, clearance 49 m: 2,591 -> 64 points measured)."""
-    near = safety.structures_near(pts, reach_m)
-    if not len(near):
-        return float(reach_m)
-    pi, si = np.repeat(np.arange(len(pts)), len(near)), np.tile(near, len(pts))
-    bound = _lower_bounds(safety, pts, pi, si).reshape(len(pts), len(near)).min(axis=1)
-    order = np.argsort(bound, kind="stable")
+    runs, structures = _near_runs(safety, pts, near_m)
+    bound = _lower_bounds(safety, pts, runs, structures).ravel()  # pair k * RUN + i: point i of run k
+    left = np.flatnonzero(bound < reach_m)
+    distance = PairDistance(safety)
     best = float(reach_m)
-    for start in range(0, len(order), CLEARANCE_BATCH):
-        if bound[order[start]] >= best:
+    while len(left):
+        if len(left) > CLEARANCE_BATCH:  # the next least bounds, then the rest
+            first = np.argpartition(bound[left], CLEARANCE_BATCH)[:CLEARANCE_BATCH]
+            batch, left = left[first], np.delete(left, first)
+        else:
+            batch, left = left, left[:0]
+        if bound[batch].min() >= best + _BOUND_SLACK_M:
             break
-        best = min(best, float(safety.distance_to(pts[order[start:start + CLEARANCE_BATCH]], near, reach_m).min()))
+        point = runs[batch // CLEARANCE_RUN] * CLEARANCE_RUN + batch % CLEARANCE_RUN
+        structure = structures[batch // CLEARANCE_RUN]
+        prism = _prism_distances(safety, pts[point], structure) - _BOUND_SLACK_M
+        for k in np.argsort(prism, kind="stable").tolist():
+            if prism[k] >= best:
+                break
+            best = min(best, distance(pts[point[k]], int(structure[k])))
     return best
 
 
-def _lower_bounds(safety: Safety, pts: np.ndarray, pi: np.ndarray, si: np.ndarray) -> np.ndarray:
-    """Per (point, structure) pair, at most the point's distance to the structure's prism: the
-    plan distance to its footprint's bounding box or the height above its top (below its base)."""
-    box = safety.prism_bounds[si]
-    gap = np.maximum(np.maximum(box[:, :2] - pts[pi, :2], pts[pi, :2] - box[:, 2:4]), 0.0)
-    z = pts[pi, 2]
-    above = np.maximum(z - box[:, 5], box[:, 4] - z)
-    return np.maximum(np.hypot(gap[:, 0], gap[:, 1]), above)
+_BOUND_SLACK_M = 1e-6  # fcl's distances may fall short of the exact ones by rounding
 
 
-def _near_pairs(safety: Safety, pts: np.ndarray, near_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """(point, structure) index pairs: every zone whose bounding box is within ``near_m`` of a
-    point on both plan axes, and some farther ones.
+def _prism_distances(safety: Safety, pts: np.ndarray, structures: np.ndarray) -> np.ndarray:
+    """Distance from each point (N,3) to the prism of the structure paired with it (N,): exact
+    outside the prism (0 inside), from the footprint's plan distance and the height range."""
+    plan = shapely.distance(safety.footprints[structures], shapely.points(pts[:, 0], pts[:, 1]))
+    base, top = safety.prism_bounds[structures, 4], safety.prism_bounds[structures, 5]
+    return np.hypot(plan, np.maximum(np.maximum(pts[:, 2] - top, base - pts[:, 2]), 0.0))
 
-    The zone tree is queried with one box per run of CLEARANCE_RUN successive points (a flight's
-    samples are metres apart), not one per point (Sea World's 2,390 flight points: 9 -> 5.5 ms
-    CPU for the least clearance). A zone that only the run's box reaches is more than ``near_m``
-    from the point on one axis, so its lower bound in :func:`_least_structure_clearance` is
-    beyond ``near_m`` and bounds nothing: the bounds are the same as with a box per point.
+
+def _near_runs(safety: Safety, pts: np.ndarray, near_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(run, structure) index pairs, run k being points k * CLEARANCE_RUN onwards: every zone
+    whose bounding box is within ``near_m`` of a point of the run on both plan axes.
+
+    The zone tree is queried with one box per run of successive points (a flight's samples are
+    metres apart), not one per point (Sea World's 2,390 flight points: 9 -> 5.5 ms CPU for the
+    least clearance). A zone that only the run's box reaches is more than ``near_m`` from the
+    point on one axis, so its lower bound in :func:`_least_structure_clearance` is beyond the
+    reach and bounds nothing.
     """
     starts = np.arange(0, len(pts), CLEARANCE_RUN)
     lo = np.minimum.reduceat(pts[:, :2], starts, axis=0) - near_m
     hi = np.maximum.reduceat(pts[:, :2], starts, axis=0) + near_m
-    ri, si = safety.tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
-    first = starts[ri]
-    lens = np.minimum(CLEARANCE_RUN, len(pts) - first)
-    offset = np.arange(lens.sum()) - np.repeat(np.cumsum(lens) - lens, lens)
-    return np.repeat(first, lens) + offset, np.repeat(si, lens)
+    return safety.tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+
+
+def _lower_bounds(safety: Safety, pts: np.ndarray, runs: np.ndarray, structures: np.ndarray) -> np.ndarray:
+    """(K, CLEARANCE_RUN): per (run, structure) pair and point of the run, at most the point's
+    distance to the structure's prism (inf past the last point): the plan distance to its
+    footprint's bounding box or the height above its top (below its base)."""
+    padded = np.full((-(-len(pts) // CLEARANCE_RUN) * CLEARANCE_RUN, 3), np.nan)
+    padded[:len(pts)] = pts
+    x, y, z = (padded[:, a].reshape(-1, CLEARANCE_RUN)[runs] for a in range(3))
+    box = safety.prism_bounds[structures].T[:, :, None]  # (6, K, 1)
+    gx = np.maximum(np.maximum(box[0] - x, x - box[2]), 0.0)
+    gy = np.maximum(np.maximum(box[1] - y, y - box[3]), 0.0)
+    bound = np.maximum(np.hypot(gx, gy), np.maximum(z - box[5], box[4] - z))
+    return np.where(np.isnan(bound), np.inf, bound)
 
 
 def plan(scene: Scene, *, progress: Progress | None = None, planner: Planner | None = None) -> PlanResult:

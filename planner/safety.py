@@ -28,6 +28,7 @@ from planner.terrain import Terrain, TerrainLimits
 _QUAD_SEGS = 8
 _CIRCUMSCRIBE = 1.0 / math.cos(math.pi / (4 * _QUAD_SEGS))
 _SHIFT = 4  # sub-pixel bits of OpenCV's rasteriser, for the height raster
+_PROBE_M = 1e-3  # radius of the sphere whose distance to the structures python-fcl measures
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class Violation:
 class Safety:
     """No-fly zones of a scene plus floor and ceiling, with vectorised point and segment tests."""
 
-    _NOT_OWNED = ("structures",)  # the scene's (for planner.cache.nbytes_of)
+    _NOT_OWNED = ("structures", "footprints")  # the scene's (for planner.cache.nbytes_of)
 
     def __init__(self, structures: tuple[Structure, ...], *, radius_m: float, floor_m: float,
                  ceiling_m: float, terrain: Terrain | None = None):
@@ -116,10 +117,17 @@ class Safety:
         return inside
 
     @cached_property
+    def footprints(self) -> np.ndarray:
+        """The structures' footprints, as an array for shapely's vectorised functions (N,)."""
+        out = np.empty(len(self.structures), dtype=object)
+        out[:] = [s.footprint for s in self.structures]
+        return out
+
+    @cached_property
     def prism_bounds(self) -> np.ndarray:
         """(N, 6) per structure: its footprint's plan bounding box (x0, y0, x1, y1), its base and
         its top, from which distances to its prism are bounded below."""
-        boxes = shapely.bounds(np.array([s.footprint for s in self.structures], dtype=object)).reshape(-1, 4)
+        boxes = shapely.bounds(self.footprints).reshape(-1, 4)
         heights = np.array([(s.base_m, s.height_m) for s in self.structures], float).reshape(-1, 2)
         return np.hstack([boxes, heights])
 
@@ -283,10 +291,24 @@ class Safety:
         import fcl
 
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        meshes = [self._mesh(i) for i in near]
-        meshes = [m for m in meshes if len(m[0])]
-        if not meshes:
+        model = self.collision_model(near)
+        if model is None:
             return np.full(len(pts), reach_m)
+        probe = fcl.CollisionObject(fcl.Sphere(_PROBE_M), fcl.Transform())
+        request, out = fcl.DistanceRequest(), np.empty(len(pts))
+        for i, p in enumerate(pts):
+            probe.setTranslation(p)
+            out[i] = fcl.distance(probe, model, request, fcl.DistanceResult()) + _PROBE_M
+        return np.minimum(out, reach_m)
+
+    def collision_model(self, indices: Sequence[int]):
+        """One python-fcl collision object of the structures ``indices``' prisms, or None when
+        they have no surface."""
+        import fcl
+
+        meshes = [m for m in (self._mesh(i) for i in indices) if len(m[0])]
+        if not meshes:
+            return None
         offsets = np.cumsum([0] + [len(v) for v, _ in meshes[:-1]])
         verts = np.concatenate([v for v, _ in meshes])
         faces = np.concatenate([f + o for (_, f), o in zip(meshes, offsets)])
@@ -294,13 +316,7 @@ class Safety:
         model.beginModel(len(verts), len(faces))
         model.addSubModel(verts, faces)
         model.endModel()
-        scene = fcl.CollisionObject(model, fcl.Transform())
-        probe = fcl.CollisionObject(fcl.Sphere(1e-3), fcl.Transform())
-        request, out = fcl.DistanceRequest(), np.empty(len(pts))
-        for i, p in enumerate(pts):
-            probe.setTranslation(p)
-            out[i] = fcl.distance(probe, scene, request, fcl.DistanceResult()) + 1e-3
-        return np.minimum(out, reach_m)
+        return fcl.CollisionObject(model, fcl.Transform())
 
     def _mesh(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """Closed mesh of structure ``index`` (all its polygons), built once."""
@@ -310,6 +326,33 @@ class Safety:
             verts, faces, _ = prism_meshes(polys, np.full(len(polys), s.base_m), np.full(len(polys), s.height_m))
             self._meshes[index] = verts, faces
         return self._meshes[index]
+
+
+class PairDistance:
+    """Distance (m) from a point to the surface of one structure, for measuring a few (point,
+    structure) pairs: each structure's collision model is built on first use, where
+    :meth:`Safety.distance_to` builds one of many (London: 7 ms for 29 buildings). fcl's
+    distance to a model is its least distance to a triangle, so the least over the pairs equals
+    what one model of them all gives."""
+
+    def __init__(self, safety: Safety):
+        import fcl
+
+        self.safety = safety
+        self._models: dict[int, object] = {}
+        self._probe = fcl.CollisionObject(fcl.Sphere(_PROBE_M), fcl.Transform())
+        self._request = fcl.DistanceRequest()
+
+    def __call__(self, point: np.ndarray, index: int) -> float:
+        import fcl
+
+        if index not in self._models:
+            self._models[index] = self.safety.collision_model([index])
+        model = self._models[index]
+        if model is None:
+            return math.inf
+        self._probe.setTranslation(point)
+        return fcl.distance(self._probe, model, self._request, fcl.DistanceResult()) + _PROBE_M
 
 
 def prism_meshes(polys: Sequence[Polygon], base: Sequence[float] | np.ndarray,

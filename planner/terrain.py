@@ -158,6 +158,8 @@ class Terrain:
         window = self.amsl[j0:int(j.max()) + k + 1, i0:int(i.max()) + k + 1]
         top = maximum_filter(np.where(np.isnan(window), -np.inf, window), size=2 * k + 1, mode="nearest")
         near = pts[:, 2] - (top[j - j0, i - i0] - self.datum_amsl_m) <= bound + 1e-9
+        if not near.any():  # the bound is the reach: every point is farther than that
+            return float(reach_m)
         return float(self.distance(pts[near], reach_m).min())
 
     def limits(self, radius_m: float, floor_m: float, ceiling_m: float) -> TerrainLimits:

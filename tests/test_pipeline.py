@@ -162,20 +162,25 @@ def test_min_clearance_is_the_least_clearance_of_every_point(plans, name, lower_
     assert pipeline.min_clearance(safety, points) == float(safety.clearance(points).min())
 
 
-def test_near_pairs_hold_every_zone_near_each_point_and_only_far_extras(plans):
+def test_near_runs_hold_every_zone_near_each_point_and_only_far_extras(plans):
     """The zones looked up per run of points include every zone a box around each point reaches,
     and any other pair is beyond the reach on a plan axis (so it bounds no clearance)."""
     safety, near_m = plans.safety("sea_world"), 40.0
     pts = plans.result("sea_world").trajectory.positions_m[::2]
-    pi, si = pipeline._near_pairs(safety, pts, near_m)
-    got = set(zip(pi.tolist(), si.tolist()))
+    runs, si = pipeline._near_runs(safety, pts, near_m)
+    run = pipeline.CLEARANCE_RUN
+    got = {(k * run + i, s) for k, s in zip(runs.tolist(), si.tolist()) for i in range(run) if k * run + i < len(pts)}
     want = set(zip(*(a.tolist() for a in safety.tree.query(shapely.box(
         pts[:, 0] - near_m, pts[:, 1] - near_m, pts[:, 0] + near_m, pts[:, 1] + near_m)))))
-    assert want and want <= got and len(got) == len(pi)
+    assert want and want <= got
     extra = np.array(sorted(got - want)).reshape(-1, 2)
     box = shapely.bounds(np.array([s.footprint for s in safety.structures], dtype=object))[extra[:, 1]]
     xy = pts[extra[:, 0], :2]
     assert (np.maximum(box[:, :2] - xy, xy - box[:, 2:]).max(axis=1) > near_m).all()
+    bounds = pipeline._lower_bounds(safety, pts, runs, si)
+    last = len(pts) - runs.max() * run  # points in the last run
+    assert bounds.shape == (len(runs), run) and np.isinf(bounds[runs == runs.max(), last:]).all()
+    assert np.isfinite(bounds[:, :last]).all() and (bounds[:, :last] >= 0.0).all()
 
 
 # ---- the request: order, key views, refusals ------------------------------------------------

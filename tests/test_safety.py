@@ -20,6 +20,8 @@ from shapely import affinity
 from shapely.geometry import box
 
 from planner import GeoOrigin, Role, Safety, Scene, Settings, Structure
+from planner.pipeline import min_clearance
+from planner.safety import PairDistance
 
 EPS = 1e-6
 GROW = 1.02  # zones may exceed the exact dilation by this factor of r_s, not more
@@ -144,7 +146,7 @@ def test_flyable_is_outside_zones_and_between_floor_and_ceiling(data: st.DataObj
     pts = data.draw(probe_points(world))
     ok = world.safety.flyable(pts)
     floor, ceiling = world.scene.settings.floor_m, world.scene.settings.ceiling_m
-    in_band = (pts[:, 2] >= floor) & (pts[:, 2] <= ceiling)
+    in_band = (pts[:, 2] >= floor - 1e-6) & (pts[:, 2] <= ceiling + 1e-6)  # out_of_altitude's tolerance
     assert not (ok & ~in_band).any()
     if world.solid:
         assert (world.distance(pts[ok]) >= world.r - EPS).all()
@@ -243,6 +245,35 @@ def test_clearance_is_the_distance_to_the_nearest_structure(data: st.DataObject)
     got = world.safety.clearance(pts[outside], reach_m=reach)
     want = np.minimum(distance[outside].min(axis=1), reach)
     assert np.allclose(got, want, atol=0.01)
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_pair_distances_are_those_of_one_model_of_all_structures(data: st.DataObject) -> None:
+    """Measured against one structure at a time, each distance is that of a model of that one
+    alone, and the least over the structures is bit for bit that of one model of them all."""
+    world = data.draw(worlds())
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    pts = np.column_stack([rng.uniform(-150, 150, 30), rng.uniform(-150, 150, 30), rng.uniform(0, 140, 30)])
+    safety = world.safety
+    pair = PairDistance(safety)
+    every = np.arange(len(safety.structures))
+    each = np.array([[pair(p, i) for i in every] for p in pts]).reshape(len(pts), -1)
+    for i in every:
+        assert np.array_equal(np.minimum(each[:, i], 1e9), safety.distance_to(pts, np.array([i]), 1e9))
+    assert np.array_equal(np.minimum(each.min(axis=1, initial=np.inf), 80.0), safety.distance_to(pts, every, 80.0))
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_least_clearance_of_a_flight_is_that_of_every_point(data: st.DataObject) -> None:
+    """min_clearance (lower bounds, pairs measured in their order) equals measuring every point
+    of a wandering flight among the structures, near or beyond the reach."""
+    world = data.draw(worlds())
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    steps = rng.normal(0.0, 4.0, (300, 3))
+    pts = np.array([rng.uniform(-150, 150), rng.uniform(-150, 150), rng.uniform(0, 140)]) + np.cumsum(steps, axis=0)
+    assert min_clearance(world.safety, pts) == float(world.safety.clearance(pts).min())
 
 
 def test_zone_is_r_s_wide_and_r_s_above_the_roof() -> None:

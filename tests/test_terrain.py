@@ -222,11 +222,12 @@ def test_hill_town_flight_keeps_clear_of_terrain_and_structures(hill_plan):
     assert np.ptp(p[:, 2]) > 80.0
 
 
-@pytest.mark.parametrize("lower_m", [0.0, 20.0, 45.0])
+@pytest.mark.parametrize("lower_m", [0.0, 20.0, 45.0, -30.0, -200.0])
 def test_least_distance_to_the_terrain_is_that_of_every_point(hill_plan, lower_m):
     """The pruned least distance is the least of measuring every point (to the half-diagonal of
-    the surface samples: the two measures' grids differ): the flight as planned, and lowered
-    towards the slopes and below the start view's ground."""
+    the surface samples: the two measures' grids differ): the flight as planned, lowered
+    towards the slopes and below the start view's ground, and raised (200 m: beyond the reach
+    everywhere, the reach)."""
     scene, _, result, _ = hill_plan
     points = result.trajectory.positions_m[::3] - [0.0, 0.0, lower_m]
     every = float(scene.terrain.distance(points).min())
