@@ -517,24 +517,24 @@ class HeightRaster:
 
     def classify(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(inside, unsure) for grounded zones."""
-        i, j, ok = self.cells_of(pts)
-        inside = np.zeros(len(pts), dtype=bool)
-        unsure = np.zeros(len(pts), dtype=bool)
-        ii, jj, z = i[ok], j[ok], pts[ok, 2]
-        cov = z <= self.covered[jj, ii]
-        inside[ok] = cov
-        unsure[ok] = ~cov & (z <= self.crossed[jj, ii])
-        return inside, unsure
+        flat, ok = self._flat_cells(pts)
+        z = pts[:, 2]
+        cov = z <= self.covered.ravel().take(flat)
+        return ok & cov, ok & ~cov & (z <= self.crossed.ravel().take(flat))
 
     def needs_exact(self, pts: np.ndarray) -> np.ndarray:
         """Points between the lowest bottom and the highest top of the lifted zones at their cell."""
-        out = np.zeros(len(pts), dtype=bool)
         if self.lifted_low is None:
-            return out
+            return np.zeros(len(pts), dtype=bool)
+        flat, ok = self._flat_cells(pts)
+        z = pts[:, 2]
+        return ok & (z >= self.lifted_low.ravel().take(flat)) & (z <= self.lifted_high.ravel().take(flat))
+
+    def _flat_cells(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat index of each point's cell in the grids (0 off the grid), and whether it is on it:
+        one look-up per grid, no gathering of the points on the grid first."""
         i, j, ok = self.cells_of(pts)
-        z = pts[ok, 2]
-        out[ok] = (z >= self.lifted_low[j[ok], i[ok]]) & (z <= self.lifted_high[j[ok], i[ok]])
-        return out
+        return np.where(ok, j * self.covered.shape[1] + i, 0), ok
 
 
 def _float32_outward(values: np.ndarray, up: bool) -> np.ndarray:

@@ -168,18 +168,32 @@ class Terrain:
 
 def bilinear(t: Terrain, grid: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
     """Bilinear sample of a node grid laid out like ``t`` at local points; ``fill`` off the grid."""
+    return bilinear_grids(t, (grid,), xy, (fill,))[0]
+
+
+def bilinear_grids(t: Terrain, grids: tuple[np.ndarray, ...], xy: np.ndarray,
+                   fills: tuple[float, ...]) -> list[np.ndarray]:
+    """:func:`bilinear` of several grids of one layout at the same points: their cells and weights
+    found once, the corners taken by flat index (the moves test a hundred thousand points a replan)."""
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-    ny, nx = grid.shape
+    ny, nx = grids[0].shape
     u = (xy[:, 0] - t.x0) / t.cell
     v = (xy[:, 1] - t.y0) / t.cell
     ok = (u >= 0) & (v >= 0) & (u <= nx - 1) & (v <= ny - 1)
     i = np.clip(np.floor(u).astype(np.int64), 0, max(nx - 2, 0))
     j = np.clip(np.floor(v).astype(np.int64), 0, max(ny - 2, 0))
     fu, fv = np.clip(u - i, 0.0, 1.0), np.clip(v - j, 0.0, 1.0)
-    i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
-    out = ((grid[j, i] * (1 - fu) + grid[j, i1] * fu) * (1 - fv)
-           + (grid[j1, i] * (1 - fu) + grid[j1, i1] * fu) * fv)
-    return np.where(ok, out, fill)
+    gu, gv = 1 - fu, 1 - fv
+    c00 = j * nx + i  # corners (i, j), (i1, j), (i, j1), (i1, j1) with i1 = min(i + 1, nx - 1)
+    c10 = c00 + (np.minimum(i + 1, nx - 1) - i)
+    up = (np.minimum(j + 1, ny - 1) - j) * nx
+    c01, c11 = c00 + up, c10 + up
+    out = []
+    for grid, fill in zip(grids, fills):
+        g = grid.ravel()
+        value = (g.take(c00) * gu + g.take(c10) * fu) * gv + (g.take(c01) * gu + g.take(c11) * fu) * fv
+        out.append(np.where(ok, value, fill))
+    return out
 
 
 class TerrainLimits:
@@ -211,8 +225,8 @@ class TerrainLimits:
 
     def at(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) flyable z at points, bilinear; off the model nothing is flyable."""
-        t = self.terrain
-        return bilinear(t, self.low, xy, NO_FLY_M), bilinear(t, self.high, xy, -NO_FLY_M)
+        low, high = bilinear_grids(self.terrain, (self.low, self.high), xy, (NO_FLY_M, -NO_FLY_M))
+        return low, high
 
     def outside(self, points: np.ndarray, tol_m: float = 1e-6) -> np.ndarray:
         """True where a point is below ``low`` or above ``high`` (N,)."""

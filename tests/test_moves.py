@@ -289,6 +289,41 @@ def test_cells_and_regions_seen_along_rows_are_the_distinct_ones(slab_frame, tow
     assert (np.bitwise_count(seen[:5]) == 0).all()
 
 
+@pytest.mark.parametrize("top", [True, False], ids=["top-region", "no-top-region"])
+def test_cells_seen_between_samples_are_those_of_every_point_between(slab_frame, tower, top):
+    """The points between successive samples are looked up only where the two samples are not
+    steadily in one cell: the same sets as looking every one up, also for rows that cut cell
+    corners, run along a sector's edge or a layer's boundary, or pass within a hair of them."""
+    f = LandmarkFrame.of(tower[0], TOWER) if top else slab_frame
+    rng = np.random.default_rng(5)
+    turn = np.radians(f.axis_heading_deg - 45.0)
+    edge = np.array([np.sin(turn), np.cos(turn)])  # a sector edge's direction in plan
+    t = np.linspace(0.0, 1.0, 30)
+    rows = []
+    for _ in range(400):
+        a, b = f.centroid + rng.uniform([-120, -120, -40], [120, 120, 90], (2, 3))
+        if rng.random() < 0.5:  # along or across a sector's edge, a hair or nothing off it
+            along = rng.uniform(-100, 100, 2)
+            off = rng.choice([0.0, 1e-9, -1e-7, 2e-6, 0.5])
+            normal = np.array([-edge[1], edge[0]])
+            a[:2], b[:2] = f.centroid[:2] + along[:, None] * edge + off * normal
+        if rng.random() < 0.3:  # on a layer boundary
+            a[2] = b[2] = f.floor_m + f.layer_m * rng.integers(0, LAYERS + 1)
+        rows.append(a + t[:, None] * (b - a))
+    # steep rows of three samples, from below h_min to over the layers and down: layers between
+    steep = f.centroid[:2] + rng.uniform(-120, 120, (200, 1, 2))
+    z = np.array([f.floor_m - 5.0, f.top_base_m + 30.0, f.floor_m + f.layer_m * 2.5])
+    steep = np.concatenate([np.broadcast_to(steep, (200, 3, 2)), np.broadcast_to(z[:, None], (200, 3, 1))], axis=2)
+    rows = np.array(rows)
+    for batch in (rows, steep):
+        mids = batch[:, :-1] + 0.5 * np.diff(batch, axis=1)
+        expected = _cells_seen(f, np.concatenate([batch, mids], axis=1))
+        np.testing.assert_array_equal(_cells_seen(f, batch, 1), expected)
+        assert (expected != _cells_seen(f, batch)).sum() > 5  # the points between do add cells
+    _, steady = f._cells(rows, steady=True)
+    assert 0.3 < steady.mean() < 0.99
+
+
 def test_polar_round_trip(slab_frame):
     rng = np.random.default_rng(7)
     psi, phi, dist = rng.uniform(-179, 179, 40), rng.uniform(-20, 70, 40), rng.uniform(5, 60, 40)

@@ -323,6 +323,26 @@ def test_height_raster_claims_only_what_the_zones_hold() -> None:
         if r.lifted_low is not None:
             over = np.array([[-85.0, 0.0, 75.0], [-85.0, 0.0, 30.0]])
             assert r.needs_exact(over).tolist() == [True, False] and safety.in_zone(over).tolist() == [True, False]
+        # on and off the grid, the cell's own heights decide: covered at or below the covered top,
+        # unsure up to the crossed top, between the lifted grids the exact test
+        rng = np.random.default_rng(len(items))
+        pts = np.column_stack([rng.uniform(r.x0 - 30, r.x0 + r.cell * (r.covered.shape[1] + 30), 50000),
+                               rng.uniform(r.y0 - 30, r.y0 + r.cell * (r.covered.shape[0] + 30), 50000),
+                               rng.uniform(0.0, 100.0, 50000)])
+        i, j = np.floor((pts[:, 0] - r.x0) / r.cell).astype(int), np.floor((pts[:, 1] - r.y0) / r.cell).astype(int)
+        on = (i >= 0) & (j >= 0) & (i < r.covered.shape[1]) & (j < r.covered.shape[0])
+        assert 0.05 < 1 - on.mean() < 0.5
+        ic, jc, z = np.where(on, i, 0), np.where(on, j, 0), pts[:, 2]
+        inside, unsure = r.classify(pts)
+        np.testing.assert_array_equal(inside, on & (z <= r.covered[jc, ic]))
+        np.testing.assert_array_equal(unsure, on & (z > r.covered[jc, ic]) & (z <= r.crossed[jc, ic]))
+        assert inside.any() and unsure.any()
+        if r.lifted_low is not None:
+            lifted = on & (z >= r.lifted_low[jc, ic]) & (z <= r.lifted_high[jc, ic])
+            np.testing.assert_array_equal(r.needs_exact(pts), lifted)
+            assert lifted.any()
+        else:
+            assert not r.needs_exact(pts).any()
 
 
 # ---- prism meshes ---------------------------------------------------------------------------------

@@ -82,6 +82,32 @@ def test_bilinear_sampling_is_exact_on_a_plane_and_no_data_is_an_error():
     assert low == pytest.approx(50.0 - 0.5) and high == pytest.approx(52.0)
 
 
+def test_grids_sampled_together_are_each_sampled_alone_by_its_four_nodes():
+    """bilinear_grids (one set of cells and weights for several grids) against the textbook
+    formula on each grid's [j, i] nodes, bit for bit: inside, on the last row and column, and
+    off the grid (the fills)."""
+    from planner.terrain import bilinear_grids
+
+    t = plane()
+    rng = np.random.default_rng(4)
+    ny, nx = t.amsl.shape
+    other = rng.uniform(-5.0, 5.0, (ny, nx))
+    far = t.x0 + t.cell * (nx - 1), t.y0 + t.cell * (ny - 1)
+    xy = np.vstack([rng.uniform([t.x0 - 20, t.y0 - 20], [far[0] + 20, far[1] + 20], (4000, 2)),
+                    np.c_[np.full(ny, far[0]), np.linspace(t.y0, far[1], ny)],  # the last column
+                    np.c_[np.linspace(t.x0, far[0], nx), np.full(nx, far[1])]])  # the last row
+    got = bilinear_grids(t, (t.amsl, other), xy, (np.nan, -7.0))
+    u, v = (xy[:, 0] - t.x0) / t.cell, (xy[:, 1] - t.y0) / t.cell
+    i, j = np.clip(np.floor(u).astype(int), 0, nx - 2), np.clip(np.floor(v).astype(int), 0, ny - 2)
+    fu, fv = np.clip(u - i, 0, 1), np.clip(v - j, 0, 1)
+    off = (u < 0) | (v < 0) | (u > nx - 1) | (v > ny - 1)
+    assert 0.1 < off.mean() < 0.5
+    for grid, fill, value in zip((t.amsl, other), (np.nan, -7.0), got):
+        expected = ((grid[j, i] * (1 - fu) + grid[j, i + 1] * fu) * (1 - fv)
+                    + (grid[j + 1, i] * (1 - fu) + grid[j + 1, i + 1] * fu) * fv)
+        np.testing.assert_array_equal(value, np.where(off, fill, expected))
+
+
 def test_geotiff_in_utm_is_reprojected_into_the_local_frame(tmp_path):
     scene = GEN.synthetic(GEN.HILL_TOWN, GEN.SEED + 100)
     GEN.write_hill_dem(scene, tmp_path / "dem.tif")

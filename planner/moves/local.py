@@ -68,6 +68,7 @@ ESTIMATE_MARGIN = 0.05  # ... and all within this much of them, or twice the err
 # 0.008 on the sample scenes) is what the costed ones show: fewer and a tighter margin suffice
 REPLAN_KEEP = 16  # framing.TRIES and a few
 REPLAN_MARGIN = 0.01
+STEADY_M = 1e-6  # a segment whose ends are this far from their sector's edges stays in it
 
 Sampled = ViewQualityField | FieldSampler  # what the scoring samples (a sampler: made once)
 
@@ -111,8 +112,11 @@ class MoveSet:
 
 
 def e_quality(quality: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """Eq. (3): one minus the mean view quality of the samples (last axis)."""
-    return 1.0 - np.average(quality, axis=-1, weights=weights)
+    """Eq. (3): one minus the mean view quality of the samples (last axis), weighted if given
+    (``np.average``'s sums, without its checks: the moves cost some fifty batches a replan)."""
+    if weights is None:
+        return 1.0 - np.mean(quality, axis=-1)
+    return 1.0 - (quality * weights).sum(axis=-1) / weights.sum(axis=-1)
 
 
 def e_axis(p_start: np.ndarray, p_end: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -181,6 +185,17 @@ class LandmarkFrame:
         compass azimuth 0 (the signs of its two coordinates, not an arctangent per point: the
         moves ask for millions).
         """
+        return self._cells(points)[0]
+
+    def _cells(self, points: np.ndarray, steady: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`cells`, and with ``steady`` whether every point of a straight segment between
+        successive points of a row (last axis but one) lies in their cell (..., n - 1).
+
+        A cell is convex (a quadrant of the turned plane times a height band), so a segment with
+        both ends in it stays in it; the computed cells agree too when both ends are in the same
+        band as computed (z between the ends' z, and the band a monotone function of z) and more
+        than STEADY_M from the quadrant's edges (the turned offsets' rounding is 1e-11 m).
+        """
         p = np.asarray(points, float)
         turn = np.radians(self.axis_heading_deg - 45.0)
         x, y = p[..., 0] - self.centroid[0], p[..., 1] - self.centroid[1]
@@ -193,9 +208,17 @@ class LandmarkFrame:
         sector = by_signs.take((3 * np.sign(north) + np.sign(east)).astype(np.int64) + 4, mode="clip")
         z = p[..., 2]
         radial = np.floor((z - self.floor_m) / self.layer_m)
-        above = LAYERS + np.floor((z - self.top_base_m) / self.top_layer_m) if self.top_layer_m > 0 else -1.0
-        layer = np.where(z < self.top_base_m, radial, above)
-        return np.where((layer >= 0) & (layer < LAYERS + TOP_LAYERS), layer.astype(np.int64) * SECTORS + sector, -1)
+        top = z >= self.top_base_m
+        if self.top_layer_m > 0:
+            layer = np.where(top, LAYERS + np.floor((z - self.top_base_m) / self.top_layer_m), radial)
+        else:
+            layer = np.where(top, float(LAYERS + TOP_LAYERS), radial)  # no cell above: one band
+        cells = np.where((layer >= 0) & (layer < LAYERS + TOP_LAYERS), layer.astype(np.int64) * SECTORS + sector, -1)
+        if not steady:
+            return cells, None
+        clear = (np.abs(east) > STEADY_M) & (np.abs(north) > STEADY_M)
+        return cells, ((layer[..., 1:] == layer[..., :-1]) & (sector[..., 1:] == sector[..., :-1])
+                       & clear[..., 1:] & clear[..., :-1])
 
     @property
     def has_top_region(self) -> bool:
@@ -321,11 +344,12 @@ def select_key_views(frame: LandmarkFrame, field: ViewQualityField, radius_m: fl
         chosen.append(p)
         chosen_cells.append(cell)
         alive &= (cells != cell) & (np.linalg.norm(pts - p, axis=1) > radius_m)
-    while alive.any():
-        i = int(np.argmax(np.where(alive, q, -np.inf)))
+    left = np.flatnonzero(alive)  # the voxels still eligible, in order (the first best wins)
+    while len(left):
+        i = left[np.argmax(q[left])]
         chosen.append(pts[i])
         chosen_cells.append(int(cells[i]))
-        alive &= (cells != cells[i]) & (np.linalg.norm(pts - pts[i], axis=1) > radius_m)
+        left = left[(cells[left] != cells[i]) & (np.linalg.norm(pts[left] - pts[i], axis=1) > radius_m)]
     return np.array(chosen, float).reshape(-1, 3), np.array(chosen_cells, np.int64)
 
 
@@ -500,7 +524,8 @@ def _score(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidat
         for n in np.unique(now):
             idx = todo[now == n]
             samples, ctrl_u = _sample_splines(cand.controls[idx], int(n))
-            steps = np.sqrt((np.diff(samples, axis=1) ** 2).sum(axis=2))
+            d = np.diff(samples, axis=1)
+            steps = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2 + d[..., 2] ** 2)  # a sum's order, no reduction
             longest = steps.max(axis=1)
             short = longest > max_step_m  # the parameter is not arc length: sample it finer
             counts[idx[short]] = _counts(np.ceil(n * longest[short] / max_step_m) + 1, min_samples, rungs)
@@ -598,9 +623,7 @@ def _costs(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidat
     along the samples are left to :func:`_angles`.
     """
     flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
-    seen = _cells_seen(frame, samples)
-    for w in np.arange(1, between + 1) / (between + 1):
-        seen |= _cells_seen(frame, samples[:, :-1] + w * np.diff(samples, axis=1))
+    seen = _cells_seen(frame, samples, between)
     quality = field.sample(samples.reshape(-1, 3)).reshape(samples.shape[:2])
     weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
                                         axis=1) / 2.0, 1e-9)
@@ -692,10 +715,19 @@ _REGION_CELLS = [sum(1 << c for c in range(LAYERS * SECTORS) if c % SECTORS == r
     + [sum(1 << c for c in range(LAYERS * SECTORS, (LAYERS + TOP_LAYERS) * SECTORS))]  # cells of each region
 
 
-def _cells_seen(frame: LandmarkFrame, points: np.ndarray) -> np.ndarray:
-    """The set of view cells (bits) each row of points (C, n, 3) visits: its bits or-ed along the
-    row (no sort of the thousands of samples)."""
-    return np.bitwise_or.reduce(_CELL_BITS.take(frame.cells(points) + 1), axis=1)
+def _cells_seen(frame: LandmarkFrame, samples: np.ndarray, between: int = 0) -> np.ndarray:
+    """The set of view cells (bits) each row of samples (C, n, 3) visits, also at ``between``
+    points evenly between successive samples: its bits or-ed along the row (no sort of the
+    thousands of samples). The points between are only looked up where the samples around them
+    are not in one cell steadily (:meth:`LandmarkFrame._cells`): elsewhere they add no cell."""
+    cells, steady = frame._cells(samples, steady=between > 0)
+    seen = np.bitwise_or.reduce(_CELL_BITS.take(cells + 1), axis=1)
+    if between > 0:
+        row, k = np.nonzero(~steady)
+        a, b = samples[row, k], samples[row, k + 1]
+        for w in np.arange(1, between + 1) / (between + 1):
+            np.bitwise_or.at(seen, row, _CELL_BITS.take(frame.cells(a + w * (b - a)) + 1))
+    return seen
 
 
 def _regions_seen(cells: np.ndarray) -> np.ndarray:
