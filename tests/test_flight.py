@@ -132,3 +132,27 @@ def test_limits_hold_on_random_smooth_paths(controls, accel, yaw_rate):
     traj = Trajectory(pos, heading, tilt, segment)
     lim = FlightLimits(accel_m_s2=accel, yaw_rate_deg_s=yaw_rate)
     assert_within_limits(traj, compute_flight(traj, Settings(), lim), lim)
+
+
+def test_the_speed_profile_is_numpys_forward_backward_pass_bit_for_bit():
+    """The acceleration-limited profile (worked in Python floats) is what the pass over numpy
+    scalars gives, to the bit, with infinite caps and zero-length steps; it stays under the caps
+    and changes v^2 by at most 2 a ds per step."""
+    from planner.flight.timelaw import _accel_limited
+
+    rng = np.random.default_rng(11)
+    for trial in range(200):
+        n = int(rng.integers(2, 300))
+        cap = rng.uniform(0.0, 15.0, n)
+        cap[rng.random(n) < 0.3] = np.inf
+        cap[0] = cap[-1] = 0.0
+        ds = rng.choice([0.0, 0.5, rng.uniform(0.0, 3.0)], n - 1)
+        accel = float(rng.uniform(0.5, 4.0))
+        want = cap.copy()
+        for i in range(len(ds)):
+            want[i + 1] = min(want[i + 1], np.sqrt(want[i] ** 2 + 2.0 * accel * ds[i]))
+        for i in range(len(ds) - 1, -1, -1):
+            want[i] = min(want[i], np.sqrt(want[i + 1] ** 2 + 2.0 * accel * ds[i]))
+        got = _accel_limited(cap, ds, accel)
+        assert got.dtype == np.float64 and got.tobytes() == want.tobytes()
+        assert (got <= cap).all() and (np.abs(np.diff(got ** 2)) <= 2.0 * accel * ds + 1e-9).all()

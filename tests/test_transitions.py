@@ -299,3 +299,31 @@ def test_transition_cost_is_the_sum_of_its_terms_and_routes_are_safe(walled_end_
         eq, er, et = table.e_quality[u, v], table.e_rot[u, v], table.e_turn[u, v]
         assert table.cost[u, v] == pytest.approx(eq + er + et)  # eq. (6)
         assert 0.0 <= eq <= 1.0 and 0.0 <= et <= 1.0 and er >= 0.0
+
+
+def test_the_pan_rate_limit_is_numpys_step_by_step_filter_bit_for_bit():
+    """The rate-limited heading (worked in Python floats) is what wrapping and clipping each step
+    with numpy gives, to the bit: signed zeros, ties at the limit and zero-length steps included;
+    no step turns more than its limit."""
+    from planner.chain.transitions import _rate_limited, _wrap
+
+    rng = np.random.default_rng(7)
+    for trial in range(400):
+        n = int(rng.integers(1, 40))
+        heading = rng.uniform(-400.0, 400.0, n)
+        if trial % 3 == 0:
+            heading = np.round(heading)  # turns that meet the limit exactly
+        steps = rng.choice([0.0, 0.5, 1.0, rng.uniform(0.0, 10.0)], n - 1)
+        s = np.r_[0.0, np.cumsum(steps)]
+        rate = float(rng.choice([0.0, 0.37, 1.0, 3.0]))
+        start = float(rng.choice([0.0, -0.0, 180.0, rng.uniform(-180.0, 180.0)]))
+        if trial % 4 == 1:
+            heading[:] = start  # no turn at all: zero turns against zero limits
+        want = np.array(heading, dtype=float)
+        want[0] = start
+        limit = rate * np.diff(s)
+        for i in range(1, n):
+            want[i] = want[i - 1] + np.clip(_wrap(heading[i] - want[i - 1]), -limit[i - 1], limit[i - 1])
+        got = _rate_limited(heading, s, rate, start)
+        assert got.tobytes() == want.tobytes()
+        assert (np.abs(np.diff(got)) <= limit + 1e-9).all()

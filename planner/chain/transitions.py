@@ -317,12 +317,14 @@ def _rate_limited(heading_deg: np.ndarray, s: np.ndarray, deg_per_m: float, star
     World): the image would rotate about its centre. Looking that steeply the landmark stays in
     frame whatever the heading, so the camera turns no faster than it pans elsewhere.
     """
-    out = np.array(heading_deg, dtype=float)
-    out[0] = start_deg
-    limit = deg_per_m * np.diff(s)
-    for i in range(1, len(out)):  # a sequential filter; only the chosen routes' control points
-        out[i] = out[i - 1] + np.clip(_wrap(heading_deg[i] - out[i - 1]), -limit[i - 1], limit[i - 1])
-    return out
+    out = [float(start_deg)]
+    # a sequential filter (only the chosen routes' control points), in Python floats: numpy's
+    # calls on scalars cost microseconds a step. The same operations as _wrap and np.clip (a
+    # turn below -limit is -limit, above limit is limit, else itself), so the same bits
+    for want, limit in zip(np.asarray(heading_deg, dtype=float)[1:].tolist(), (deg_per_m * np.diff(s)).tolist()):
+        turn = (want - out[-1] + 180.0) % 360.0 - 180.0
+        out.append(out[-1] + (-limit if turn < -limit else limit if turn > limit else turn))
+    return np.array(out)
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:

@@ -119,10 +119,12 @@ def _smooth(pieces: list[_Piece]) -> tuple[Trajectory, np.ndarray]:
     heading = np.interp(u, greville, c_head)
     tilt = np.clip(np.interp(u, greville, c_tilt), -90.0, 0.0)
     piece_of = c_owner[np.clip(np.searchsorted(greville, u), 0, n - 1)]
-    labels = np.array([p.label for p in pieces], dtype=object)[piece_of]
+    used = np.flatnonzero(np.bincount(piece_of, minlength=len(pieces)))
+    width = max(len(pieces[i].label) for i in used)  # what astype(str) of the samples' labels gives
+    labels = np.array([p.label[:width] for p in pieces], dtype=f"<U{width}")[piece_of]
     heading = ((heading + 180.0) % 360.0) - 180.0
     heading = np.where(heading == -180.0, 180.0, heading)
-    return Trajectory(pos, heading, tilt, labels.astype(str)), piece_of
+    return Trajectory(pos, heading, tilt, labels), piece_of
 
 
 def _arc(points: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ and ending at rest.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,12 +153,18 @@ def curvature(pos: np.ndarray) -> np.ndarray:
 
 def _accel_limited(cap: np.ndarray, ds: np.ndarray, accel: float) -> np.ndarray:
     """Largest speed profile under ``cap`` with |d(v^2)/ds| <= 2 a (forward, then backward)."""
-    v = cap.copy()
-    for i in range(len(ds)):
-        v[i + 1] = min(v[i + 1], np.sqrt(v[i] ** 2 + 2.0 * accel * ds[i]))
-    for i in range(len(ds) - 1, -1, -1):
-        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2.0 * accel * ds[i]))
-    return v
+    # sequential passes in Python floats (numpy's calls on scalars cost microseconds a sample);
+    # ** 2 and sqrt are the C library's pow and sqrt, as numpy's on scalars: the same bits
+    v, gain, sqrt = cap.tolist(), (2.0 * accel * np.asarray(ds, dtype=float)).tolist(), math.sqrt
+    for i, g in enumerate(gain):
+        reach = sqrt(v[i] ** 2 + g)
+        if reach < v[i + 1]:
+            v[i + 1] = reach
+    for i in range(len(gain) - 1, -1, -1):
+        reach = sqrt(v[i + 1] ** 2 + gain[i])
+        if reach < v[i]:
+            v[i] = reach
+    return np.array(v)
 
 
 def _overhead_s(pos: np.ndarray, lim: FlightLimits) -> float:
