@@ -498,7 +498,8 @@ class HeightRaster:
         """Column and row of each point's cell, and whether it lies on the grid."""
         i = np.floor((xy[:, 0] - self.x0) / self.cell).astype(np.int64)
         j = np.floor((xy[:, 1] - self.y0) / self.cell).astype(np.int64)
-        ok = (i >= 0) & (j >= 0) & (i < self.covered.shape[1]) & (j < self.covered.shape[0])
+        ny, nx = self.covered.shape
+        ok = (i.view(np.uint64) < nx) & (j.view(np.uint64) < ny)  # a negative index is huge unsigned
         return i, j, ok
 
     def above_cells(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:

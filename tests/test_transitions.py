@@ -114,6 +114,67 @@ def test_the_levels_next_to_those_built_are_built_ahead_as_they_would_be_on_dema
     np.testing.assert_array_equal(ahead.free_m, on_demand.free_m)
 
 
+def _march(a, b, start, end, clearance, min_step):
+    """Sphere tracing one sight line at a time: the definition the batched trace must follow."""
+    out = []
+    for p, q, t, stop in zip(a, b, start, end):
+        d = (q - p) / max(np.linalg.norm(q - p), 1e-9)
+        while True:
+            c = clearance((p + t * d)[None])[0]
+            if c <= 0.0 or t >= stop:
+                out.append(c > 0.0)
+                break
+            t = min(t + max(c, min_step), stop)
+    return np.array(out)
+
+
+def test_sight_lines_traced_together_are_each_traced_alone():
+    """The batched sphere trace (lines packed as they finish) answers as tracing every line on
+    its own does: lines through, beside, along and across the wall, some off the raster."""
+    from planner.chain.routes import MIN_STEP_CELLS, _sphere_trace
+
+    graph = ZoneGraphs(Safety.of(constructed_scene(WALL)), REGION).level(40.0)
+    rng = np.random.default_rng(3)
+    a, b = rng.uniform(-400, 400, (300, 2)), rng.uniform(-400, 400, (300, 2))
+    a[:20, 0], b[:20, 0] = -45.0, -45.0  # along the wall's side
+    length = np.linalg.norm(b - a, axis=1)
+    start, end = np.minimum(rng.uniform(0, 10, 300), length), np.maximum(length - rng.uniform(0, 10, 300), 0.0)
+    min_step = MIN_STEP_CELLS * graph.raster.cell
+    got = _sphere_trace(a, b, start, end, graph._clearance, min_step)
+    np.testing.assert_array_equal(got, _march(a, b, start, end, graph._clearance, min_step))
+    assert 0 < got.sum() < len(got), "some lines blocked, some clear"
+
+
+def test_a_level_graph_traces_each_endpoint_sight_line_once_per_pair_of_coordinates(monkeypatch):
+    """A move's exit is the entry of it flown reversed: endpoints come twice. The graph traces
+    one line per ordered pair of distinct coordinates, the next call only those from points
+    not seen before, and its edges are those of tracing every pair of endpoints."""
+    graph = ZoneGraphs(Safety.of(constructed_scene(WALL)), REGION).level(40.0)
+    ends = np.array([[-120.0, 0.0], [120.0, 0.0], [-120.0, 0.0], [0.0, 250.0], [120.0, 0.0], [-90.0, -220.0]])
+    traced = []
+    real_visible = type(graph).visible
+    monkeypatch.setattr(type(graph), "visible", lambda self, a, *args, **kw: traced.append(len(a)) or
+                        real_visible(self, a, *args, **kw))
+    matrix, pts = graph.graph(ends)
+    distinct, n_corner = 4, len(graph.corners)
+    # A->B, A->A, A->C, A->D, B->A, B->B, B->C, B->D, C->B, C->D for the endpoints A B A C B D
+    assert traced == [distinct * n_corner + 10], "to the corners, and i -> j once per coordinate pair"
+    i, j = np.triu_indices(len(ends), 1)
+    apart = ~np.all(ends[i] == ends[j], axis=1)  # (an edge between equal points weighs 0)
+    stub = graph.stub_m
+    want = real_visible(graph, ends[i], ends[j], skip_a=stub, skip_b=stub)
+    np.testing.assert_array_equal(matrix[i, j].A1[apart] > 0.0, want[apart])
+    assert want[apart].any() and not want[apart].all()
+    to_corners = real_visible(graph, np.repeat(ends, n_corner, axis=0), np.tile(graph.corners, (len(ends), 1)),
+                              skip_a=stub).reshape(len(ends), n_corner)
+    np.testing.assert_array_equal(matrix[:len(ends), len(ends):].toarray() > 0.0, to_corners)
+    traced.clear()
+    moved = ends.copy()
+    moved[3] = (10.0, 260.0)
+    graph.graph(moved)
+    assert traced == [n_corner + 4], "only the moved point's lines: to the corners and to the 4 others"
+
+
 def test_route_climbs_when_the_only_way_is_over():
     # a closed courtyard of 40 m buildings (zones up to 60 m) around the first endpoint
     ring = ring_of_blocks(0.0, 0.0, 70.0, 40.0, "Low wall")
@@ -290,6 +351,28 @@ def test_transition_costs_finite_where_reachable_and_inf_where_not(walled_end_ta
     off_edges = np.ones_like(table.cost, dtype=bool)
     off_edges[tuple(np.array(into_tower).T)] = False
     assert np.all(table.cost[off_edges] == np.inf), "a finite cost on a pair that is not an edge"
+
+
+def test_the_landmarks_looked_at_are_their_fields_at_the_samples_within_reach():
+    """Q of the landmark a transition leaves (row 0) and approaches (row 1) at its samples: the
+    field where the sample is within its viewing space (plus two voxels), 0 elsewhere or where
+    the route has no landmark at that end; the same values as sampling route by route."""
+    from planner.chain.transitions import _looked_at
+
+    scene = walled_end_scene()
+    field = compute_field(scene, "Tower", Safety.of(scene))
+    rng = np.random.default_rng(5)
+    counts = np.array([40, 25, 60, 2])
+    pts = field.centroid_m + rng.normal(0.0, field.max_distance_m, (counts.sum(), 3))
+    src, dst = np.array([0, -1, 0, -1]), np.array([-1, 0, -1, 0])
+    q_src, q_dst = _looked_at(pts, counts, src, dst, ["Tower"], {"Tower": field})
+    reach = field.max_distance_m + 2.0 * field.voxel_m
+    for rows, s, d in zip(np.split(np.arange(len(pts)), np.cumsum(counts)[:-1]), src, dst):
+        near = np.linalg.norm(pts[rows] - field.centroid_m, axis=1) <= reach
+        want = np.where(near, field.sample(pts[rows]), 0.0)
+        np.testing.assert_array_equal(q_src[rows], want if s == 0 else 0.0)
+        np.testing.assert_array_equal(q_dst[rows], want if d == 0 else 0.0)
+    assert (q_src > 0).any() and (q_dst > 0).any()
 
 
 def test_transition_cost_is_the_sum_of_its_terms_and_routes_are_safe(walled_end_table):

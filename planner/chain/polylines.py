@@ -35,24 +35,25 @@ def resample(polylines: list[np.ndarray], step: float) -> tuple[np.ndarray, np.n
     2) and each sample's distance along its polyline.
     """
     seg_a = np.concatenate([p[:-1] for p in polylines])
-    seg_b = np.concatenate([p[1:] for p in polylines])
-    seg_owner = np.repeat(np.arange(len(polylines)), [len(p) - 1 for p in polylines])
-    seg_len = np.linalg.norm(seg_b - seg_a, axis=1)
-    total = np.bincount(seg_owner, weights=seg_len, minlength=len(polylines))
+    seg_d = np.concatenate([p[1:] for p in polylines]) - seg_a  # each segment's step
+    n_seg = [len(p) - 1 for p in polylines]
+    seg_len = np.linalg.norm(seg_d, axis=1)
+    total = np.bincount(np.repeat(np.arange(len(polylines)), n_seg), weights=seg_len, minlength=len(polylines))
     counts = np.maximum(np.ceil(total / step).astype(np.int64) + 1, 2)
     owner = np.repeat(np.arange(len(polylines)), counts)
     first = np.repeat(np.r_[0, np.cumsum(counts)[:-1]], counts)
-    s = (np.arange(counts.sum()) - first) / np.repeat(counts - 1, counts) * total[owner]
+    s = (np.arange(counts.sum()) - first) / np.repeat(counts - 1, counts) * np.repeat(total, counts)
     # locate each sample's segment: offsets of the segments along their own polyline
     seg_start = np.cumsum(seg_len) - seg_len
-    seg_start -= np.repeat(np.r_[0, np.cumsum(total)[:-1]], [len(p) - 1 for p in polylines])
-    seg_start[np.r_[0, np.cumsum([len(p) - 1 for p in polylines])[:-1]]] = 0.0  # no round-off
+    seg_start -= np.repeat(np.r_[0, np.cumsum(total)[:-1]], n_seg)
+    seg_start[np.r_[0, np.cumsum(n_seg)[:-1]]] = 0.0  # no round-off
     seg_start = np.maximum(seg_start, 0.0)
-    key_seg = seg_owner * (total.max() + 1) + seg_start
-    key = owner * (total.max() + 1) + s
+    span = total.max() + 1
+    key_seg = np.repeat(np.arange(len(polylines)) * span, n_seg) + seg_start
+    key = np.repeat(np.arange(len(polylines)) * span, counts) + s
     k = np.clip(np.searchsorted(key_seg, key, side="right") - 1, 0, len(seg_a) - 1)
-    f = np.clip((s - seg_start[k]) / np.maximum(seg_len[k], 1e-12), 0.0, 1.0)
-    return seg_a[k] + f[:, None] * (seg_b[k] - seg_a[k]), owner, counts, s
+    f = np.clip((s - seg_start.take(k)) / np.maximum(seg_len, 1e-12).take(k), 0.0, 1.0)
+    return seg_a.take(k, axis=0) + f[:, None] * seg_d.take(k, axis=0), owner, counts, s
 
 
 def interp(owner: np.ndarray, s: np.ndarray, offsets: np.ndarray, table_s: np.ndarray,

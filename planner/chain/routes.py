@@ -120,63 +120,84 @@ class _LevelGraph:
         grid's rectangle away (not infinitely: the sight line may cross the grid further on).
         """
         ci, cj, on = self.raster.cells_of(xy)
+        ny, nx = self.free_m.shape
+        if on.all():  # sight lines mostly stay on the grid
+            return self.free_m.ravel().take(cj * nx + ci) * self.free_unit_m
         out = np.empty(len(xy))
-        out[on] = self.free_m[cj[on], ci[on]] * self.free_unit_m
-        if not on.all():  # sight lines mostly stay on the grid: the rest measured apart
-            r, off = self.raster, xy[~on]
-            ny, nx = r.covered.shape
-            dx = np.maximum(np.maximum(r.x0 - off[:, 0], off[:, 0] - (r.x0 + nx * r.cell)), 0.0)
-            dy = np.maximum(np.maximum(r.y0 - off[:, 1], off[:, 1] - (r.y0 + ny * r.cell)), 0.0)
-            out[~on] = np.maximum(np.hypot(dx, dy), 1e-3)  # off the grid is never blocked
+        out[on] = self.free_m.ravel().take(cj[on] * nx + ci[on]) * self.free_unit_m
+        r, off = self.raster, xy[~on]  # the rest measured apart
+        dx = np.maximum(np.maximum(r.x0 - off[:, 0], off[:, 0] - (r.x0 + nx * r.cell)), 0.0)
+        dy = np.maximum(np.maximum(r.y0 - off[:, 1], off[:, 1] - (r.y0 + ny * r.cell)), 0.0)
+        out[~on] = np.maximum(np.hypot(dx, dy), 1e-3)  # off the grid is never blocked
         return out
 
-    def sight(self, points: np.ndarray) -> list[np.ndarray]:
-        """Which corners each 2D point sees; cached by coordinates, new points traced together."""
-        keys = [np.asarray(p, float).tobytes() for p in points]
-        known = self.shared.of_point
-        new = [k for k in dict.fromkeys(keys) if k not in known]
-        if new:
-            starts = np.array([np.frombuffer(k) for k in new])
-            n = len(self.corners)
-            seen = self.visible(np.repeat(starts, n, axis=0), np.tile(self.corners, (len(new), 1)),
-                                skip_a=self.stub_m).reshape(len(new), n)
-            known.update(zip(new, seen))
-        return [known[k] for k in keys]
-
     def graph(self, ends: np.ndarray) -> tuple[csr_matrix, np.ndarray]:
-        """The visibility graph over endpoints (first) and corners, and its node points."""
+        """The visibility graph over endpoints (first) and corners, and its node points. The
+        sight lines not traced before, from endpoints to corners and among the endpoints, are
+        traced in one batch (a trace takes as many steps as its longest line needs)."""
         n_end, n_corner = len(ends), len(self.corners)
         pts = np.vstack([ends, self.corners]) if n_corner else ends
-        ci, cj = self.corner_edges
-        rows, cols = [ci + n_end], [cj + n_end]
-        for k, mask in enumerate(self.sight(ends) if n_corner else []):
-            seen = np.flatnonzero(mask)
-            rows.append(np.full(len(seen), k))
-            cols.append(seen + n_end)
+        keys = [np.asarray(p, float).tobytes() for p in ends]
         ei, ej = np.triu_indices(n_end, 1)
-        ok = self._mutual(ends, ei, ej)
-        rows.append(ei[ok])
-        cols.append(ej[ok])
-        r, c = np.concatenate(rows), np.concatenate(cols)
+        sight_a, sight_b, keep_sights = self._corner_lines(keys)
+        mutual_a, mutual_b, mutual = self._mutual_lines(keys, ends, ei, ej)
+        seen = self.visible(np.vstack([sight_a, mutual_a]), np.vstack([sight_b, mutual_b]), skip_a=self.stub_m,
+                            skip_b=np.r_[np.zeros(len(sight_a)), np.full(len(mutual_a), self.stub_m)])
+        sights = keep_sights(seen[:len(sight_a)])
+        ok = mutual(seen[len(sight_a):])
+        ci, cj = self.corner_edges
+        seen_corners = np.array([sights[key] for key in keys]) if n_corner else np.zeros((n_end, 0), bool)
+        k, corner = np.nonzero(seen_corners.reshape(n_end, n_corner))
+        r = np.concatenate([ci + n_end, k, ei[ok]])
+        c = np.concatenate([cj + n_end, corner + n_end, ej[ok]])
         w = np.linalg.norm(pts[r] - pts[c], axis=1)
         return coo_matrix((np.r_[w, w], (np.r_[r, c], np.r_[c, r])), shape=(len(pts), len(pts))).tocsr(), pts
 
-    def _mutual(self, ends: np.ndarray, ei: np.ndarray, ej: np.ndarray) -> np.ndarray:
-        """Sight lines ends[ei] -> ends[ej]; those among the last call's endpoints (traced the same
-        way round) are reused, so moving one view traces only the lines from its endpoints."""
-        keys = [np.asarray(p, float).tobytes() for p in ends]
+    def _corner_lines(self, keys: list[bytes]):
+        """The sight lines to every corner from the points (by coordinates) not seen before, and
+        a function that keeps their results and returns which corners each point sees."""
+        known, n = self.shared.of_point, len(self.corners)
+        new = [k for k in dict.fromkeys(keys) if k not in known] if n else []
+        starts = np.array([np.frombuffer(k) for k in new]).reshape(-1, 2)
+
+        def keep(seen: np.ndarray) -> dict[bytes, np.ndarray]:
+            known.update(zip(new, seen.reshape(len(new), n)))
+            return known
+
+        return np.repeat(starts, n, axis=0), np.tile(self.corners, (len(new), 1)), keep
+
+    def _mutual_lines(self, keys: list[bytes], ends: np.ndarray, ei: np.ndarray, ej: np.ndarray):
+        """The sight lines ends[ei] -> ends[ej] to trace, and a function that takes their results
+        and returns every pair's. Each line is traced once per pair of coordinates (a move's exit
+        is the entry of it flown reversed: most endpoints come twice); those the last call traced
+        are reused, so moving one view traces only the lines from its endpoints."""
+        index: dict[bytes, int] = {}
+        place = np.array([index.setdefault(k, len(index)) for k in keys], dtype=np.int64)
+        n = len(index)
+        pts = np.empty((n, 2))
+        pts[place] = ends  # duplicates hold the same coordinates
         last = self.shared
-        old = np.array([last.ends.get(k, -1) for k in keys], dtype=np.int64)
-        oi, oj = old[ei], old[ej]
-        known = (oi >= 0) & (oj >= 0) & (oi < oj)
-        ok = np.zeros(len(ei), dtype=bool)
-        ok[known] = last.ends_seen[oi[known], oj[known]]
+        old = np.array([last.ends.get(k, -1) for k in index], dtype=np.int64)
+        wanted = place[ei] * n + place[ej]
+        lines = np.unique(wanted)
+        li, lj = lines // n, lines % n
+        oi, oj = old[li], old[lj]
+        known = (oi >= 0) & (oj >= 0)
+        known[known] = last.ends_traced[oi[known], oj[known]]
+        seen = np.zeros(len(lines), dtype=bool)
+        seen[known] = last.ends_seen[oi[known], oj[known]]
         new = ~known
-        ok[new] = self.visible(ends[ei[new]], ends[ej[new]], skip_a=self.stub_m, skip_b=self.stub_m)
-        last.ends = {k: i for i, k in enumerate(keys)}
-        last.ends_seen = np.zeros((len(ends), len(ends)), dtype=bool)
-        last.ends_seen[ei, ej] = ok
-        return ok
+
+        def results(traced: np.ndarray) -> np.ndarray:
+            seen[new] = traced
+            last.ends = index
+            last.ends_traced = np.zeros((n, n), dtype=bool)
+            last.ends_traced[li, lj] = True
+            last.ends_seen = np.zeros((n, n), dtype=bool)
+            last.ends_seen[li, lj] = seen
+            return seen[np.searchsorted(lines, wanted)]
+
+        return pts[li[new]], pts[lj[new]], results
 
 
 class _Sights:
@@ -187,8 +208,9 @@ class _Sights:
         self.corners = corners
         self.corner_edges = corner_edges
         self.of_point: dict[bytes, np.ndarray] = {}
-        self.ends: dict[bytes, int] = {}  # the last endpoints' indices, by coordinates ...
-        self.ends_seen = np.zeros((0, 0), dtype=bool)  # ... and which pairs i < j saw each other
+        self.ends: dict[bytes, int] = {}  # the last call's endpoint coordinates, numbered ...
+        self.ends_traced = np.zeros((0, 0), dtype=bool)  # ... the lines i -> j it traced ...
+        self.ends_seen = np.zeros((0, 0), dtype=bool)  # ... and which of them were clear
 
 
 class LevelClearance:
@@ -612,17 +634,17 @@ def _sphere_trace(a: np.ndarray, b: np.ndarray, start: np.ndarray, end: np.ndarr
     """
     length = np.linalg.norm(b - a, axis=1)
     direction = (b - a) / np.maximum(length, 1e-9)[:, None]
-    t = np.array(start, dtype=float)
     visible = np.ones(len(a), dtype=bool)
-    active = np.arange(len(a))
-    while len(active):
-        c = clearance(a[active] + t[active, None] * direction[active])
+    # the lines still traced, and their state, kept packed (fewer gathers a step)
+    line, a, t, end = np.arange(len(a)), np.asarray(a, float), np.array(start, dtype=float), np.asarray(end, float)
+    while len(line):
+        c = clearance(a + t[:, None] * direction)
         blocked = c <= 0.0
-        visible[active[blocked]] = False
-        done = t[active] >= end[active]
-        active = active[~blocked & ~done]
-        c = c[~blocked & ~done]
-        t[active] = np.minimum(t[active] + np.maximum(c, min_step), end[active])
+        visible[line[blocked]] = False
+        going = ~(blocked | (t >= end))
+        if not going.all():
+            line, a, direction, t, end, c = line[going], a[going], direction[going], t[going], end[going], c[going]
+        t = np.minimum(t + np.maximum(c, min_step), end)
     return visible
 
 

@@ -169,12 +169,12 @@ def reveal_switch(q_src: np.ndarray, q_dst: np.ndarray, tie: np.ndarray,
     n_opts = counts + 1
     starts = np.r_[0, np.cumsum(n_opts)[:-1]]  # each transition's options are contiguous
     k = np.arange(n_opts.sum()) - np.repeat(starts, n_opts)
-    base = np.repeat(first, n_opts)
-    at = base + k  # global index of the first destination-looking sample (<= len(tie))
+    at = np.repeat(first, n_opts) + k  # global index of the first destination-looking sample (<= len(tie))
     cum_src = np.r_[0.0, np.cumsum(q_src)]
     cum_dst = np.r_[0.0, np.cumsum(q_dst)]
-    score = (cum_src[at] - cum_src[base]) + (cum_dst[np.repeat(first + counts, n_opts)] - cum_dst[at])
-    score += np.r_[tie, 0.0][at] * (k < np.repeat(counts, n_opts))
+    score = ((cum_src.take(at) - np.repeat(cum_src[first], n_opts))
+             + (np.repeat(cum_dst[first + counts], n_opts) - cum_dst.take(at)))
+    score += np.r_[tie, 0.0].take(at) * (k < np.repeat(counts, n_opts))
     best = np.maximum.reduceat(score, starts)
     first_best = np.where(score >= np.repeat(best, n_opts), k, np.iinfo(np.int64).max)
     k_best = np.minimum.reduceat(first_best, starts)  # the first best switch of each transition
@@ -217,13 +217,16 @@ def _looked_at(pts: np.ndarray, counts: np.ndarray, src: np.ndarray, dst: np.nda
     the same) at its ``counts`` samples, 0 where none; each field is sampled once, for both."""
     first = np.r_[0, np.cumsum(counts)[:-1]]
     q = np.zeros((2, len(pts)))
+    columns = [np.ascontiguousarray(pts[:, axis]) for axis in range(3)]  # gathered faster than rows
     for i, name in enumerate(names):
         f = fields[name]
         routes = np.flatnonzero((src == i) | (dst == i))
         n = counts[routes]
         sel = np.arange(n.sum()) + np.repeat(first[routes] - (np.cumsum(n) - n), n)  # their samples
         leaving = np.repeat(src[routes] == i, n)
-        near = np.linalg.norm(pts[sel] - f.centroid_m, axis=1) <= f.max_distance_m + 2.0 * f.voxel_m
+        dx, dy, dz = (col.take(sel) - c for col, c in zip(columns, f.centroid_m))
+        distance = np.sqrt((dx * dx + dy * dy) + dz * dz)  # np.linalg.norm's sum, in its order
+        near = distance <= f.max_distance_m + 2.0 * f.voxel_m
         sel, leaving = sel[near], leaving[near]  # the field is 0 beyond its viewing space
         value = f.sample(pts[sel])
         q[0, sel[leaving]] = value[leaving]
