@@ -453,6 +453,36 @@ def test_each_candidate_is_sampled_once_at_most_a_step_apart(plans, name):
         assert np.linalg.norm(np.diff(c["positions"], axis=1), axis=2).max() <= step
 
 
+def test_a_candidate_scores_as_it_would_alone_and_an_unflyable_one_is_not_costed(plans):
+    """Scoring a batch gives each flyable candidate the scores it gets alone, bit for bit (but for
+    the rounding of E_axis's dot product); one that is not flyable (a sample in a no-fly zone or
+    out of altitude) has no cells and no costs."""
+    scene, landmark, kv = _moved_key_view(plans, "sea_world")
+    field, safety = plans.result("sea_world").fields[landmark], plans.safety("sea_world")
+    frame = LandmarkFrame.of(scene, landmark)
+    keys, _ = select_key_views(frame, field, scene.settings.safety_radius_m, np.array([kv.pose.xyz]))
+    views = np.column_stack(look_at(keys, frame.centroid))
+    rows = _candidate_anchors(keys, 1)
+    through = _generate(frame, keys, views, rows[(rows >= 0).all(axis=1)])
+    some = through.take(np.arange(0, len(through.controls), 9))
+    step = max(COARSE_STEP_M, field.voxel_m / 2.0)
+    batches = _score(frame, field.sampler(), safety, some, step, MIN_COARSE_SAMPLES, True, CELL_POINTS_BETWEEN)
+    flyable = np.concatenate([c["flyable"] for _, c in batches])
+    assert 0 < flyable.sum() < len(flyable)
+    for idx, c in batches:
+        for k, i in enumerate(idx):
+            (_, alone), = _score(frame, field, safety, some.take(np.array([i])), step, MIN_COARSE_SAMPLES, True,
+                                 CELL_POINTS_BETWEEN)
+            assert bool(alone["flyable"][0]) == bool(c["flyable"][k])
+            if c["flyable"][k]:
+                for key in ("positions", "quality", "cells", "regions", "e_quality", "e_rot"):
+                    np.testing.assert_array_equal(c[key][k], alone[key][0], err_msg=key)
+                for key in ("e_axis", "cost"):  # the chord's dot product with the axis: BLAS, by batch
+                    np.testing.assert_allclose(c[key][k], alone[key][0], rtol=1e-14, err_msg=key)
+            else:
+                assert c["cells"][k] == c["regions"][k] == 0 and np.isnan(c["cost"][k])
+
+
 @pytest.mark.parametrize("pose, problem", [
     (Pose((0.0, 30.0, 50.0), 180.0, -10.0), "inside the no-fly zone of Harbour Tower"),
     (Pose((55.0, -45.0, 60.0), -50.0, 20.0), "tilt 20° is outside the gimbal range"),

@@ -276,6 +276,28 @@ def test_sample_is_scipys_trilinear_interpolation_renormalised_over_the_inside_c
     assert 0.1 < (expected > 0).mean() < 0.9
 
 
+def test_a_kept_sampler_gives_the_fields_samples_bit_for_bit(tower) -> None:
+    """The sampler the moves keep (a table of the cells whose corners are all inside, whose
+    points skip the inside grid) against the field's own sample, bit for bit: at points around
+    the voxel centres (whole cells and cells at S(m)'s edges in one batch), and at points in and
+    around the grid (mostly edges: sampled the general way)."""
+    _, field = tower
+    sampler = field.sampler()
+    rng = np.random.default_rng(11)
+    near = field.points() + rng.uniform(-0.5, 0.5, (len(field.points()), 3)) * field.voxel_m
+    shape = np.array(field.inside.shape)
+    around = rng.uniform(field.grid_origin_m - 2 * field.voxel_m, field.grid_origin_m + (shape + 1) * field.voxel_m,
+                         (20000, 3))
+    for pts in (near, around):
+        np.testing.assert_array_equal(sampler.sample(pts), field.sample(pts))
+    low = np.floor((near - field.grid_origin_m) / field.voxel_m).astype(int) + 1  # padded corner (0, 0, 0)
+    whole = sampler.whole.reshape(shape + 2)[tuple(low.T)]
+    assert 0.5 < whole.mean() < 0.95, whole.mean()  # both kinds of cell in a batch sampled the fast way
+    padded = np.pad(field.inside, 1)
+    corners = [padded[tuple((low + [dx, dy, dz]).T)] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
+    np.testing.assert_array_equal(whole, np.all(corners, axis=0))
+
+
 def test_cache_hit_returns_identical_arrays_fast(private_cache, monkeypatch) -> None:
     scene = scene_of(TOWER, BLOCK)
     start = time.perf_counter()

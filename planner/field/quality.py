@@ -87,7 +87,7 @@ class ViewQualityField:
         the corners count as 0 (a point a rounding error past the last layer still
         interpolates). See :class:`FieldSampler`, which a caller sampling many times keeps.
         """
-        return self.sampler().sample(points)
+        return FieldSampler(self, whole=False).sample(points)
 
     def sampler(self) -> FieldSampler:
         """The field's grids made ready for many :meth:`sample` calls (not kept on the field: a
@@ -106,42 +106,67 @@ class FieldSampler:
     ``scipy.ndimage.map_coordinates`` (order 1, grid-constant) give, to rounding, at under half
     the cost; each axis is handled as its own column and the corners are flat indices into the
     padded grids (the moves sample a field a hundred thousand times a replan). The padding also
-    answers whether a point's nearest voxel is inside: off the grid it is a padding zero.
+    answers whether a point's nearest voxel is inside: off the grid it is a padding zero. Where
+    all eight corners are inside (``whole``: most points, away from S(m)'s edges) the weights'
+    sum is the renormalising one and the nearest voxel is inside: only the other points look
+    the inside grid up.
     """
 
-    def __init__(self, field: ViewQualityField):
+    def __init__(self, field: ViewQualityField, whole: bool = True):
+        """``whole=False``: no table of whole cells (a sampler used once), every point the general way."""
         self.origin, self.voxel_m = field.grid_origin_m, field.voxel_m
         self.shape = field.inside.shape
         self.quality = np.pad(field.quality.astype(float), 1).ravel()
         self.inside = np.pad(field.inside.astype(float), 1).ravel()
         _, ny, nz = (n + 2 for n in self.shape)
         self.strides = (ny * nz, nz, 1)
+        self.corners = [dx * ny * nz + dy * nz + dz for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
+        self.whole = None
+        if whole:
+            inside = self.inside > 0.0
+            self.whole = inside.copy()  # a cell (by its corner (0, 0, 0)) with every corner inside
+            for off in self.corners[1:]:
+                self.whole[:-off] &= inside[off:]
+                self.whole[-off:] = False
 
     def sample(self, points: np.ndarray) -> np.ndarray:
         """Quality at points (K,): :meth:`ViewQualityField.sample`."""
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        first = near = 0  # flat index of the padded grid's corner (0, 0, 0), of the nearest voxel
-        frac = []
+        idx, frac, first = [], [], 0  # first: flat index of the padded grid's corner (0, 0, 0)
         for axis, (n, stride) in enumerate(zip(self.shape, self.strides)):
-            idx = (pts[:, axis] - self.origin[axis]) / self.voxel_m
-            low = np.floor(idx)
-            frac.append(idx - low)
+            idx.append((pts[:, axis] - self.origin[axis]) / self.voxel_m)
+            low = np.floor(idx[-1])
+            frac.append(idx[-1] - low)
             first = first + (np.clip(low.astype(np.int64), -1, n - 1) + 1) * stride
-            near = near + (np.clip(np.rint(idx).astype(np.int64), -1, n) + 1) * stride
-        ok = self.inside.take(near) > 0.0  # beyond the grid: padding
-        num = den = None
-        for wx, ox in ((1.0 - frac[0], 0), (frac[0], self.strides[0])):
-            for wy, oy in ((1.0 - frac[1], 0), (frac[1], self.strides[1])):
-                wxy = wx * wy
-                for wz, oz in ((1.0 - frac[2], 0), (frac[2], 1)):
-                    w = wxy * wz
-                    at = first + (ox + oy + oz)
-                    q, i = w * self.quality.take(at), w * self.inside.take(at)
-                    if num is None:
-                        num, den = q, i
-                    else:
-                        num += q
-                        den += i
+        (gx, fx), (gy, fy), (gz, fz) = ((1.0 - f, f) for f in frac)
+        weights = [wxy * wz for wxy in (gx * gy, gx * fy, fx * gy, fx * fy) for wz in (gz, fz)]  # sums' order
+        num = None
+        for w, off in zip(weights, self.corners):
+            q = w * self.quality[off:].take(first)  # 0 outside S(m); the corner's grid shifted
+            if num is None:
+                num = q
+            else:
+                num += q
+        part = None if self.whole is None else np.flatnonzero(~self.whole.take(first))
+        if part is None or 2 * len(part) > len(pts):  # mostly at S(m)'s edges (terrain): the general way
+            part = slice(None)
+            den, ok = np.empty(len(pts)), np.empty(len(pts), bool)
+        else:
+            den = weights[0].copy()  # w * 1 at every corner
+            for w in weights[1:]:
+                den += w
+            ok = np.ones(len(pts), bool)
+        at, near, sub = first[part], 0, None
+        for w, off in zip(weights, self.corners):
+            i = w[part] * self.inside[off:].take(at)
+            if sub is None:
+                sub = i
+            else:
+                sub += i
+        den[part] = sub
+        for axis, (n, stride) in enumerate(zip(self.shape, self.strides)):
+            near = near + (np.clip(np.rint(idx[axis][part]).astype(np.int64), -1, n) + 1) * stride
+        ok[part] = self.inside.take(near) > 0.0  # beyond the grid: padding
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(ok & (den > 0), num / den, 0.0)
 

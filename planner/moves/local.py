@@ -344,12 +344,11 @@ def select_key_views(frame: LandmarkFrame, field: ViewQualityField, radius_m: fl
         chosen.append(p)
         chosen_cells.append(cell)
         alive &= (cells != cell) & (np.linalg.norm(pts - p, axis=1) > radius_m)
-    left = np.flatnonzero(alive)  # the voxels still eligible, in order (the first best wins)
-    while len(left):
-        i = left[np.argmax(q[left])]
+    while alive.any():
+        i = int(np.argmax(np.where(alive, q, -np.inf)))
         chosen.append(pts[i])
         chosen_cells.append(int(cells[i]))
-        left = left[(cells[left] != cells[i]) & (np.linalg.norm(pts[left] - pts[i], axis=1) > radius_m)]
+        alive &= (cells != cells[i]) & (np.linalg.norm(pts - pts[i], axis=1) > radius_m)
     return np.array(chosen, float).reshape(-1, 3), np.array(chosen_cells, np.int64)
 
 
@@ -620,11 +619,16 @@ def _costs(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidat
     (the curve is straight to centimetres there): a move that cuts a cell's corner is counted
     as crossing it, as it is on the metre samples it is kept at. E_rot needs the camera only at
     the ends, where :func:`_view_offsets` puts it exactly at the anchors' views, so the angles
-    along the samples are left to :func:`_angles`.
+    along the samples are left to :func:`_angles`. A candidate that is not flyable is never
+    costed further (a quarter of the samples of a key-view replan): its cells are not looked up
+    (none counted) nor its quality (NaN, and so its costs).
     """
     flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
-    seen = _cells_seen(frame, samples, between)
-    quality = field.sample(samples.reshape(-1, 3)).reshape(samples.shape[:2])
+    live = samples if flyable.all() else samples[flyable]
+    seen = np.zeros(len(samples), np.int64)
+    seen[flyable] = _cells_seen(frame, live, between)
+    quality = np.full(samples.shape[:2], np.nan)
+    quality[flyable] = field.sample(live.reshape(-1, 3)).reshape(live.shape[:2])
     weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
                                         axis=1) / 2.0, 1e-9)
     eq = e_quality(quality, weights)
