@@ -60,12 +60,19 @@ def cache_dir() -> Path:
 
 def digest(parts: Iterable[bytes | str]) -> str:
     """A hex SHA-256 over ``parts``, each length-prefixed so that concatenations cannot collide."""
-    h = hashlib.sha256()
+    return hasher(parts).hexdigest()
+
+
+def hasher(parts: Iterable[bytes | str], after: hashlib._Hash | None = None) -> hashlib._Hash:
+    """The SHA-256 state of :func:`digest` over ``parts``, continuing ``after``'s (which stays
+    as it was): ``hasher(b, hasher(a)).hexdigest() == digest([*a, *b])``, so a digest of many
+    parts can be kept part way and finished with different last parts."""
+    h = hashlib.sha256() if after is None else after.copy()
     for part in parts:
         data = part.encode() if isinstance(part, str) else bytes(part)
         h.update(len(data).to_bytes(8, "little"))
         h.update(data)
-    return h.hexdigest()
+    return h
 
 
 def _path(key: str, directory: Path | None = None) -> Path:

@@ -89,24 +89,25 @@ def _digest(*parts: object) -> str:
 def scene_key(scene: Scene) -> str:
     """Hash of the geometry and settings every stage depends on (not the flight request)."""
     terrain = [scene.terrain.digest] if scene.terrain is not None else []
-    return cache.digest([*_structure_parts(scene.structures), repr(scene.settings), *terrain])
+    return cache.hasher([repr(scene.settings), *terrain], _structures_hashed(scene.structures)).hexdigest()
 
 
-_PARTS: list[tuple[tuple, list]] = []  # the last structure tuples hashed (held, so ids stay unique)
+_HASHED: list[tuple[tuple, object]] = []  # the last structure tuples hashed (held, so ids stay unique)
 
 
-def _structure_parts(st: tuple) -> list:
-    """What :func:`scene_key` hashes of the structures: footprints, heights, roles. An edit of
-    the request keeps the scene's tuple of (frozen) structures, so the plans of an editing
-    session do not encode a city's thousands of footprints again (London: 15 ms, twice a plan)."""
-    for held, parts in _PARTS:
+def _structures_hashed(st: tuple):
+    """The digest state after what :func:`scene_key` hashes of the structures: footprints,
+    heights, roles. An edit of the request keeps the scene's tuple of (frozen) structures, so
+    the plans of an editing session do not encode and hash a city's thousands of footprints
+    again (London: 15 ms, twice a plan; then 1-2 ms of hashing each time)."""
+    for held, state in _HASHED:
         if held is st:
-            return parts
+            return state
     footprints = shapely.to_wkb(np.array([s.footprint for s in st], dtype=object)) if st else []
     numbers = np.array([(s.height_m, s.base_m) for s in st], float)
-    parts = [*footprints, numbers.tobytes(), repr([(s.role.value, s.group) for s in st])]
-    _PARTS[:] = [(st, parts), *_PARTS[:1]]
-    return parts
+    state = cache.hasher([*footprints, numbers.tobytes(), repr([(s.role.value, s.group) for s in st])])
+    _HASHED[:] = [(st, state), *_HASHED[:1]]
+    return state
 
 
 @dataclass(frozen=True)

@@ -192,6 +192,14 @@ def test_disk_cache_refuses_classes_from_elsewhere():
         cache.save_object("test-bad", object())
 
 
+def test_a_digest_kept_part_way_finishes_as_the_whole():
+    first, last = ["footprint", b"\x00\x01", ""], ["settings"]
+    kept = cache.hasher(first)
+    assert cache.hasher(last, kept).hexdigest() == cache.digest([*first, *last])
+    assert kept.hexdigest() == cache.digest(first), "the kept state is left as it was"
+    assert cache.hasher(["a", "b"]).hexdigest() != cache.hasher(["ab"]).hexdigest()
+
+
 def test_source_version_follows_the_code(tmp_path, monkeypatch):
     (tmp_path / "probe_mod.py").write_text("X = 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))

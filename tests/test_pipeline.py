@@ -7,6 +7,7 @@ marked slow but run by default.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -14,7 +15,7 @@ import pytest
 import shapely
 from scipy.spatial import cKDTree
 
-from planner import KeyView, PlanningError, Pose, RequestError, Trajectory, fly, pipeline
+from planner import KeyView, PlanningError, Pose, RequestError, Trajectory, cache, fly, pipeline
 from planner.field.camera import Camera
 from planner.field.quality import compute_field
 from planner.cache import flush_writes
@@ -149,6 +150,21 @@ def test_a_plans_fields_are_the_fields_a_lone_compute_field_gives(plans):
         want = compute_field(scene, name, plans.safety("sea_world"), cache=False)
         assert got.quality.tobytes() == want.quality.tobytes() and (got.inside == want.inside).all()
         assert got.scale == want.scale
+
+
+def test_scene_key_is_the_digest_of_the_structures_and_settings_whichever_tuple_holds_them():
+    scene = sample_scene("single_tower")
+    st = scene.structures
+    parts = [*shapely.to_wkb(np.array([s.footprint for s in st], dtype=object)),
+             np.array([(s.height_m, s.base_m) for s in st], float).tobytes(),
+             repr([(s.role.value, s.group) for s in st]), repr(scene.settings)]
+    want = cache.digest(parts)
+    assert pipeline.scene_key(scene) == want
+    assert pipeline.scene_key(scene) == want, "again, from the kept structures' digest"
+    assert pipeline.scene_key(dataclasses.replace(scene, structures=tuple(list(st)))) == want
+    other = dataclasses.replace(scene, settings=dataclasses.replace(scene.settings, safety_radius_m=7.0))
+    assert pipeline.scene_key(other) != want
+    assert pipeline.scene_key(dataclasses.replace(scene, structures=st[1:])) != want
 
 
 @pytest.mark.parametrize("name", ["sea_world", "single_tower"])
