@@ -617,7 +617,9 @@ class MemoryCache:
 
 
 _UNCOUNTED = (bool, int, float, type, enum.Enum, type(None))  # no bytes of their own (shared, small)
+_SCALARS = frozenset({bool, int, float, type(None)})  # the common ones, told by their exact type
 _BULK = 16  # containers at least this long are looked at by kinds of values first
+_LAYOUTS: dict[type, tuple[frozenset, tuple]] = {}  # class -> (attributes not owned, slots)
 
 
 def nbytes_of(obj: object) -> int:
@@ -646,6 +648,8 @@ def nbytes_of(obj: object) -> int:
 
     while stack:
         o = stack.pop()
+        if type(o) in _SCALARS:
+            continue
         if isinstance(o, np.ndarray):
             while isinstance(o.base, np.ndarray):
                 o = o.base
@@ -671,13 +675,15 @@ def nbytes_of(obj: object) -> int:
             total += 56 + 8 * len(o)
             push(o)
         elif hasattr(o, "__dict__") or hasattr(type(o), "__slots__"):
-            skip = getattr(type(o), "_NOT_OWNED", ())
-            attrs = dict(vars(o)) if hasattr(o, "__dict__") else {}
-            for name in getattr(type(o), "__slots__", ()):
-                if hasattr(o, name):
-                    attrs[name] = getattr(o, name)
+            if type(o) not in _LAYOUTS:
+                _LAYOUTS[type(o)] = (frozenset(getattr(type(o), "_NOT_OWNED", ())),
+                                     tuple(getattr(type(o), "__slots__", ())))
+            skip, slots = _LAYOUTS[type(o)]
+            attrs = vars(o) if hasattr(o, "__dict__") else {}
+            if slots:
+                attrs = {**attrs, **{name: getattr(o, name) for name in slots if hasattr(o, name)}}
             total += 56
-            stack.extend(v for k, v in attrs.items() if k not in skip)
+            stack.extend(attrs.values() if not skip else (v for k, v in attrs.items() if k not in skip))
         else:
             total += 64
     if geometries:

@@ -127,6 +127,23 @@ def test_nbytes_takes_long_runs_of_geometries_and_numbers_alike_and_once():
     assert cache.nbytes_of(boxes) == (56 + 8 * 40) + 40 * (100 + 16 * 5)
 
 
+def test_nbytes_reads_slots_and_skips_what_a_class_does_not_own_either_way():
+    class Slotted:
+        __slots__ = ("mine", "borrowed", "unset")
+        _NOT_OWNED = ("borrowed",)
+
+        def __init__(self):
+            self.mine, self.borrowed = _array(1), _array(5)
+
+    class Plain:
+        def __init__(self):
+            self.mine, self.number, self.slotted = _array(2), 3.0, Slotted()
+
+    one = cache.nbytes_of(_array(1))
+    assert cache.nbytes_of(Slotted()) == 56 + one
+    assert cache.nbytes_of(Plain()) == 56 + cache.nbytes_of(_array(2)) + 56 + one
+
+
 def test_stored_arrays_keep_dtype_shape_and_values_and_objects_are_refused():
     arrays = {"f": np.linspace(0.0, 1.0, 7).reshape(7, 1), "t": np.arange(12.0).reshape(3, 4).T,
               "b": np.array([True, False, True]), "i": np.arange(5, dtype=np.int16), "u": np.array(["move:a", "x"]),
