@@ -496,11 +496,10 @@ class HeightRaster:
 
     def cells_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Column and row of each point's cell, and whether it lies on the grid."""
-        i = np.floor((xy[:, 0] - self.x0) / self.cell).astype(np.int64)
-        j = np.floor((xy[:, 1] - self.y0) / self.cell).astype(np.int64)
+        ij = np.floor((xy[:, :2] - (self.x0, self.y0)) / self.cell).astype(np.int64)  # both axes at once
         ny, nx = self.covered.shape
-        ok = (i.view(np.uint64) < nx) & (j.view(np.uint64) < ny)  # a negative index is huge unsigned
-        return i, j, ok
+        unsigned = ij.view(np.uint64)  # a negative index is huge unsigned
+        return ij[:, 0], ij[:, 1], (unsigned[:, 0] < nx) & (unsigned[:, 1] < ny)
 
     def above_cells(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """True where the segment a->b is higher than every zone meeting the cells of its bounding

@@ -21,7 +21,14 @@ from planner.chain.transitions import (
     reveal_switch,
     transition_table,
 )
-from tests.planning_fixtures import block, constructed_scene, ring_of_blocks, steps_m, walled_end_scene
+from tests.planning_fixtures import (
+    block,
+    constructed_scene,
+    ring_of_blocks,
+    sample_scene,
+    steps_m,
+    walled_end_scene,
+)
 
 REGION = shapely.box(-800, -800, 800, 800)
 
@@ -140,9 +147,30 @@ def test_sight_lines_traced_together_are_each_traced_alone():
     length = np.linalg.norm(b - a, axis=1)
     start, end = np.minimum(rng.uniform(0, 10, 300), length), np.maximum(length - rng.uniform(0, 10, 300), 0.0)
     min_step = MIN_STEP_CELLS * graph.raster.cell
-    got = _sphere_trace(a, b, start, end, graph._clearance, min_step)
+    got = _sphere_trace(a, b, start, end, graph._clearance, min_step, graph._clearance_at)
     np.testing.assert_array_equal(got, _march(a, b, start, end, graph._clearance, min_step))
     assert 0 < got.sum() < len(got), "some lines blocked, some clear"
+    few = slice(0, 6)  # fewer than SCALAR_LINES: each stepped on its own from the start
+    np.testing.assert_array_equal(_sphere_trace(a[few], b[few], start[few], end[few], graph._clearance,
+                                                min_step, graph._clearance_at), got[few])
+
+
+def test_terrain_sight_lines_traced_together_are_each_traced_alone():
+    """The same over a terrain model: the ground's distance map of one level (nodes by nearest,
+    off the model blocked), for hill_town's 80 m level."""
+    from planner.chain.routes import _sphere_trace, _TerrainSight
+
+    safety = Safety.of(sample_scene("hill_town"))
+    sight = _TerrainSight(safety.limits, 80.0, REGION)
+    t = safety.limits.terrain
+    rng = np.random.default_rng(4)
+    lo, hi = (t.x0, t.y0), (t.x0 + t.cell * t.amsl.shape[1], t.y0 + t.cell * t.amsl.shape[0])
+    a, b = rng.uniform(lo, hi, (200, 2)), rng.uniform(lo, hi, (200, 2))
+    b[:10] = a[:10] + rng.normal(0.0, 300.0, (10, 2))  # some beyond the model
+    length = np.linalg.norm(b - a, axis=1)
+    got = _sphere_trace(a, b, np.zeros(200), length, sight.clearance, 0.5 * t.cell, sight.clearance_at)
+    np.testing.assert_array_equal(got, _march(a, b, np.zeros(200), length, sight.clearance, 0.5 * t.cell))
+    assert 0 < got.sum() < len(got)
 
 
 def test_a_level_graph_traces_each_endpoint_sight_line_once_per_pair_of_coordinates(monkeypatch):

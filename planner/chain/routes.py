@@ -12,6 +12,7 @@ over it; every candidate leg is then checked against the terrain exactly.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ GRAPH_MARGIN_M = 4.0  # corners sit this far outside the zones, so smoothing has
 HULL_BLOCK = 8  # samples merged into one step of a climb-over route's height profile
 FREE_STEPS_PER_CELL = 16  # distance maps hold whole sixteenths of a cell (uint16, rounded down)
 CORNER_GRAPHS_KEPT = 64  # corner graphs kept per scene for regions that meet the same zones
+SCALAR_LINES = 8  # a trace steps its last few lines one by one (most of its steps, past zones)
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,7 @@ class _LevelGraph:
         skip_b = np.broadcast_to(np.asarray(skip_b, float), (n,))
         end = np.maximum(np.linalg.norm(b - a, axis=1) - skip_b, 0.0)
         visible = _sphere_trace(a, b, np.minimum(skip_a, end), end, self._clearance,
-                                MIN_STEP_CELLS * self.raster.cell)
+                                MIN_STEP_CELLS * self.raster.cell, self._clearance_at)
         if self.terrain is not None:
             live = np.flatnonzero(visible)
             visible[live] = self.terrain.visible(a[live], b[live])
@@ -130,6 +132,15 @@ class _LevelGraph:
         dy = np.maximum(np.maximum(r.y0 - off[:, 1], off[:, 1] - (r.y0 + ny * r.cell)), 0.0)
         out[~on] = np.maximum(np.hypot(dx, dy), 1e-3)  # off the grid is never blocked
         return out
+
+    def _clearance_at(self, x: float, y: float) -> float:
+        """:meth:`_clearance` of one point, in plain floats (the same operations)."""
+        r = self.raster
+        i, j = math.floor((x - r.x0) / r.cell), math.floor((y - r.y0) / r.cell)
+        ny, nx = self.free_m.shape
+        if 0 <= i < nx and 0 <= j < ny:
+            return self.free_m.item(j, i) * self.free_unit_m
+        return float(self._clearance(np.array([[x, y]]))[0])  # off the grid: rare
 
     def graph(self, ends: np.ndarray) -> tuple[csr_matrix, np.ndarray]:
         """The visibility graph over endpoints (first) and corners, and its node points. The
@@ -320,11 +331,18 @@ class _TerrainSight:
         out[on] = self.free_m[j[on], i[on]]
         return out
 
+    def clearance_at(self, x: float, y: float) -> float:
+        """:meth:`clearance` of one point, in plain floats (round: to even, as np.rint)."""
+        t = self.t
+        ny, nx = self.free_m.shape
+        i, j = round((x - t.x0) / t.cell), round((y - t.y0) / t.cell)
+        return self.free_m.item(j, i) if 0 <= i < nx and 0 <= j < ny else 0.0
+
     def visible(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """True where the sight line a-b stays over free nodes, traced in steps <= half a cell
         where the terrain is near."""
         return _sphere_trace(a, b, np.zeros(len(a)), np.linalg.norm(b - a, axis=1), self.clearance,
-                             0.5 * self.t.cell)
+                             0.5 * self.t.cell, self.clearance_at)
 
 
 class ZoneGraphs:
@@ -626,11 +644,15 @@ class RoutePlanner:
 
 
 def _sphere_trace(a: np.ndarray, b: np.ndarray, start: np.ndarray, end: np.ndarray,
-                  clearance, min_step: float) -> np.ndarray:
+                  clearance, min_step: float, clearance_at=None) -> np.ndarray:
     """True where the sight line a-b is free from ``start`` to ``end`` metres along it.
 
     From a point with clearance c the next c metres are free, so open stretches take one step;
-    near obstacles the step falls to ``min_step``, which the callers' clearances allow for.
+    near obstacles the step falls to ``min_step``, which the callers' clearances allow for. The
+    lines are stepped together; the last SCALAR_LINES, often the long tail of a trace (a line
+    grazing a zone for hundreds of steps), each on its own with ``clearance_at`` (the same
+    value for one point in plain floats) when given: the same steps, without the cost of
+    array operations on one or two elements.
     """
     length = np.linalg.norm(b - a, axis=1)
     direction = (b - a) / np.maximum(length, 1e-9)[:, None]
@@ -638,6 +660,11 @@ def _sphere_trace(a: np.ndarray, b: np.ndarray, start: np.ndarray, end: np.ndarr
     # the lines still traced, and their state, kept packed (fewer gathers a step)
     line, a, t, end = np.arange(len(a)), np.asarray(a, float), np.array(start, dtype=float), np.asarray(end, float)
     while len(line):
+        if clearance_at is not None and len(line) <= SCALAR_LINES:
+            for k, (ax, ay), (dx, dy), tk, ek in zip(line.tolist(), a.tolist(), direction.tolist(),
+                                                      t.tolist(), end.tolist()):
+                visible[k] = _march(ax, ay, dx, dy, tk, ek, clearance_at, min_step)
+            break
         c = clearance(a + t[:, None] * direction)
         blocked = c <= 0.0
         visible[line[blocked]] = False
@@ -646,6 +673,18 @@ def _sphere_trace(a: np.ndarray, b: np.ndarray, start: np.ndarray, end: np.ndarr
             line, a, direction, t, end, c = line[going], a[going], direction[going], t[going], end[going], c[going]
         t = np.minimum(t + np.maximum(c, min_step), end)
     return visible
+
+
+def _march(ax: float, ay: float, dx: float, dy: float, t: float, end: float, clearance_at,
+           min_step: float) -> bool:
+    """One line of :func:`_sphere_trace` from ``t`` on, with the same operations in floats."""
+    while True:
+        c = clearance_at(ax + t * dx, ay + t * dy)
+        if c <= 0.0:
+            return False
+        if t >= end:
+            return True
+        t = min(t + max(c, min_step), end)
 
 
 def _blocks_above_chord(s: np.ndarray, z: np.ndarray, first: np.ndarray, counts: np.ndarray,
