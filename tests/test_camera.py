@@ -36,6 +36,15 @@ def test_view_direction_conventions(heading: float, tilt: float, expected: tuple
     np.testing.assert_allclose(d[0], expected, atol=1e-12)
 
 
+def test_view_direction_is_the_cameras_forward_axis_bit_for_bit() -> None:
+    from planner.field.camera import camera_axes
+
+    rng = np.random.default_rng(8)
+    heading, tilt = rng.uniform(-180, 180, 500), rng.uniform(-90, 0, 500)
+    np.testing.assert_array_equal(view_direction(heading, tilt), camera_axes(heading, tilt)[2])
+    np.testing.assert_array_equal(view_direction(30.0, tilt), camera_axes(30.0, tilt)[2])  # broadcast
+
+
 def test_view_direction_is_unit_and_vectorised() -> None:
     rng = np.random.default_rng(1)
     d = view_direction(rng.uniform(-180, 180, 50), rng.uniform(-90, 0, 50))

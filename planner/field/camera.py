@@ -19,15 +19,23 @@ TILT_MAX_DEG = 0.0
 
 
 def view_direction(heading_deg: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
-    """Unit viewing directions (N,3) of poses with the given heading and tilt."""
-    return camera_axes(heading_deg, tilt_deg)[2]
+    """Unit viewing directions (N,3) of poses with the given heading and tilt: the forward axis of
+    :func:`camera_axes`, alone (the moves ask for it some hundred times a replan)."""
+    h, t = _angles_rad(heading_deg, tilt_deg)
+    ct = np.cos(t)
+    return np.stack([np.sin(h) * ct, np.cos(h) * ct, np.sin(t)], axis=-1)
+
+
+def _angles_rad(heading_deg: np.ndarray, tilt_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Heading and tilt in radians, at least 1-d, broadcast together."""
+    h = np.radians(np.atleast_1d(np.asarray(heading_deg, dtype=float)))
+    t = np.radians(np.atleast_1d(np.asarray(tilt_deg, dtype=float)))
+    return np.broadcast_arrays(h, t)
 
 
 def camera_axes(heading_deg: np.ndarray, tilt_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Right, up and forward unit vectors (each (N,3)) of a roll-free camera."""
-    h = np.radians(np.atleast_1d(np.asarray(heading_deg, dtype=float)))
-    t = np.radians(np.atleast_1d(np.asarray(tilt_deg, dtype=float)))
-    h, t = np.broadcast_arrays(h, t)
+    h, t = _angles_rad(heading_deg, tilt_deg)
     sh, ch, st, ct = np.sin(h), np.cos(h), np.sin(t), np.cos(t)
     right = np.stack([ch, -sh, np.zeros_like(h)], axis=-1)
     up = np.stack([-sh * st, -ch * st, ct], axis=-1)
