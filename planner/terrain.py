@@ -114,13 +114,28 @@ class Terrain:
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
             return np.empty(0)
+        surface = self._samples(pts, self._sample_grid(pts, reach_m), reach_m)
+        if len(surface) == 0:
+            return np.full(len(pts), reach_m)
+        dist, _ = cKDTree(surface).query(pts, distance_upper_bound=reach_m)
+        return np.minimum(dist, reach_m)
+
+    def _sample_grid(self, pts: np.ndarray, reach_m: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+        """Where :meth:`distance` samples the surface for ``pts``: the grid's corner, spacing and
+        sample coordinates on each axis over their bounding box grown by the reach."""
         lo, hi = pts[:, :2].min(axis=0) - reach_m, pts[:, :2].max(axis=0) + reach_m
         step = max(self.cell / 4.0, math.sqrt(float(np.prod(hi - lo)) / 1e6))
-        ax, ay = np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step)
+        return lo, step, np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step)
+
+    def _samples(self, pts: np.ndarray, grid: tuple[np.ndarray, float, np.ndarray, np.ndarray],
+                 within_m: float) -> np.ndarray:
+        """The surface samples (M, 3) of ``grid`` within ``within_m`` of a point on both plan
+        axes, and a sample more (over no data: none)."""
+        lo, step, ax, ay = grid
         # each point's box of sample indices [i0, i1) x [j0, j1), one sample wider each way,
         # marked by +1/-1 at its corners and summed up both axes
-        i0, j0 = np.maximum(np.floor((pts[:, :2] - reach_m - lo) / step).astype(np.int64) - 1, 0).T
-        i1, j1 = np.minimum(np.ceil((pts[:, :2] + reach_m - lo) / step).astype(np.int64) + 2,
+        i0, j0 = np.maximum(np.floor((pts[:, :2] - within_m - lo) / step).astype(np.int64) - 1, 0).T
+        i1, j1 = np.minimum(np.ceil((pts[:, :2] + within_m - lo) / step).astype(np.int64) + 2,
                             [len(ax), len(ay)]).T
         near = np.zeros((len(ay) + 1, len(ax) + 1), np.int32)
         for j, i, sign in ((j0, i0, 1), (j1, i1, 1), (j1, i0, -1), (j0, i1, -1)):
@@ -128,20 +143,19 @@ class Terrain:
         jj, ii = np.nonzero(near.cumsum(axis=0).cumsum(axis=1)[:-1, :-1] > 0)
         xy = np.column_stack([ax[ii], ay[jj]])
         z = self.ground(xy)
-        surface = np.column_stack([xy, z])[np.isfinite(z)]
-        if len(surface) == 0:
-            return np.full(len(pts), reach_m)
-        dist, _ = cKDTree(surface).query(pts, distance_upper_bound=reach_m)
-        return np.minimum(dist, reach_m)
+        return np.column_stack([xy, z])[np.isfinite(z)]
 
     def least_distance(self, points: np.ndarray, reach_m: float = 60.0) -> float:
         """``distance(points, reach_m).min()``, measured only at the points that could hold it.
 
         The least height of a point above the ground under it bounds the least distance D from
         above. No ground within D of a point rises above the highest node of the cells around
-        it, so a point more than D above that node is farther than D from the surface.
+        it, so a point more than D above that node is farther than D from the surface. Of the
+        samples, only those within the lowest point's distance to a sample next to it can be the
+        nearest one to a point (hill_town's key-view replan: 11,000 -> 6,500 samples).
         """
         from scipy.ndimage import maximum_filter
+        from scipy.spatial import cKDTree
 
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
@@ -160,7 +174,19 @@ class Terrain:
         near = pts[:, 2] - (top[j - j0, i - i0] - self.datum_amsl_m) <= bound + 1e-9
         if not near.any():  # the bound is the reach: every point is farther than that
             return float(reach_m)
-        return float(self.distance(pts[near], reach_m).min())
+        pts = pts[near]
+        grid = lo, step, ax, ay = self._sample_grid(pts, reach_m)  # where distance(pts) samples
+        lowest = pts[np.nanargmin(height[near])]
+        i, j = np.floor((lowest[:2] - lo) / step).astype(np.int64)  # its samples around it:
+        xy = np.array([(ax[a], ay[b]) for a in (i, i + 1) for b in (j, j + 1) if a < len(ax) and b < len(ay)])
+        around = np.column_stack([xy, self.ground(xy)]) - lowest
+        # the nearest sample of some point is at most this far (1e-6: the KD-tree's rounding)
+        within = min(reach_m, float(np.nanmin(np.sqrt((around * around).sum(axis=1)), initial=np.inf)) + 1e-6)
+        surface = self._samples(pts, grid, within)
+        if len(surface) == 0:
+            return float(reach_m)
+        dist, _ = cKDTree(surface).query(pts, distance_upper_bound=reach_m)
+        return float(np.minimum(dist, reach_m).min())
 
     def limits(self, radius_m: float, floor_m: float, ceiling_m: float) -> TerrainLimits:
         return TerrainLimits(self, radius_m, floor_m, ceiling_m)

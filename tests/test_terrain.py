@@ -281,12 +281,42 @@ def test_distance_to_the_terrain_is_to_the_nearest_sample_of_the_whole_box(hill_
     assert (got < reach).any()
 
 
+@pytest.mark.parametrize("lower_m", [0.0, 20.0, 45.0, -30.0])
+def test_least_distance_searches_only_samples_that_can_be_nearest_and_finds_the_same(hill_plan, lower_m, monkeypatch):
+    """Sampling only within the lowest point's distance to a sample next to it finds, bit for
+    bit, what sampling every point's whole reach finds."""
+    from planner.terrain import Terrain
+
+    scene, _, result, _ = hill_plan
+    points = result.trajectory.positions_m[::3] - [0.0, 0.0, lower_m]
+    pruned = scene.terrain.least_distance(points)
+    samples = Terrain._samples
+    monkeypatch.setattr(Terrain, "_samples", lambda self, pts, grid, within_m: samples(self, pts, grid, 60.0))
+    assert scene.terrain.least_distance(points) == pruned
+
+
 def test_least_distance_over_a_slope_is_across_it_not_straight_down():
     """Over a 45-degree slope the nearest ground is h / sqrt(2) away, not the height h."""
     slope = plane(a=1.0, b=0.0, c=200.0)
     xy = np.array([[-50.0, 0.0], [0.0, 10.0], [40.0, -20.0]])
     points = np.column_stack([xy, slope.ground(xy) + [30.0, 12.0, 25.0]])
     assert slope.least_distance(points) == pytest.approx(12.0 / np.sqrt(2.0), abs=0.5)
+
+
+def test_least_distance_over_a_slope_searches_the_samples_beside_a_point_too(monkeypatch):
+    """Over steep ground the nearest sample lies beside the point, not under it: sampling only
+    within the lowest point's distance to a sample next to it still finds, bit for bit, what
+    sampling every point's whole reach finds."""
+    from planner.terrain import Terrain
+
+    slope = plane(a=2.0, b=0.0, c=300.0)
+    xy = np.array([[-50.0, 0.0], [0.0, 10.0], [40.0, -20.0], [20.0, 30.0]])
+    points = np.column_stack([xy, slope.ground(xy) + [30.0, 40.0, 25.0, 33.0]])
+    pruned = slope.least_distance(points)
+    samples = Terrain._samples
+    monkeypatch.setattr(Terrain, "_samples", lambda self, pts, grid, within_m: samples(self, pts, grid, 60.0))
+    assert slope.least_distance(points) == pruned
+    assert pruned == pytest.approx(25.0 / np.sqrt(5.0), abs=0.5)
 
 
 def test_a_ridge_hides_a_landmark_from_the_field():
