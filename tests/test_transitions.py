@@ -12,6 +12,7 @@ import pytest
 import shapely
 
 from planner import Safety, compute_field, plan_moves
+from planner.chain import routes
 from planner.chain.routes import Route, RoutePlanner, ZoneGraphs
 from planner.chain.transitions import (
     Node,
@@ -147,12 +148,13 @@ def test_sight_lines_traced_together_are_each_traced_alone():
     length = np.linalg.norm(b - a, axis=1)
     start, end = np.minimum(rng.uniform(0, 10, 300), length), np.maximum(length - rng.uniform(0, 10, 300), 0.0)
     min_step = MIN_STEP_CELLS * graph.raster.cell
-    got = _sphere_trace(a, b, start, end, graph._clearance, min_step, graph._clearance_at)
+    clearances = [(graph._clearance, graph._clearance_at)]
+    got = _sphere_trace(a, b, start, end, clearances, min_step)
     np.testing.assert_array_equal(got, _march(a, b, start, end, graph._clearance, min_step))
     assert 0 < got.sum() < len(got), "some lines blocked, some clear"
     few = slice(0, 6)  # fewer than SCALAR_LINES: each stepped on its own from the start
-    np.testing.assert_array_equal(_sphere_trace(a[few], b[few], start[few], end[few], graph._clearance,
-                                                min_step, graph._clearance_at), got[few])
+    np.testing.assert_array_equal(_sphere_trace(a[few], b[few], start[few], end[few], clearances, min_step),
+                                  got[few])
 
 
 def test_terrain_sight_lines_traced_together_are_each_traced_alone():
@@ -168,7 +170,7 @@ def test_terrain_sight_lines_traced_together_are_each_traced_alone():
     a, b = rng.uniform(lo, hi, (200, 2)), rng.uniform(lo, hi, (200, 2))
     b[:10] = a[:10] + rng.normal(0.0, 300.0, (10, 2))  # some beyond the model
     length = np.linalg.norm(b - a, axis=1)
-    got = _sphere_trace(a, b, np.zeros(200), length, sight.clearance, 0.5 * t.cell, sight.clearance_at)
+    got = _sphere_trace(a, b, np.zeros(200), length, [(sight.clearance, sight.clearance_at)], 0.5 * t.cell)
     np.testing.assert_array_equal(got, _march(a, b, np.zeros(200), length, sight.clearance, 0.5 * t.cell))
     assert 0 < got.sum() < len(got)
 
@@ -180,9 +182,9 @@ def test_a_level_graph_traces_each_endpoint_sight_line_once_per_pair_of_coordina
     graph = ZoneGraphs(Safety.of(constructed_scene(WALL)), REGION).level(40.0)
     ends = np.array([[-120.0, 0.0], [120.0, 0.0], [-120.0, 0.0], [0.0, 250.0], [120.0, 0.0], [-90.0, -220.0]])
     traced = []
-    real_visible = type(graph).visible
-    monkeypatch.setattr(type(graph), "visible", lambda self, a, *args, **kw: traced.append(len(a)) or
-                        real_visible(self, a, *args, **kw))
+    real_together, real_visible = routes._visible_together, type(graph).visible
+    monkeypatch.setattr(routes, "_visible_together", lambda graphs, a, *args: traced.append(sum(map(len, a))) or
+                        real_together(graphs, a, *args))
     matrix, pts = graph.graph(ends)
     distinct, n_corner = 4, len(graph.corners)
     # A->B, A->A, A->C, A->D, B->A, B->B, B->C, B->D, C->B, C->D for the endpoints A B A C B D
@@ -201,6 +203,28 @@ def test_a_level_graph_traces_each_endpoint_sight_line_once_per_pair_of_coordina
     moved[3] = (10.0, 260.0)
     graph.graph(moved)
     assert traced == [n_corner + 4], "only the moved point's lines: to the corners and to the 4 others"
+
+
+def test_level_graphs_built_together_are_those_built_one_by_one(monkeypatch):
+    """The levels a search needs at once trace their sight lines in one trace (each level's on
+    its own distance map, the terrain's too): the same graphs as built one after another."""
+    structures = WALL + ring_of_blocks(300.0, 0.0, 60.0, 40.0, "Low ring")
+    ends = np.array([[-120.0, 0.0], [120.0, 0.0], [300.0, 0.0], [0.0, 250.0], [-90.0, -220.0], [420.0, 30.0]])
+    levels = [20.0, 40.0, 60.0, 80.0]
+    alone = [ZoneGraphs(Safety.of(constructed_scene(structures)), REGION).level(level).graph(ends)
+             for level in levels]
+    graphs = ZoneGraphs(Safety.of(constructed_scene(structures)), REGION)
+    level_graphs = [graphs.level(level) for level in levels]  # corners and their sight lines
+    calls = []
+    real_trace = routes._sphere_trace
+    monkeypatch.setattr(routes, "_sphere_trace", lambda *args: calls.append(len(args[0])) or real_trace(*args))
+    together = routes._graphs_together(level_graphs, ends)
+    assert len(calls) == 1, "one trace for every level's new sight lines"
+    for (got, got_pts), (want, want_pts) in zip(together, alone):
+        np.testing.assert_array_equal(got_pts, want_pts)
+        for attr in ("data", "indices", "indptr"):
+            np.testing.assert_array_equal(getattr(got, attr), getattr(want, attr))
+    assert len({g.nnz for g, _ in together}) > 1, "the levels' graphs differ"
 
 
 def test_route_climbs_when_the_only_way_is_over():

@@ -33,6 +33,7 @@ from planner.terrain import TerrainLimits
 LEVEL_STEP_M = 20.0  # altitude levels are multiples of this
 MIN_STEP_CELLS = 1.8  # shortest step of the sight-line march, in raster cells
 GRAPH_MARGIN_M = 4.0  # corners sit this far outside the zones, so smoothing has room
+GRAPH_STUB_CELLS = 3.5  # a sight line's ends not traced (tested exactly): beyond an endpoint's dilated cells
 HULL_BLOCK = 8  # samples merged into one step of a climb-over route's height profile
 FREE_STEPS_PER_CELL = 16  # distance maps hold whole sixteenths of a cell (uint16, rounded down)
 CORNER_GRAPHS_KEPT = 64  # corner graphs kept per scene for regions that meet the same zones
@@ -67,7 +68,7 @@ class _LevelGraph:
         self.raster = safety.raster
         self.free_m = clearance.free_m(level_m)
         self.free_unit_m = self.raster.cell / FREE_STEPS_PER_CELL
-        self.stub_m = 3.5 * self.raster.cell  # beyond the dilated cells next to an endpoint
+        self.stub_m = GRAPH_STUB_CELLS * self.raster.cell  # beyond the dilated cells next to an endpoint
         # regions meeting the same zones share corners and sight lines (the terrain is cut to the region)
         key = (level_m, tuple(tall)) if self.terrain is None else None
         if key is None or key not in clearance.corner_graphs:
@@ -104,16 +105,7 @@ class _LevelGraph:
         ``skip_a`` and last ``skip_b`` metres are not looked at: a route endpoint may sit right
         beside a zone, and those stubs get the exact test instead.
         """
-        n = len(a)
-        skip_a = np.broadcast_to(np.asarray(skip_a, float), (n,))
-        skip_b = np.broadcast_to(np.asarray(skip_b, float), (n,))
-        end = np.maximum(np.linalg.norm(b - a, axis=1) - skip_b, 0.0)
-        visible = _sphere_trace(a, b, np.minimum(skip_a, end), end, self._clearance,
-                                MIN_STEP_CELLS * self.raster.cell, self._clearance_at)
-        if self.terrain is not None:
-            live = np.flatnonzero(visible)
-            visible[live] = self.terrain.visible(a[live], b[live])
-        return visible
+        return _visible_together([self], [a], [b], [skip_a], [skip_b])[0]
 
     def _clearance(self, xy: np.ndarray) -> np.ndarray:
         """Metres from each point's cell to the nearest blocked cell; 0 in a blocked cell.
@@ -143,26 +135,33 @@ class _LevelGraph:
         return float(self._clearance(np.array([[x, y]]))[0])  # off the grid: rare
 
     def graph(self, ends: np.ndarray) -> tuple[csr_matrix, np.ndarray]:
-        """The visibility graph over endpoints (first) and corners, and its node points. The
-        sight lines not traced before, from endpoints to corners and among the endpoints, are
-        traced in one batch (a trace takes as many steps as its longest line needs)."""
+        """The visibility graph over endpoints (first) and corners, and its node points."""
+        return _graphs_together([self], ends)[0]
+
+    def _graph_lines(self, ends: np.ndarray):
+        """The sight lines :meth:`graph` has not traced before, from endpoints to corners and
+        among the endpoints (a, b, skip_a, skip_b), and a function that makes the graph from
+        their results."""
         n_end, n_corner = len(ends), len(self.corners)
-        pts = np.vstack([ends, self.corners]) if n_corner else ends
         keys = [np.asarray(p, float).tobytes() for p in ends]
         ei, ej = np.triu_indices(n_end, 1)
         sight_a, sight_b, keep_sights = self._corner_lines(keys)
         mutual_a, mutual_b, mutual = self._mutual_lines(keys, ends, ei, ej)
-        seen = self.visible(np.vstack([sight_a, mutual_a]), np.vstack([sight_b, mutual_b]), skip_a=self.stub_m,
-                            skip_b=np.r_[np.zeros(len(sight_a)), np.full(len(mutual_a), self.stub_m)])
-        sights = keep_sights(seen[:len(sight_a)])
-        ok = mutual(seen[len(sight_a):])
-        ci, cj = self.corner_edges
-        seen_corners = np.array([sights[key] for key in keys]) if n_corner else np.zeros((n_end, 0), bool)
-        k, corner = np.nonzero(seen_corners.reshape(n_end, n_corner))
-        r = np.concatenate([ci + n_end, k, ei[ok]])
-        c = np.concatenate([cj + n_end, corner + n_end, ej[ok]])
-        w = np.linalg.norm(pts[r] - pts[c], axis=1)
-        return coo_matrix((np.r_[w, w], (np.r_[r, c], np.r_[c, r])), shape=(len(pts), len(pts))).tocsr(), pts
+
+        def finish(seen: np.ndarray) -> tuple[csr_matrix, np.ndarray]:
+            sights = keep_sights(seen[:len(sight_a)])
+            ok = mutual(seen[len(sight_a):])
+            pts = np.vstack([ends, self.corners]) if n_corner else ends
+            ci, cj = self.corner_edges
+            seen_corners = np.array([sights[key] for key in keys]) if n_corner else np.zeros((n_end, 0), bool)
+            k, corner = np.nonzero(seen_corners.reshape(n_end, n_corner))
+            r = np.concatenate([ci + n_end, k, ei[ok]])
+            c = np.concatenate([cj + n_end, corner + n_end, ej[ok]])
+            w = np.linalg.norm(pts[r] - pts[c], axis=1)
+            return coo_matrix((np.r_[w, w], (np.r_[r, c], np.r_[c, r])), shape=(len(pts), len(pts))).tocsr(), pts
+
+        return (np.vstack([sight_a, mutual_a]), np.vstack([sight_b, mutual_b]), self.stub_m,
+                np.r_[np.zeros(len(sight_a)), np.full(len(mutual_a), self.stub_m)], finish)
 
     def _corner_lines(self, keys: list[bytes]):
         """The sight lines to every corner from the points (by coordinates) not seen before, and
@@ -338,12 +337,6 @@ class _TerrainSight:
         i, j = round((x - t.x0) / t.cell), round((y - t.y0) / t.cell)
         return self.free_m.item(j, i) if 0 <= i < nx and 0 <= j < ny else 0.0
 
-    def visible(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """True where the sight line a-b stays over free nodes, traced in steps <= half a cell
-        where the terrain is near."""
-        return _sphere_trace(a, b, np.zeros(len(a)), np.linalg.norm(b - a, axis=1), self.clearance,
-                             0.5 * self.t.cell, self.clearance_at)
-
 
 class ZoneGraphs:
     """The level graphs of one scene region, built on first use and kept for later plans."""
@@ -417,14 +410,21 @@ class RoutePlanner:
         """Dijkstra over a level's graph from the sources not searched yet, all in one call
         (each source's search is its own: the same distances as searching from every endpoint)."""
         key = (level, terrain)
-        if key not in self._graph:
-            self._graph[key] = self.graphs.level(level, terrain).graph(self.endpoints[:, :2])
-            self._from[key] = {}
+        self._build([key])
         done = self._from[key]
         todo = sorted({int(a) for a in sources} - done.keys())
         if todo:
             dist, pred = dijkstra(self._graph[key][0], directed=False, indices=todo, return_predecessors=True)
             done.update((a, (dist[i], pred[i])) for i, a in enumerate(todo))
+
+    def _build(self, keys: list[tuple[float, bool]]) -> None:
+        """The graphs of the (level, terrain) keys not built yet, their sight lines traced
+        together (:func:`_graphs_together`)."""
+        todo = [key for key in dict.fromkeys(keys) if key not in self._graph]
+        built = _graphs_together([self.graphs.level(*key) for key in todo], self.endpoints[:, :2]) if todo else []
+        for key, graph in zip(todo, built):
+            self._graph[key] = graph
+            self._from[key] = {}
 
     def _path(self, level: float, a: int, b: int, terrain: bool = True) -> np.ndarray | None:
         """2D polyline from endpoint a to b at a level, or None when unreachable there."""
@@ -474,6 +474,7 @@ class RoutePlanner:
         a, b = (np.array([p[i] for p in pairs], dtype=np.int64).reshape(-1) for i in (0, 1))
         za, zb = self.endpoints[a, 2], self.endpoints[b, 2]
         lows = np.floor(np.minimum(za, zb) / LEVEL_STEP_M) * LEVEL_STEP_M
+        self._build([(float(low), True) for low in np.unique(lows)])
         for low in np.unique(lows):
             self._search(float(low), True, a[lows == low])
         found = [(k, path) for k in range(len(pairs))
@@ -527,6 +528,7 @@ class RoutePlanner:
             low = float(np.floor(min(za[k], zb[k]) / LEVEL_STEP_M) * LEVEL_STEP_M)
             tries += [(k, level) for level in [low, *[float(v) for v in self.graphs.climb_levels
                                                       if v > max(za[k], zb[k])][:1]]]
+        self._build([(level, False) for level in sorted({level for _, level in tries})])
         for level in sorted({level for _, level in tries}):
             self._search(level, False, [a[k] for k, at in tries if at == level])
         paths, owners, seen = [], [], set()
@@ -602,16 +604,14 @@ class RoutePlanner:
         if exact.any():
             hit = self.safety.segment_zone_index(legs_a[exact], legs_b[exact])
             bad[leg_owner[exact][hit >= 0]] = True
-        for level in np.unique(levels[~np.isnan(levels)]):
-            sel = levels[leg_owner] == level
+        sel = np.flatnonzero(~exact)  # legs on a level: that level's sight lines, all levels together
+        if len(sel):
             a, b, owner = legs_a[sel], legs_b[sel], leg_owner[sel]
-            graph = self.graphs.level(float(level))
             vertical = np.all(np.isclose(a[:, :2], b[:, :2]), axis=1)
             # the first and last level legs of each route leave and reach its endpoints
             idx = np.arange(len(a))
-            level_idx = np.where(vertical, len(a), idx)
             first = np.full(n, len(a))
-            np.minimum.at(first, owner, level_idx)
+            np.minimum.at(first, owner, np.where(vertical, len(a), idx))
             last = np.full(n, -1)
             np.maximum.at(last, owner, np.where(vertical, -1, idx))
             at_a = np.zeros(len(a), dtype=bool)
@@ -619,19 +619,27 @@ class RoutePlanner:
             at_a[first[first < len(a)]] = True
             at_b[last[last >= 0]] = True
             length = np.linalg.norm(b - a, axis=1)
-            stub = np.minimum(graph.stub_m, length)
+            stub = np.minimum(GRAPH_STUB_CELLS * self.safety.raster.cell, length)
             clear = np.ones(len(a), dtype=bool)
-            flat = ~vertical
-            clear[flat] = graph.visible(a[flat, :2], b[flat, :2], np.where(at_a, stub, 0.0)[flat],
-                                        np.where(at_b, stub, 0.0)[flat])
-            # exact tests: vertical legs, and the stubs next to route endpoints
+            on = levels[owner]
+            heights = np.unique(on[~vertical])
+            rows = [np.flatnonzero(~vertical & (on == level)) for level in heights]
+            seen = _visible_together([self.graphs.level(float(level)) for level in heights],
+                                     [a[r, :2] for r in rows], [b[r, :2] for r in rows],
+                                     [np.where(at_a, stub, 0.0)[r] for r in rows],
+                                     [np.where(at_b, stub, 0.0)[r] for r in rows])
+            for r, ok in zip(rows, seen):
+                clear[r] = ok
+            # exact tests, in one call: vertical legs, and the stubs next to route endpoints
             direction = (b - a) / np.maximum(length, 1e-9)[:, None]
-            ex_a = [vertical, at_a, at_b]
-            ex_from = [a, a, b - direction * stub[:, None]]
-            ex_to = [b, a + direction * stub[:, None], b]
-            for ex, p0, p1 in zip(ex_a, ex_from, ex_to):
-                if ex.any():
-                    clear[ex] &= self.safety.segment_zone_index(p0[ex], p1[ex]) < 0
+            tests = [(vertical, a, b), (at_a, a, a + direction * stub[:, None]),
+                     (at_b, b - direction * stub[:, None], b)]
+            if any(ex.any() for ex, _, _ in tests):
+                hits = np.split(self.safety.segment_zone_index(np.vstack([p0[ex] for ex, p0, _ in tests]),
+                                                               np.vstack([p1[ex] for ex, _, p1 in tests])),
+                                np.cumsum([ex.sum() for ex, _, _ in tests])[:-1])
+                for (ex, _, _), hit in zip(tests, hits):
+                    clear[ex] &= hit < 0
             bad[owner[~clear]] = True
         lengths = np.bincount(leg_owner, weights=np.linalg.norm(legs_b - legs_a, axis=1), minlength=n)
         done = set()
@@ -643,36 +651,84 @@ class RoutePlanner:
         return done
 
 
+def _graphs_together(graphs: list[_LevelGraph], ends: np.ndarray) -> list[tuple[csr_matrix, np.ndarray]]:
+    """:meth:`_LevelGraph.graph` of several levels, their new sight lines traced together."""
+    parts = [g._graph_lines(ends) for g in graphs]
+    seen = _visible_together(graphs, *zip(*[part[:4] for part in parts]))
+    return [part[4](s) for part, s in zip(parts, seen)]
+
+
+def _visible_together(graphs: list[_LevelGraph], a, b, skip_a, skip_b) -> list[np.ndarray]:
+    """:meth:`_LevelGraph.visible` of sight lines of several levels (``a[g]``, ``b[g]`` and their
+    skips are level g's) in one trace for the zones and one for the terrain, each level's lines
+    on its own distance map: a trace takes as many steps as its longest line, whatever the
+    number of lines, so the levels a search needs at once cost about one trace, not one each.
+    Of a line in the zones' trace, the first ``skip_a`` and last ``skip_b`` metres are not
+    looked at (see :meth:`_LevelGraph.visible`); the terrain's looks at the whole line."""
+    counts = [len(x) for x in a]
+    group = np.repeat(np.arange(len(graphs)), counts)
+    a, b = np.concatenate([np.asarray(x, float).reshape(-1, 2) for x in a]), \
+        np.concatenate([np.asarray(x, float).reshape(-1, 2) for x in b])
+    skip_a, skip_b = (np.concatenate([np.broadcast_to(np.asarray(s, float), (k,)) for s, k in zip(skips, counts)])
+                      for skips in (skip_a, skip_b))
+    end = np.maximum(np.linalg.norm(b - a, axis=1) - skip_b, 0.0)
+    visible = _sphere_trace(a, b, np.minimum(skip_a, end), end, [(g._clearance, g._clearance_at) for g in graphs],
+                            MIN_STEP_CELLS * graphs[0].raster.cell, group)
+    over = [k for k, g in enumerate(graphs) if g.terrain is not None]
+    if over:  # over a terrain model: the ground, on the lines clear of the zones
+        live = np.flatnonzero(visible & np.isin(group, over))
+        la, lb = a[live], b[live]
+        visible[live] = _sphere_trace(la, lb, np.zeros(len(live)), np.linalg.norm(lb - la, axis=1),
+                                      [(g.terrain.clearance, g.terrain.clearance_at) if g.terrain else None
+                                       for g in graphs],
+                                      0.5 * graphs[over[0]].terrain.t.cell, group[live])
+    return np.split(visible, np.cumsum(counts)[:-1])
+
+
 def _sphere_trace(a: np.ndarray, b: np.ndarray, start: np.ndarray, end: np.ndarray,
-                  clearance, min_step: float, clearance_at=None) -> np.ndarray:
+                  clearances: list, min_step: float, group: np.ndarray | None = None) -> np.ndarray:
     """True where the sight line a-b is free from ``start`` to ``end`` metres along it.
 
     From a point with clearance c the next c metres are free, so open stretches take one step;
-    near obstacles the step falls to ``min_step``, which the callers' clearances allow for. The
-    lines are stepped together; the last SCALAR_LINES, often the long tail of a trace (a line
-    grazing a zone for hundreds of steps), each on its own with ``clearance_at`` (the same
-    value for one point in plain floats) when given: the same steps, without the cost of
-    array operations on one or two elements.
+    near obstacles the step falls to ``min_step``, which the callers' clearances allow for.
+    ``clearances`` are (clearance of points, of one point in plain floats with the same
+    operations) pairs; line k is measured by the ``group[k]``-th (ascending; all by the first
+    without ``group``). The lines are stepped together; the last SCALAR_LINES, often the long
+    tail of a trace (a line grazing a zone for hundreds of steps), each on its own in floats:
+    the same steps, without the cost of array operations on one or two elements.
     """
     length = np.linalg.norm(b - a, axis=1)
     direction = (b - a) / np.maximum(length, 1e-9)[:, None]
     visible = np.ones(len(a), dtype=bool)
     # the lines still traced, and their state, kept packed (fewer gathers a step)
     line, a, t, end = np.arange(len(a)), np.asarray(a, float), np.array(start, dtype=float), np.asarray(end, float)
+    group = np.zeros(len(a), dtype=np.int64) if group is None else np.asarray(group)
     while len(line):
-        if clearance_at is not None and len(line) <= SCALAR_LINES:
-            for k, (ax, ay), (dx, dy), tk, ek in zip(line.tolist(), a.tolist(), direction.tolist(),
-                                                      t.tolist(), end.tolist()):
-                visible[k] = _march(ax, ay, dx, dy, tk, ek, clearance_at, min_step)
+        if len(line) <= SCALAR_LINES:
+            for k, g, (ax, ay), (dx, dy), tk, ek in zip(line.tolist(), group.tolist(), a.tolist(),
+                                                         direction.tolist(), t.tolist(), end.tolist()):
+                visible[k] = _march(ax, ay, dx, dy, tk, ek, clearances[g][1], min_step)
             break
-        c = clearance(a + t[:, None] * direction)
+        c = _grouped(clearances, a + t[:, None] * direction, group)
         blocked = c <= 0.0
         visible[line[blocked]] = False
         going = ~(blocked | (t >= end))
         if not going.all():
-            line, a, direction, t, end, c = line[going], a[going], direction[going], t[going], end[going], c[going]
+            line, a, direction, t, end, c, group = (x[going] for x in (line, a, direction, t, end, c, group))
         t = np.minimum(t + np.maximum(c, min_step), end)
     return visible
+
+
+def _grouped(clearances: list, xy: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Each point's clearance, by its group's function (groups ascending)."""
+    if group[0] == group[-1]:
+        return clearances[group[0]][0](xy)
+    out = np.empty(len(xy))
+    bounds = np.searchsorted(group, np.arange(group[0], group[-1] + 2))
+    for g, lo, hi in zip(range(group[0], group[-1] + 1), bounds[:-1], bounds[1:]):
+        if hi > lo:
+            out[lo:hi] = clearances[g][0](xy[lo:hi])
+    return out
 
 
 def _march(ax: float, ay: float, dx: float, dy: float, t: float, end: float, clearance_at,
