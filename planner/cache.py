@@ -15,6 +15,7 @@ session's results within a memory budget.
 from __future__ import annotations
 
 import ast
+import contextlib
 import dataclasses
 import enum
 import hashlib
@@ -32,7 +33,7 @@ import warnings
 import zipfile
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
-from collections.abc import Callable, Hashable, Iterable, Mapping
+from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -395,7 +396,46 @@ def save_object_later(key: str, obj: object) -> None:
 
     with _PENDING_LOCK:
         _PENDING[key] = obj
+        if _HOLDS:
+            _HELD.append(write)
+            return
     _WRITER.submit(write)
+
+
+_HELD: list[Callable[[], None]] = []  # writes queued while held, in order
+_HOLDS = 0  # writes_held blocks open
+
+
+@contextlib.contextmanager
+def writes_held() -> Iterator[None]:
+    """Queue :func:`save_object_later`'s writes until the block (a plan) ends, then start them.
+
+    The writer shares the interpreter lock with the plan: a Sea World key-view replan writes
+    ten entries (10 ms CPU) while its chain is smoothed, and each time the plan hands the lock
+    over it waits for the writer's switch interval: chain 0.02-0.04 -> 0.012 s held. Objects
+    are found by :func:`load_object` as soon as they are queued; :func:`flush_writes` writes
+    what is held too.
+    """
+    global _HOLDS
+    with _PENDING_LOCK:
+        _HOLDS += 1
+    try:
+        yield
+    finally:
+        with _PENDING_LOCK:
+            _HOLDS -= 1
+        _release_held(force=False)
+
+
+def _release_held(force: bool) -> None:
+    """Start the held writes, unless a block still holds them (``force``: even then)."""
+    with _PENDING_LOCK:
+        if _HOLDS and not force:
+            return
+        writes = _HELD[:]
+        _HELD.clear()
+    for write in writes:
+        _WRITER.submit(write)
 
 
 _LATER = threading.local()  # .directory: the cache folder of the work run_later is running
@@ -441,6 +481,7 @@ def flush_writes() -> None:
     """Wait until every :func:`run_later` and :func:`save_object_later` so far is done, its
     writes on disk and pruned to the limit."""
     _LATER_QUEUE.join()
+    _release_held(force=True)  # what a plan (in another thread) holds goes now
     for _ in range(2):  # the second wait covers the prunes that the writes queued
         _WRITER.submit(lambda: None).result()
 

@@ -137,7 +137,8 @@ class Planner:
         cache.begin_request()
         ahead: list[tuple[str, tuple, ZoneGraphs]] = []
         try:
-            result = self._plan(scene, progress or (lambda stage, fraction: None), ahead)
+            with cache.writes_held():  # written once the plan is out: they would slow it down
+                result = self._plan(scene, progress or (lambda stage, fraction: None), ahead)
         finally:
             self.memory.settle()
         for skey, key, graphs in ahead:  # after the plan, so that it does not wait for them

@@ -189,6 +189,38 @@ def test_objects_written_in_the_background_are_found_before_and_after():
     assert (back.length_m, back.level_m, back.climbs) == (1.7, 20.0, False)
 
 
+def test_writes_held_by_a_plan_start_when_it_ends_and_are_found_meanwhile(tmp_path, monkeypatch):
+    monkeypatch.setenv(cache.ENV_VAR, str(tmp_path))
+    route = Route(np.arange(6.0).reshape(2, 3), 1.7, 20.0, False)
+    with cache.writes_held():
+        cache.save_object_later("test-held", route)
+        assert cache.load_object("test-held") is route, "found while held"
+        time.sleep(0.05)
+        assert not (tmp_path / "test-held.npz").exists(), "not written while held"
+        with cache.writes_held():  # a nested hold does not release the outer one's writes
+            cache.save_object_later("test-held-inner", route)
+        time.sleep(0.05)
+        assert not (tmp_path / "test-held-inner.npz").exists()
+    cache.flush_writes()
+    assert (tmp_path / "test-held.npz").exists() and (tmp_path / "test-held-inner.npz").exists()
+    with cache.writes_held():
+        cache.save_object_later("test-flushed", route)
+        cache.flush_writes()  # as a bench or the studio's exit does, while a plan holds writes
+        assert (tmp_path / "test-flushed.npz").exists()
+
+
+def test_a_plans_disk_writes_start_after_it_is_planned(tmp_path, monkeypatch):
+    monkeypatch.setenv(cache.ENV_VAR, str(tmp_path))
+    written, planned = [], []
+    save, plan = cache.save_object, pipeline.Planner._plan
+    monkeypatch.setattr(cache, "save_object", lambda *a: (written.append(time.perf_counter()), save(*a))[1])
+    monkeypatch.setattr(pipeline.Planner, "_plan", lambda *a: (plan(*a), planned.append(time.perf_counter()))[0])
+    pipeline.Planner().plan(sample_scene("single_tower"))
+    cache.flush_writes()
+    assert written and planned and min(written) > planned[0]
+    assert list(tmp_path.glob("moves-*.npz")) and list(tmp_path.glob("edges-*.npz"))
+
+
 def test_a_background_write_goes_to_the_folder_of_when_it_was_queued(tmp_path, monkeypatch):
     first, second = tmp_path / "first", tmp_path / "second"
     monkeypatch.setenv(cache.ENV_VAR, str(first))
