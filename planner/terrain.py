@@ -206,8 +206,8 @@ def bilinear_grids(t: Terrain, grids: tuple[np.ndarray, ...], xy: np.ndarray,
     u = (xy[:, 0] - t.x0) / t.cell
     v = (xy[:, 1] - t.y0) / t.cell
     ok = (u >= 0) & (v >= 0) & (u <= nx - 1) & (v <= ny - 1)
-    i = np.clip(np.floor(u).astype(np.int64), 0, max(nx - 2, 0))
-    j = np.clip(np.floor(v).astype(np.int64), 0, max(ny - 2, 0))
+    i = np.minimum(np.maximum(np.floor(u).astype(np.int64), 0), max(nx - 2, 0))  # ints: no clip's checks
+    j = np.minimum(np.maximum(np.floor(v).astype(np.int64), 0), max(ny - 2, 0))
     fu, fv = np.clip(u - i, 0.0, 1.0), np.clip(v - j, 0.0, 1.0)
     gu, gv = 1 - fu, 1 - fv
     c00 = j * nx + i  # corners (i, j), (i1, j), (i, j1), (i1, j1) with i1 = min(i + 1, nx - 1)

@@ -282,7 +282,7 @@ def test_cells_and_regions_seen_along_rows_are_the_distinct_ones(slab_frame, tow
     rows[:5, :, 2] = 5.0  # rows wholly below h_min: no cell at all
     cells = f.cells(rows)
     assert (cells == -1).any() and (cells >= LAYERS * SECTORS).any() == top
-    seen = _cells_seen(f, rows)
+    seen, = _cells_seen(f, [rows])
     for row, bits, regions in zip(cells, seen, _regions_seen(seen)):
         assert int(bits).bit_count() == len(set(row[row >= 0]))
         assert regions == len(set(f.region_of(row[row >= 0])))
@@ -317,9 +317,13 @@ def test_cells_seen_between_samples_are_those_of_every_point_between(slab_frame,
     rows = np.array(rows)
     for batch in (rows, steep):
         mids = batch[:, :-1] + 0.5 * np.diff(batch, axis=1)
-        expected = _cells_seen(f, np.concatenate([batch, mids], axis=1))
-        np.testing.assert_array_equal(_cells_seen(f, batch, 1), expected)
-        assert (expected != _cells_seen(f, batch)).sum() > 5  # the points between do add cells
+        expected, = _cells_seen(f, [np.concatenate([batch, mids], axis=1)])
+        np.testing.assert_array_equal(_cells_seen(f, [batch], 1)[0], expected)
+        assert (expected != _cells_seen(f, [batch])[0]).sum() > 5  # the points between do add cells
+    # batches of other lengths (and an empty one) looked up together: each as alone
+    together = _cells_seen(f, [rows[:50], steep, rows[:0], rows[50:, ::2]], 1)
+    for batch, seen in zip((rows[:50], steep, rows[:0], rows[50:, ::2]), together):
+        np.testing.assert_array_equal(seen, _cells_seen(f, [batch], 1)[0])
     _, steady = f._cells(rows, steady=True)
     assert 0.3 < steady.mean() < 0.99
 

@@ -137,7 +137,7 @@ class FieldSampler:
             idx.append((pts[:, axis] - self.origin[axis]) / self.voxel_m)
             low = np.floor(idx[-1])
             frac.append(idx[-1] - low)
-            first = first + (np.clip(low.astype(np.int64), -1, n - 1) + 1) * stride
+            first = first + (np.minimum(np.maximum(low.astype(np.int64), -1), n - 1) + 1) * stride  # ints: no clip's checks
         (gx, fx), (gy, fy), (gz, fz) = ((1.0 - f, f) for f in frac)
         weights = [wxy * wz for wxy in (gx * gy, gx * fy, fx * gy, fx * fy) for wz in (gz, fz)]  # sums' order
         num = None
@@ -165,7 +165,7 @@ class FieldSampler:
                 sub += i
         den[part] = sub
         for axis, (n, stride) in enumerate(zip(self.shape, self.strides)):
-            near = near + (np.clip(np.rint(idx[axis][part]).astype(np.int64), -1, n) + 1) * stride
+            near = near + (np.minimum(np.maximum(np.rint(idx[axis][part]).astype(np.int64), -1), n) + 1) * stride
         ok[part] = self.inside.take(near) > 0.0  # beyond the grid: padding
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(ok & (den > 0), num / den, 0.0)

@@ -69,6 +69,7 @@ ESTIMATE_MARGIN = 0.05  # ... and all within this much of them, or twice the err
 REPLAN_KEEP = 16  # framing.TRIES and a few
 REPLAN_MARGIN = 0.01
 STEADY_M = 1e-6  # a segment whose ends are this far from their sector's edges stays in it
+CHUNK_POINTS = 16_384  # samples of the batches costed together (their arrays stay in the cache)
 
 Sampled = ViewQualityField | FieldSampler  # what the scoring samples (a sampler: made once)
 
@@ -391,7 +392,7 @@ def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     the end values outside), so the same values, without a Python loop over thousands of rows.
     """
     j = np.searchsorted(xp, x, side="right") - 1
-    jc = np.clip(j, 0, len(xp) - 2)
+    jc = np.minimum(np.maximum(j, 0), len(xp) - 2)
     x0, y0, y1 = xp[jc], fp[:, jc], fp[:, jc + 1]
     out = (y1 - y0) / (xp[jc + 1] - x0) * (x - x0) + y0
     out = np.where(x0 == x, y0, out)
@@ -416,16 +417,15 @@ def _view_offsets(frame: LandmarkFrame, anchors: np.ndarray, anchor_views: np.nd
     flat = np.cos(np.radians(tilt))
     h = np.radians(head)
     sigma = HEADING_SMOOTH_M / max(step, 1e-6)
-    east = gaussian_filter1d(flat * np.sin(h), sigma, axis=1, mode="nearest")
-    north = gaussian_filter1d(flat * np.cos(h), sigma, axis=1, mode="nearest")
+    # rows of two quantities filtered and interpolated in one call each (row by row, the same)
+    east, north = np.split(gaussian_filter1d(np.concatenate([flat * np.sin(h), flat * np.cos(h)]), sigma,
+                                             axis=1, mode="nearest"), 2)
     head = np.unwrap(np.degrees(np.arctan2(east, north)), period=360.0, axis=1)
     u = np.linspace(0.0, 1.0, n_samp)
-    a_head = _interp_rows(anchor_u, u, head)
-    a_tilt = _interp_rows(anchor_u, u, tilt)
+    a_head, a_tilt = np.split(_interp_rows(anchor_u, u, np.concatenate([head, tilt])), 2)
     d_head = ((anchor_views[..., 0] - a_head + 180.0) % 360.0) - 180.0
     d_tilt = anchor_views[..., 1] - a_tilt
-    off_h = _interp_rows(u, anchor_u, d_head)
-    off_t = _interp_rows(u, anchor_u, d_tilt)
+    off_h, off_t = np.split(_interp_rows(u, anchor_u, np.concatenate([d_head, d_tilt])), 2)
     heading = ((head + off_h + 180.0) % 360.0) - 180.0
     return np.where(heading == -180.0, 180.0, heading), np.clip(tilt + off_t, -90.0, 0.0)
 
@@ -534,12 +534,16 @@ def _score(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidat
                 batches.append((idx[keep], samples[keep], ctrl_u, steps[keep]))
         todo = np.concatenate(redo)
 
-    def cost(batch: tuple) -> tuple[np.ndarray, dict]:
-        idx, samples, ctrl_u, steps = batch
-        scores = _costs(frame, field, safety, cand.take(idx), samples, steps, between)
-        return idx, scores | dict(ctrl_u=ctrl_u, step=float(steps.mean()))
-
-    return [cost(b) for b in batches]
+    out, first, size = [], 0, 0
+    for end, batch in enumerate(batches, 1):  # batches costed together up to CHUNK_POINTS samples
+        size += batch[1].shape[0] * batch[1].shape[1]
+        if size >= CHUNK_POINTS or end == len(batches):
+            chunk, first, size = batches[first:end], end, 0
+            scores = _costs(frame, field, safety, [cand.take(idx) for idx, *_ in chunk],
+                            [b[1] for b in chunk], [b[3] for b in chunk], between)
+            out += [(idx, sc | dict(ctrl_u=ctrl_u, step=float(steps.mean())))
+                    for (idx, _, ctrl_u, steps), sc in zip(chunk, scores)]
+    return out
 
 
 def _counts(n: np.ndarray, least: int, rungs: bool) -> np.ndarray:
@@ -611,9 +615,9 @@ def _angles(frame: LandmarkFrame, cand: _Candidates, scored: dict[str, np.ndarra
     return heading[0], tilt[0]
 
 
-def _costs(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidates,
-           samples: np.ndarray, steps: np.ndarray, between: int = 0) -> dict[str, np.ndarray]:
-    """Safety, view cells and E_local of sampled candidates.
+def _costs(frame: LandmarkFrame, field: Sampled, safety: Safety, cands: list[_Candidates],
+           samples: list[np.ndarray], steps: list[np.ndarray], between: int = 0) -> list[dict[str, np.ndarray]]:
+    """Safety, view cells and E_local of batches of sampled candidates (C, n, 3), one dict each.
 
     The view cells are also looked up at ``between`` points evenly between successive samples
     (the curve is straight to centimetres there): a move that cuts a cell's corner is counted
@@ -621,23 +625,38 @@ def _costs(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidat
     the ends, where :func:`_view_offsets` puts it exactly at the anchors' views, so the angles
     along the samples are left to :func:`_angles`. A candidate that is not flyable is never
     costed further (a quarter of the samples of a key-view replan): its cells are not looked up
-    (none counted) nor its quality (NaN, and so its costs).
+    (none counted) nor its quality (NaN, and so its costs). What is measured point by point
+    (safety, cells, quality) is measured for all the batches at once: a batch costs some fifty
+    numpy calls, and a replan has some fifty batches.
     """
-    flyable = safety.flyable(samples.reshape(-1, 3)).reshape(samples.shape[:2]).all(axis=1)
-    live = samples if flyable.all() else samples[flyable]
-    seen = np.zeros(len(samples), np.int64)
-    seen[flyable] = _cells_seen(frame, live, between)
-    quality = np.full(samples.shape[:2], np.nan)
-    quality[flyable] = field.sample(live.reshape(-1, 3)).reshape(live.shape[:2])
-    weights = np.maximum(np.concatenate([steps[:, :1], steps[:, :-1] + steps[:, 1:], steps[:, -1:]],
-                                        axis=1) / 2.0, 1e-9)
-    eq = e_quality(quality, weights)
-    ea = e_axis(samples[:, 0], samples[:, -1], frame.axis)
-    first, last = cand.views[:, 0], cand.views[:, -1]
-    er = e_rot(view_direction(first[:, 0], first[:, 1]), view_direction(last[:, 0], last[:, 1]), steps.sum(axis=1))
-    return dict(positions=samples, quality=quality, flyable=flyable,
-                cells=np.bitwise_count(seen).astype(np.int64), regions=_regions_seen(seen),
-                e_quality=eq, e_axis=ea, e_rot=er, cost=eq + ea + er)  # eq. (2)
+    fly, flyable, start = safety.flyable(_points_of(samples)), [], 0
+    for s in samples:
+        flyable.append(fly[start:start + s.shape[0] * s.shape[1]].reshape(s.shape[:2]).all(axis=1))
+        start += s.shape[0] * s.shape[1]
+    live = [s if f.all() else s[f] for s, f in zip(samples, flyable)]
+    seen = _cells_seen(frame, live, between)
+    q_live = field.sample(_points_of(live))
+    out, start = [], 0
+    for cand, s, st, f, lv, sn in zip(cands, samples, steps, flyable, live, seen):
+        quality = np.full(s.shape[:2], np.nan)
+        quality[f] = q_live[start:start + lv.shape[0] * lv.shape[1]].reshape(lv.shape[:2])
+        start += lv.shape[0] * lv.shape[1]
+        cells = np.zeros(len(s), np.int64)
+        cells[f] = sn
+        weights = np.maximum(np.concatenate([st[:, :1], st[:, :-1] + st[:, 1:], st[:, -1:]], axis=1) / 2.0, 1e-9)
+        eq = e_quality(quality, weights)
+        ea = e_axis(s[:, 0], s[:, -1], frame.axis)
+        first, last = cand.views[:, 0], cand.views[:, -1]
+        er = e_rot(view_direction(first[:, 0], first[:, 1]), view_direction(last[:, 0], last[:, 1]), st.sum(axis=1))
+        out.append(dict(positions=s, quality=quality, flyable=f,
+                        cells=np.bitwise_count(cells).astype(np.int64), regions=_regions_seen(cells),
+                        e_quality=eq, e_axis=ea, e_rot=er, cost=eq + ea + er))  # eq. (2)
+    return out
+
+
+def _points_of(batches: list[np.ndarray]) -> np.ndarray:
+    """The points (N, 3) of batches of rows of points, batch after batch, row after row."""
+    return batches[0].reshape(-1, 3) if len(batches) == 1 else np.concatenate([b.reshape(-1, 3) for b in batches])
 
 
 def _best_per_category(frame: LandmarkFrame, field: ViewQualityField, safety: Safety,
@@ -719,19 +738,30 @@ _REGION_CELLS = [sum(1 << c for c in range(LAYERS * SECTORS) if c % SECTORS == r
     + [sum(1 << c for c in range(LAYERS * SECTORS, (LAYERS + TOP_LAYERS) * SECTORS))]  # cells of each region
 
 
-def _cells_seen(frame: LandmarkFrame, samples: np.ndarray, between: int = 0) -> np.ndarray:
-    """The set of view cells (bits) each row of samples (C, n, 3) visits, also at ``between``
-    points evenly between successive samples: its bits or-ed along the row (no sort of the
-    thousands of samples). The points between are only looked up where the samples around them
-    are not in one cell steadily (:meth:`LandmarkFrame._cells`): elsewhere they add no cell."""
-    cells, steady = frame._cells(samples, steady=between > 0)
-    seen = np.bitwise_or.reduce(_CELL_BITS.take(cells + 1), axis=1)
-    if between > 0:
-        row, k = np.nonzero(~steady)
-        a, b = samples[row, k], samples[row, k + 1]
+def _cells_seen(frame: LandmarkFrame, batches: list[np.ndarray], between: int = 0) -> list[np.ndarray]:
+    """The set of view cells (bits) each row of samples visits, for batches of rows (C, n, 3),
+    also at ``between`` points evenly between successive samples: its bits or-ed along the row
+    (no sort of the thousands of samples). The points between are only looked up where the
+    samples around them are not in one cell steadily (:meth:`LandmarkFrame._cells`): elsewhere
+    they add no cell. All the batches' points are looked up together."""
+    cells, steady = frame._cells(_points_of(batches), steady=between > 0)  # steady: of the flat pairs
+    bits = _CELL_BITS.take(cells + 1)
+    seen, ends, rows, start, first_row = [], [], [], 0, 0
+    for b in batches:
+        c, n = b.shape[:2]
+        seen.append(np.bitwise_or.reduce(bits[start:start + c * n].reshape(c, n), axis=1))
+        if between > 0 and c:  # the pairs within rows, not from one row's end to the next's start
+            row, k = np.nonzero(~np.append(steady[start:start + c * n - 1], True).reshape(c, n)[:, :-1])
+            ends.append((b[row, k], b[row, k + 1]))
+            rows.append(first_row + row)
+        start, first_row = start + c * n, first_row + c
+    seen_all = np.concatenate(seen)
+    if rows:
+        row = np.concatenate(rows)
+        a, b = (np.concatenate(e) for e in zip(*ends))
         for w in np.arange(1, between + 1) / (between + 1):
-            np.bitwise_or.at(seen, row, _CELL_BITS.take(frame.cells(a + w * (b - a)) + 1))
-    return seen
+            np.bitwise_or.at(seen_all, row, _CELL_BITS.take(frame.cells(a + w * (b - a)) + 1))
+    return np.split(seen_all, np.cumsum([len(x) for x in seen])[:-1])
 
 
 def _regions_seen(cells: np.ndarray) -> np.ndarray:
