@@ -634,23 +634,25 @@ def _costs(frame: LandmarkFrame, field: Sampled, safety: Safety, cands: list[_Ca
         flyable.append(fly[start:start + s.shape[0] * s.shape[1]].reshape(s.shape[:2]).all(axis=1))
         start += s.shape[0] * s.shape[1]
     live = [s if f.all() else s[f] for s, f in zip(samples, flyable)]
-    seen = _cells_seen(frame, live, between)
+    seen = np.zeros(sum(len(s) for s in samples), np.int64)  # every candidate's, batch after batch
+    seen[np.concatenate(flyable)] = np.concatenate(_cells_seen(frame, live, between))
+    n_cells, regions = np.bitwise_count(seen).astype(np.int64), _regions_seen(seen)
+    views = np.concatenate([c.views for c in cands])
+    arc = np.concatenate([st.sum(axis=1) for st in steps])
+    er = e_rot(view_direction(*views[:, 0].T), view_direction(*views[:, -1].T), arc)
     q_live = field.sample(_points_of(live))
-    out, start = [], 0
-    for cand, s, st, f, lv, sn in zip(cands, samples, steps, flyable, live, seen):
+    out, start, row = [], 0, 0
+    for s, st, f, lv in zip(samples, steps, flyable, live):
         quality = np.full(s.shape[:2], np.nan)
         quality[f] = q_live[start:start + lv.shape[0] * lv.shape[1]].reshape(lv.shape[:2])
         start += lv.shape[0] * lv.shape[1]
-        cells = np.zeros(len(s), np.int64)
-        cells[f] = sn
         weights = np.maximum(np.concatenate([st[:, :1], st[:, :-1] + st[:, 1:], st[:, -1:]], axis=1) / 2.0, 1e-9)
         eq = e_quality(quality, weights)
-        ea = e_axis(s[:, 0], s[:, -1], frame.axis)
-        first, last = cand.views[:, 0], cand.views[:, -1]
-        er = e_rot(view_direction(first[:, 0], first[:, 1]), view_direction(last[:, 0], last[:, 1]), st.sum(axis=1))
-        out.append(dict(positions=s, quality=quality, flyable=f,
-                        cells=np.bitwise_count(cells).astype(np.int64), regions=_regions_seen(cells),
-                        e_quality=eq, e_axis=ea, e_rot=er, cost=eq + ea + er))  # eq. (2)
+        ea = e_axis(s[:, 0], s[:, -1], frame.axis)  # batch by batch: its dot product's rounding depends on it
+        mine = slice(row, row + len(s))
+        row += len(s)
+        out.append(dict(positions=s, quality=quality, flyable=f, cells=n_cells[mine], regions=regions[mine],
+                        e_quality=eq, e_axis=ea, e_rot=er[mine], cost=eq + ea + er[mine]))  # eq. (2)
     return out
 
 
