@@ -205,6 +205,13 @@ def test_a_level_graph_traces_each_endpoint_sight_line_once_per_pair_of_coordina
     assert traced == [n_corner + 4], "only the moved point's lines: to the corners and to the 4 others"
 
 
+def test_point_keys_are_each_points_coordinates_as_bytes():
+    endpoints = np.random.default_rng(2).normal(0.0, 100.0, (7, 3))
+    xy = endpoints[:, :2]  # a view with rows of three, as the route planner passes them
+    assert routes._point_keys(xy) == [np.asarray(p, float).tobytes() for p in xy]
+    np.testing.assert_array_equal([np.frombuffer(k) for k in routes._point_keys(xy)], xy)
+
+
 def test_level_graphs_built_together_are_those_built_one_by_one(monkeypatch):
     """The levels a search needs at once trace their sight lines in one trace (each level's on
     its own distance map, the terrain's too): the same graphs as built one after another."""

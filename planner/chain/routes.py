@@ -138,12 +138,11 @@ class _LevelGraph:
         """The visibility graph over endpoints (first) and corners, and its node points."""
         return _graphs_together([self], ends)[0]
 
-    def _graph_lines(self, ends: np.ndarray):
+    def _graph_lines(self, ends: np.ndarray, keys: list[bytes]):
         """The sight lines :meth:`graph` has not traced before, from endpoints to corners and
         among the endpoints (a, b, skip_a, skip_b), and a function that makes the graph from
-        their results."""
+        their results. ``keys``: the endpoints' coordinates (:func:`_point_keys`)."""
         n_end, n_corner = len(ends), len(self.corners)
-        keys = [np.asarray(p, float).tobytes() for p in ends]
         ei, ej = np.triu_indices(n_end, 1)
         sight_a, sight_b, keep_sights = self._corner_lines(keys)
         mutual_a, mutual_b, mutual = self._mutual_lines(keys, ends, ei, ej)
@@ -653,9 +652,17 @@ class RoutePlanner:
 
 def _graphs_together(graphs: list[_LevelGraph], ends: np.ndarray) -> list[tuple[csr_matrix, np.ndarray]]:
     """:meth:`_LevelGraph.graph` of several levels, their new sight lines traced together."""
-    parts = [g._graph_lines(ends) for g in graphs]
+    keys = _point_keys(ends)
+    parts = [g._graph_lines(ends, keys) for g in graphs]
     seen = _visible_together(graphs, *zip(*[part[:4] for part in parts]))
     return [part[4](s) for part, s in zip(parts, seen)]
+
+
+def _point_keys(points: np.ndarray) -> list[bytes]:
+    """Each 2D point's coordinates as bytes (what ``np.asarray(p, float).tobytes()`` gives), the
+    key its sight lines are kept under."""
+    raw = np.ascontiguousarray(points, dtype=float).tobytes()
+    return [raw[k:k + 16] for k in range(0, len(raw), 16)]
 
 
 def _visible_together(graphs: list[_LevelGraph], a, b, skip_a, skip_b) -> list[np.ndarray]:
