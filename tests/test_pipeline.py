@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -150,6 +153,22 @@ def test_a_plans_fields_are_the_fields_a_lone_compute_field_gives(plans):
         want = compute_field(scene, name, plans.safety("sea_world"), cache=False)
         assert got.quality.tobytes() == want.quality.tobytes() and (got.inside == want.inside).all()
         assert got.scale == want.scale
+
+
+def test_a_process_first_planner_takes_the_imported_libraries_out_of_garbage_collections():
+    """A full collection during a replan scans only what planning made, not the libraries'
+    76,000 objects (frozen once, when the first Planner is made; a second does not again)."""
+    code = ("import gc, planner.pipeline as p\n"
+            "assert gc.get_freeze_count() == 0\n"
+            "p.Planner(); frozen = gc.get_freeze_count()\n"
+            "junk = [[i] for i in range(5000)]\n"
+            "p.Planner()\n"
+            "print(frozen, gc.get_freeze_count(), len(gc.get_objects()))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                         capture_output=True, text=True, check=True).stdout
+    frozen, again, tracked = map(int, out.split())
+    assert frozen > 20_000 and again == frozen
+    assert tracked < 0.2 * frozen
 
 
 def test_scene_key_is_the_digest_of_the_structures_and_settings_whichever_tuple_holds_them():
