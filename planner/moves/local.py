@@ -634,13 +634,15 @@ def _costs(frame: LandmarkFrame, field: Sampled, safety: Safety, cands: list[_Ca
         flyable.append(fly[start:start + s.shape[0] * s.shape[1]].reshape(s.shape[:2]).all(axis=1))
         start += s.shape[0] * s.shape[1]
     live = [s if f.all() else s[f] for s, f in zip(samples, flyable)]
-    seen = np.zeros(sum(len(s) for s in samples), np.int64)  # every candidate's, batch after batch
-    seen[np.concatenate(flyable)] = np.concatenate(_cells_seen(frame, live, between))
+    every = np.concatenate(flyable)  # every candidate's, batch after batch
+    live_points = _points_of(live)
+    seen = np.zeros(len(every), np.int64)
+    seen[every] = np.concatenate(_cells_seen(frame, live, between, live_points))
     n_cells, regions = np.bitwise_count(seen).astype(np.int64), _regions_seen(seen)
     views = np.concatenate([c.views for c in cands])
     arc = np.concatenate([st.sum(axis=1) for st in steps])
     er = e_rot(view_direction(*views[:, 0].T), view_direction(*views[:, -1].T), arc)
-    q_live = field.sample(_points_of(live))
+    q_live = field.sample(live_points)
     out, start, row = [], 0, 0
     for s, st, f, lv in zip(samples, steps, flyable, live):
         quality = np.full(s.shape[:2], np.nan)
@@ -740,13 +742,15 @@ _REGION_CELLS = [sum(1 << c for c in range(LAYERS * SECTORS) if c % SECTORS == r
     + [sum(1 << c for c in range(LAYERS * SECTORS, (LAYERS + TOP_LAYERS) * SECTORS))]  # cells of each region
 
 
-def _cells_seen(frame: LandmarkFrame, batches: list[np.ndarray], between: int = 0) -> list[np.ndarray]:
+def _cells_seen(frame: LandmarkFrame, batches: list[np.ndarray], between: int = 0,
+                points: np.ndarray | None = None) -> list[np.ndarray]:
     """The set of view cells (bits) each row of samples visits, for batches of rows (C, n, 3),
     also at ``between`` points evenly between successive samples: its bits or-ed along the row
     (no sort of the thousands of samples). The points between are only looked up where the
     samples around them are not in one cell steadily (:meth:`LandmarkFrame._cells`): elsewhere
-    they add no cell. All the batches' points are looked up together."""
-    cells, steady = frame._cells(_points_of(batches), steady=between > 0)  # steady: of the flat pairs
+    they add no cell. All the batches' points are looked up together (``points``: them, made already)."""
+    points = _points_of(batches) if points is None else points
+    cells, steady = frame._cells(points, steady=between > 0)  # steady: of the flat pairs
     bits = _CELL_BITS.take(cells + 1)
     seen, ends, rows, start, first_row = [], [], [], 0, 0
     for b in batches:
