@@ -379,11 +379,12 @@ class ZoneGraphs:
         ground = _ground_in(self.safety.terrain, self.region).min() if self.safety.terrain is not None else 0.0
         lowest = np.floor((self.safety.floor_m + ground) / LEVEL_STEP_M) * LEVEL_STEP_M
         highest = self.climb_levels[-1] if len(self.climb_levels) else -np.inf
+        keys = list(self._levels)  # at once: a plan may be adding levels meanwhile
         out = []
-        for terrain in sorted({t for _, t in self._levels}):
-            built = sorted(level for level, t in self._levels if t == terrain)
+        for terrain in sorted({t for _, t in keys}):
+            built = sorted(level for level, t in keys if t == terrain)
             out += [(level, terrain) for level in (built[0] - LEVEL_STEP_M, built[-1] + LEVEL_STEP_M)
-                    if lowest <= level <= highest and (level, terrain) not in self._levels]
+                    if lowest <= level <= highest and (level, terrain) not in keys]
         return out
 
     def build_ahead(self) -> bool:
