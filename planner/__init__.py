@@ -41,6 +41,7 @@ _EXPORTS: dict[str, str] = {
     "film": "planner.shots.storyboard", "DronePicture": "planner.shots.picture",
     # the whole method and its outputs
     "plan": "planner.pipeline", "Planner": "planner.pipeline", "PlanResult": "planner.pipeline",
+    "freeze_imports": "planner.pipeline",
     "fly": "planner.missions", "mission_files": "planner.missions", "MissionFiles": "planner.missions",
     "export_mission": "planner.export", "write_missions": "planner.export", "FORMATS": "planner.export",
     # errors

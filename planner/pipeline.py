@@ -120,16 +120,18 @@ class EdgeBlock:
     switch_m: np.ndarray  # (n_from, n_to), where along each route the camera pans
 
 
-_FROZEN: list[bool] = []  # whether _freeze_imports ran in this process
+_FROZEN: list[bool] = []  # whether freeze_imports ran in this process
 
 
-def _freeze_imports() -> None:
-    """Once per process, before its first plan: move every object the garbage collector tracks
-    so far (the imported libraries' modules, classes and functions: 76,000 of the 80,000 a
-    planning process holds) out of its collections (gc.freeze). A full collection scanned them
-    all, 30-45 ms, in the middle of one key-view replan in ten or twenty (Sea World: 2 of 30
-    edits); without them it scans a few thousand (2-6 ms). They live as long as the process;
-    what was already garbage goes first (gc.collect)."""
+def freeze_imports() -> None:
+    """Once per process, for a process that plans edit after edit (the studio, ``flyby plan``, the
+    benchmarks), after its imports: move every object the garbage collector tracks so far (the
+    imported libraries' modules, classes and functions: 76,000 of the 80,000 a planning process
+    holds) out of its collections (gc.freeze). A full collection scanned them all, 30-45 ms, in
+    the middle of one key-view replan in ten or twenty (Sea World: 2 of 30 edits); without them
+    it scans a few thousand (2-6 ms). They then live as long as the process; what was already
+    garbage goes first (gc.collect). The collector's policy is the process's: a Planner does not
+    set it, its caller does."""
     if not _FROZEN:
         _FROZEN.append(True)
         gc.collect()
@@ -142,7 +144,6 @@ class Planner:
     def __init__(self, *, disk_cache: bool = True, memory_bytes: int = MEMORY_BUDGET_BYTES):
         self.disk_cache = disk_cache
         self.memory = cache.MemoryCache(memory_bytes)
-        _freeze_imports()
 
     def safety(self, scene: Scene) -> Safety:
         key = ("safety", scene_key(scene))

@@ -155,19 +155,20 @@ def test_a_plans_fields_are_the_fields_a_lone_compute_field_gives(plans):
         assert got.scale == want.scale
 
 
-def test_a_process_first_planner_takes_the_imported_libraries_out_of_garbage_collections():
+def test_freeze_imports_takes_the_imported_libraries_out_of_garbage_collections_once():
     """A full collection during a replan scans only what planning made, not the libraries'
-    76,000 objects (frozen once, when the first Planner is made; a second does not again)."""
+    76,000 objects, once the process froze them (the studio and `flyby plan` do, a second call
+    does not again); a Planner alone leaves the process's collector as it is."""
     code = ("import gc, planner.pipeline as p\n"
-            "assert gc.get_freeze_count() == 0\n"
-            "p.Planner(); frozen = gc.get_freeze_count()\n"
+            "p.Planner(); alone = gc.get_freeze_count()\n"
+            "p.freeze_imports(); frozen = gc.get_freeze_count()\n"
             "junk = [[i] for i in range(5000)]\n"
-            "p.Planner()\n"
-            "print(frozen, gc.get_freeze_count(), len(gc.get_objects()))\n")
+            "p.freeze_imports()\n"
+            "print(alone, frozen, gc.get_freeze_count(), len(gc.get_objects()))\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
                          capture_output=True, text=True, check=True).stdout
-    frozen, again, tracked = map(int, out.split())
-    assert frozen > 20_000 and again == frozen
+    alone, frozen, again, tracked = map(int, out.split())
+    assert alone == 0 and frozen > 20_000 and again == frozen
     assert tracked < 0.2 * frozen
 
 

@@ -70,11 +70,12 @@ def run(args: argparse.Namespace) -> int:
 def plan_and_write(scene: Scene, args: argparse.Namespace, formats: tuple[str, ...]) -> int:
     """Plan the flight, write the plan folder and print what was planned."""
     from app.overview import render_overview
-    from planner import Planner, film
+    from planner import Planner, film, freeze_imports
     from planner.shots import shots_table
 
     out = Path(args.out or f"{Path(args.scene).name.split('.')[0]}-plan")
     progress = None if args.quiet else _Progress()
+    freeze_imports()
     planner = Planner()
     result = planner.plan(scene, progress)
     if progress:

@@ -53,6 +53,7 @@ from planner import (
     Scene,
     SceneError,
     compute_flight,
+    freeze_imports,
 )
 from planner.export import FORMATS, write_atomic
 from planner.io import load_scene, load_terrain, save_scene
@@ -96,6 +97,7 @@ class Studio:
     def __init__(self, scene: Scene, *, host: str = "127.0.0.1", port: int = 8080, warm_fields: bool = True):
         self.server = viser.ViserServer(host=host, port=port, label="Flyby Studio", verbose=False)
         self.project = Project(scene)
+        freeze_imports()  # an editing session: full collections scan what planning made, not the libraries
         self.planner = Planner()
         # the landmarks' fields computed ahead of Plan flight (app.studio.warm; off: the benchmark's
         # "Plan flight computes everything" row), from when the first tab has drawn the scene or

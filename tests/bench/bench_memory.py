@@ -51,11 +51,12 @@ def run(name: str, edits: int) -> None:
     from planner import cache as cache_module
     from planner.errors import FlybyError
     from planner.io import load_scene
-    from planner.pipeline import Planner
+    from planner.pipeline import Planner, freeze_imports
 
     with tempfile.TemporaryDirectory() as cache:
         os.environ["FLYBY_CACHE_DIR"] = cache
         scene = load_scene(SCENES / f"{name}.geojson")
+        freeze_imports()  # as the studio does
         planner = Planner()
         planner.plan(scene)
         base = rss_mb()

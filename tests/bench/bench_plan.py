@@ -97,6 +97,9 @@ def _warm_up(scenes: list) -> float:
 
 def run(paths: list[Path]) -> None:
     from planner.io import load_scene
+    from planner.pipeline import freeze_imports
+
+    freeze_imports()  # as the studio and `flyby plan` do
 
     header = (f"{'scene':22} {'lm':>3} {'bldg':>5} {'field':>6} {'moves':>6} {'trans':>6} {'chain':>6} "
               f"{'cold':>11} {'restart':>11} {'keyview':>11} {'restart kv':>11} {'length':>7} {'clear':>6}  {'solver':10} writes")
