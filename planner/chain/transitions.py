@@ -17,6 +17,7 @@ camera that is scored is the camera that is flown, so the weights are not needed
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -63,9 +64,10 @@ class Node:
     def exit(self) -> np.ndarray:
         return self.positions_m[-1]
 
-    @property
+    @cached_property
     def middle(self) -> np.ndarray:
-        """The point halfway along the node's path (its entry/exit for a single pose)."""
+        """The point halfway along the node's path (its entry/exit for a single pose); kept:
+        both directions of eq. (9) start from it."""
         s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.positions_m, axis=0), axis=1))]
         i = int(np.searchsorted(s, s[-1] / 2.0))
         return self.positions_m[min(i, len(s) - 1)]
