@@ -255,10 +255,25 @@ class TerrainLimits:
         return low, high
 
     def outside(self, points: np.ndarray, tol_m: float = 1e-6) -> np.ndarray:
-        """True where a point is below ``low`` or above ``high`` (N,)."""
+        """True where a point is below ``low`` or above ``high`` (N,).
+
+        A point on the model between its nearest node's 3x3 bounds (which hold for every point
+        of the cells around the node, bilinear sums a nanometre off at most) is inside: only the
+        others (a few in a thousand of a move's samples) are sampled bilinearly.
+        """
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        low, high = self.at(pts[:, :2])
-        return (pts[:, 2] < low - tol_m) | (pts[:, 2] > high + tol_m)
+        t, (ny, nx) = self.terrain, self.low.shape
+        u, v, z = (pts[:, 0] - t.x0) / t.cell, (pts[:, 1] - t.y0) / t.cell, pts[:, 2]
+        on = (u >= 0) & (v >= 0) & (u <= nx - 1) & (v <= ny - 1)
+        node = np.where(on, np.rint(v).astype(np.int64) * nx + np.rint(u).astype(np.int64), 0)
+        slack = 1e-9 - tol_m  # the bilinear sums' rounding, less the tolerance
+        sure = on & (z >= self.low_bound.ravel().take(node) + slack) & (z <= self.high_bound.ravel().take(node) - slack)
+        out = np.zeros(len(pts), dtype=bool)
+        rest = np.flatnonzero(~sure)
+        if len(rest):
+            low, high = self.at(pts[rest, :2])
+            out[rest] = (z[rest] < low - tol_m) | (z[rest] > high + tol_m)
+        return out
 
     def segments_outside(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """True where a straight segment a->b may leave the slab anywhere along it (M,).

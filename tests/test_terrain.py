@@ -36,7 +36,7 @@ from planner import (
 )
 from planner.io import load_scene, load_terrain, save_scene
 from planner.pipeline import Planner, without_landmarks
-from planner.terrain import Terrain, TerrainError
+from planner.terrain import NO_FLY_M, Terrain, TerrainError
 
 REPO = Path(__file__).resolve().parents[1]
 HILL = REPO / "scenes" / "hill_town.geojson"
@@ -106,6 +106,31 @@ def test_grids_sampled_together_are_each_sampled_alone_by_its_four_nodes():
         expected = ((grid[j, i] * (1 - fu) + grid[j, i + 1] * fu) * (1 - fv)
                     + (grid[j + 1, i] * (1 - fu) + grid[j + 1, i + 1] * fu) * fv)
         np.testing.assert_array_equal(value, np.where(off, fill, expected))
+
+
+@pytest.mark.parametrize("tol", [1e-6, 0.0, 0.5])
+@pytest.mark.parametrize("slope", [0.1, 0.0], ids=["tilted", "flat"])
+def test_altitude_limits_decide_as_their_bilinear_surfaces_also_next_to_them(tol, slope):
+    """TerrainLimits.outside (most points settled by their node's 3x3 bounds) against the
+    bilinear limits themselves: points a hair above, on and below either limit (on flat ground
+    the bounds are the limits), over a hole in the data, and off the model."""
+    from planner.terrain import TerrainLimits, bilinear_grids
+
+    t = plane(a=slope, b=-slope / 2)
+    holes = t.amsl.copy()
+    holes[30:33, 10:14] = np.nan
+    t = dataclasses.replace(t, amsl=holes)
+    limits = TerrainLimits(t, radius_m=10.0, floor_m=20.0, ceiling_m=120.0)
+    rng = np.random.default_rng(6)
+    ny, nx = t.amsl.shape
+    xy = rng.uniform([t.x0 - 20, t.y0 - 20], [t.x0 + t.cell * nx + 20, t.y0 + t.cell * ny + 20], (60000, 2))
+    low, high = bilinear_grids(t, (limits.low, limits.high), xy, (NO_FLY_M, -NO_FLY_M))
+    near = np.where(rng.random(len(xy)) < 0.5, low, high)
+    z = np.where(np.abs(near) < NO_FLY_M, near, 50.0) + rng.choice([0.0, 1e-9, -1e-9, 1e-6, -1e-6, 1e-4, -1e-4, 0.5, -0.5, 30.0], len(xy))
+    pts = np.column_stack([xy, z])
+    expected = (z < low - tol) | (z > high + tol)
+    np.testing.assert_array_equal(limits.outside(pts, tol), expected)
+    assert 0.2 < expected.mean() < 0.8
 
 
 def test_geotiff_in_utm_is_reprojected_into_the_local_frame(tmp_path):
