@@ -513,7 +513,8 @@ def _score(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candidat
     Each candidate gets its own sample count, from its length and raised until no step is
     longer; with ``rungs`` the counts are rounded up to a ladder of ratio SAMPLE_RUNG, so that
     candidates of similar length are sampled and costed together. A candidate's values do not
-    depend on the others. Returns (candidate indices, their scores) per batch.
+    depend on the others, but for E_axis's last bit (its dot product's rounding depends on
+    the batch: tests/test_moves.py). Returns (candidate indices, their scores) per batch.
     """
     chords = np.linalg.norm(np.diff(cand.controls, axis=1), axis=2).sum(axis=1)
     counts = _counts(np.minimum(np.ceil(1.6 * chords / max_step_m), 4000), min_samples, rungs)
@@ -568,7 +569,8 @@ def _coarse(frame: LandmarkFrame, field: Sampled, safety: Safety, cand: _Candida
     starts at REPLAN_MARGIN: on the sample scenes the same dozen cheapest of each category are
     costed (tests/test_moves.py), a third to a half as many candidates. A candidate left out as colliding has a sample in a no-fly zone or
     out of altitude: its curve is unflyable at any sampling. Each candidate is costed as it
-    would be alone (:func:`_score`), so what is left out changes no other's cost.
+    would be alone (:func:`_score`; to E_axis's last bit), so what is left out changes no
+    other's cost.
     """
     def costed(idx: np.ndarray) -> list[tuple[np.ndarray, dict]]:
         return [(idx[i], c) for i, c in _score(frame, field, safety, cand.take(idx), step, MIN_COARSE_SAMPLES, True,
