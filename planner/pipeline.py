@@ -401,8 +401,8 @@ class Planner:
 
 
 def min_clearance(safety: Safety, points: np.ndarray, reach_m: float = CLEARANCE_REACH_M) -> float:
-    """``safety.clearance(points, reach_m).min()``, measuring only the points that could hold it:
-    for the structures by :func:`_least_structure_clearance`, for the terrain by
+    """``safety.clearance(points, reach_m).min()``, measuring only what could hold it: for the
+    structures by :func:`_least_structure_clearance`, for the terrain by
     :meth:`Terrain.least_distance`."""
     pts = np.asarray(points, float).reshape(-1, 3)
     if len(pts) <= CLEARANCE_BATCH:

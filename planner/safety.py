@@ -63,8 +63,9 @@ class Safety:
         kept = [s for s in structures if s.role is not Role.IGNORED]
         self.structures: tuple[Structure, ...] = tuple(kept)
         grow = self.radius_m * _CIRCUMSCRIBE
-        footprints = np.array([s.footprint for s in kept], dtype=object)
-        self.zones: list[Polygon] = list(shapely.buffer(footprints, grow, quad_segs=_QUAD_SEGS))
+        # the structures' footprints as one array, for shapely's vectorised functions (N,)
+        self.footprints: np.ndarray = np.array([s.footprint for s in kept], dtype=object)
+        self.zones: list[Polygon] = list(shapely.buffer(self.footprints, grow, quad_segs=_QUAD_SEGS))
         self.tops = np.array([s.height_m + self.radius_m for s in kept], dtype=float)
         # A zone whose bottom is at or below the ground is a grounded prism: -inf, the fast case.
         self.bottoms = np.array([s.base_m - self.radius_m if s.own_base_m > self.radius_m
@@ -115,13 +116,6 @@ class Safety:
         if len(idx):
             inside[idx] = self.zone_index(pts[idx]) >= 0
         return inside
-
-    @cached_property
-    def footprints(self) -> np.ndarray:
-        """The structures' footprints, as an array for shapely's vectorised functions (N,)."""
-        out = np.empty(len(self.structures), dtype=object)
-        out[:] = [s.footprint for s in self.structures]
-        return out
 
     @cached_property
     def prism_bounds(self) -> np.ndarray:
@@ -427,7 +421,8 @@ class HeightRaster:
     top (and the covered top) is outside every zone; anything between needs the exact test.
     Zones that do not reach the ground (parts on stilts) keep the lowest bottom and highest top
     of those meeting each cell: a point between the two takes the exact test. ``touched`` (the
-    highest top of any zone meeting a cell) includes them, for route planning. Without lifted
+    highest top of any zone meeting a cell) includes them: route planning and the exact segment
+    test's culling (:meth:`above_cells`) rely on it never being lower than a zone there. Without lifted
     zones there are no lifted grids (None).
 
     Heights are float32 (a city's raster is millions of cells), tops rounded up and bottoms

@@ -15,8 +15,9 @@ loads it instead of computing it. The rules that keep it out of the way:
 - **superseded**: the newest scene wins; work for an older one stops at the next landmark (a
   field in progress is not interrupted: it is at most one landmark's work);
 - **handed over**: a plan pauses it for as long as it runs, dropping what is pending, and waits
-  for the field in progress (raised back to normal priority where the system allows it) so
-  that the two never compute the same field;
+  for the field in progress (the worker's own thread raised back to normal priority where the
+  system allows it; the renderer's low-priority pool, which draws the field's views, stays at
+  nice 10) so that the two never compute the same field;
 - **bounded**: fields go to the disk cache (bounded by ``FLYBY_CACHE_MAX_MB``), the safety
   zones to the planner's memory cache (bounded by bytes); the worker holds only the scene it
   works on and the cache keys of its fields.

@@ -248,8 +248,7 @@ class LevelClearance:
     def grown(self) -> np.ndarray:
         """Every structure's footprint grown by r_s and the graph margin, for the level graphs'
         corners. Mitred: a box building keeps 4 corners, each outside the round zone."""
-        footprints = np.array([st.footprint for st in self.safety.structures], dtype=object)
-        return shapely.buffer(footprints, self.safety.radius_m + GRAPH_MARGIN_M, join_style="mitre",
+        return shapely.buffer(self.safety.footprints, self.safety.radius_m + GRAPH_MARGIN_M, join_style="mitre",
                               mitre_limit=2.0)
 
     def free_m(self, level_m: float) -> np.ndarray:

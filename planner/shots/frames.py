@@ -37,7 +37,7 @@ from shapely.geometry import box
 from shapely.strtree import STRtree
 
 from planner.field.camera import Camera
-from planner.field.saliency import landmark_centre, landmark_structures, landmark_surface, polygons
+from planner.field.saliency import landmark_centre, landmark_structures, landmark_surface
 from planner.safety import prism_meshes
 from planner.scene import Role, Scene, Structure
 
@@ -45,6 +45,7 @@ NEAR_M = 0.5  # near plane of the silhouette clip
 CENTRE_MARGIN = 0.05  # of the frame's width and height, on each side
 IN_SHOT_SHARE = 0.25  # of the camera-facing surface area, visible in the frame
 SURFACE_SAMPLES = 200  # per landmark: ray count per frame, enough to resolve a 25 % share
+BOXES_KEPT = 16  # ray-casting meshes of field-grid boxes a meter keeps (a scene's landmarks, a few edits)
 _PULL_M = 0.1  # ray targets sit this far out of the wall, so the wall itself does not hide them
 
 
@@ -90,7 +91,8 @@ class ShotMeter:
         self.frame = box(-self.tan_half[0], -self.tan_half[1], self.tan_half[0], self.tan_half[1])
         self._cameras = None if cameras is None else np.asarray(cameras, float).reshape(-1, 3)
         self._landmarks: dict[str, _Landmark] = {}
-        self._boxed: dict[tuple, tuple[trimesh.Trimesh, np.ndarray] | None] = {}  # meshes by box
+        # meshes by box (a landmark's field grid: a new one after a settings edit), the last BOXES_KEPT
+        self._boxed: OrderedDict[tuple, tuple[trimesh.Trimesh, np.ndarray] | None] = OrderedDict()
         self._lock = threading.Lock()
 
     def frames(self, landmark: str, positions: np.ndarray, heading_deg: np.ndarray,
@@ -144,10 +146,11 @@ class ShotMeter:
         """(crop, coverage) per pose from the union of the structures' clipped silhouettes; without
         ``coverage`` (NaN), only the frames whose silhouette leaves the frame are united."""
         hulls, inside = self._hulls(lm, pos, heading, tilt)  # (N, count), (N,)
-        some = shapely.area(hulls).max(axis=1) > 0  # the union has area
         crop, cover = np.ones(len(pos)), np.full(len(pos), np.nan)
-        unite = np.ones(len(pos), bool) if coverage else some & ~inside
+        unite = np.ones(len(pos), bool)
         if not coverage:
+            some = shapely.area(hulls).max(axis=1) > 0  # the union has area
+            unite = some & ~inside
             crop[some & inside] = 0.0
         if unite.any():
             sub = hulls[unite]
@@ -214,8 +217,8 @@ class ShotMeter:
         convex), so only the structures meeting the box can block it."""
         if len(origins) == 0:
             return np.zeros(len(origins), bool)
-        ends = np.vstack([origins[:, :2], targets[:, :2]])
-        held = within is not None and bool(np.all((ends >= within[0]) & (ends <= within[1])))
+        held = within is not None and all(bool(np.all((e[:, :2] >= within[0]) & (e[:, :2] <= within[1])))
+                                          for e in (origins, targets))
         built = self._mesh_within(within) if held else self._mesh
         if built is None:
             return np.zeros(len(origins), bool)
@@ -240,6 +243,9 @@ class ShotMeter:
         with self._lock:
             if key not in self._boxed:
                 self._boxed[key] = self._build_mesh(np.asarray(box_xy, float))
+                while len(self._boxed) > BOXES_KEPT:
+                    self._boxed.popitem(last=False)
+            self._boxed.move_to_end(key)
             return self._boxed[key]
 
     def _build_mesh(self, box_xy: np.ndarray | None) -> tuple[trimesh.Trimesh, np.ndarray] | None:
@@ -352,9 +358,9 @@ _METERS_LOCK = threading.Lock()  # the studio plans and films in worker threads
 
 
 def scene_meter(scene: Scene) -> ShotMeter:
-    """One meter (one ray-casting mesh of every structure) for all the landmarks of a scene, shared
-    by the move check and the filmed flight: the mesh costs more to build than a landmark's
-    candidates cost to measure. Kept for the last two scenes by what a meter reads of them: the
+    """One meter for all the landmarks of a scene, shared by the move check and the filmed flight:
+    its ray-casting meshes (one per landmark's field grid, for the move check; one of the whole
+    scene, for a flight) cost more to build than a landmark's candidates cost to measure. Kept for the last two scenes by what a meter reads of them: the
     structures and the terrain (held, so that their ids stay unique while cached) and the camera."""
     held = (scene.structures, scene.terrain)
     key = (id(scene.structures), id(scene.terrain), scene.settings.camera)

@@ -143,7 +143,8 @@ class Filmed:
 
 def film(scene: Scene, path: TimedPath, *, width: int = WIDTH) -> Filmed:
     """The shots and the storyboard of a timed flight, measured by the scene's meter: the one the
-    move check built while planning it (same metrics as a meter of the flight's region)."""
+    move check used while planning it (same metrics as a meter of the flight's region), which
+    builds its mesh of the whole scene the first time a flight is filmed."""
     views = (path.positions_m, path.heading_deg, path.tilt_deg, path.segment, path.t_s)
     meter = scene_meter(scene)
     shots = measure_flight(scene, *views, meter=meter)
