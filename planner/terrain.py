@@ -109,16 +109,10 @@ class Terrain:
         nearer than ``reach_m``, so only those are sampled and searched: the same distances,
         without the rest of the box (a flight's band is a fraction of it).
         """
-        from scipy.spatial import cKDTree
-
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
             return np.empty(0)
-        surface = self._samples(pts, self._sample_grid(pts, reach_m), reach_m)
-        if len(surface) == 0:
-            return np.full(len(pts), reach_m)
-        dist, _ = cKDTree(surface).query(pts, distance_upper_bound=reach_m)
-        return np.minimum(dist, reach_m)
+        return _nearest(self._samples(pts, self._sample_grid(pts, reach_m), reach_m), pts, reach_m)
 
     def _sample_grid(self, pts: np.ndarray, reach_m: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
         """Where :meth:`distance` samples the surface for ``pts``: the grid's corner, spacing and
@@ -155,7 +149,6 @@ class Terrain:
         nearest one to a point (hill_town's key-view replan: 11,000 -> 6,500 samples).
         """
         from scipy.ndimage import maximum_filter
-        from scipy.spatial import cKDTree
 
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
@@ -182,14 +175,20 @@ class Terrain:
         around = np.column_stack([xy, self.ground(xy)]) - lowest
         # the nearest sample of some point is at most this far (1e-6: the KD-tree's rounding)
         within = min(reach_m, float(np.nanmin(np.sqrt((around * around).sum(axis=1)), initial=np.inf)) + 1e-6)
-        surface = self._samples(pts, grid, within)
-        if len(surface) == 0:
-            return float(reach_m)
-        dist, _ = cKDTree(surface).query(pts, distance_upper_bound=reach_m)
-        return float(np.minimum(dist, reach_m).min())
+        return float(_nearest(self._samples(pts, grid, within), pts, reach_m).min())
 
     def limits(self, radius_m: float, floor_m: float, ceiling_m: float) -> TerrainLimits:
         return TerrainLimits(self, radius_m, floor_m, ceiling_m)
+
+
+def _nearest(surface: np.ndarray, pts: np.ndarray, reach_m: float) -> np.ndarray:
+    """Distance from each point to the nearest surface sample, at most ``reach_m``."""
+    from scipy.spatial import cKDTree
+
+    if len(surface) == 0:
+        return np.full(len(pts), float(reach_m))
+    dist, _ = cKDTree(surface).query(pts, distance_upper_bound=reach_m)
+    return np.minimum(dist, reach_m)
 
 
 def bilinear(t: Terrain, grid: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
@@ -264,10 +263,10 @@ class TerrainLimits:
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         t, (ny, nx) = self.terrain, self.low.shape
         u, v, z = (pts[:, 0] - t.x0) / t.cell, (pts[:, 1] - t.y0) / t.cell, pts[:, 2]
-        on = (u >= 0) & (v >= 0) & (u <= nx - 1) & (v <= ny - 1)
-        node = np.where(on, np.rint(v).astype(np.int64) * nx + np.rint(u).astype(np.int64), 0)
+        on = (u >= 0) & (v >= 0) & (u <= nx - 1) & (v <= ny - 1)  # on the model: its node's cells hold it
+        low, high = self.bounds_at(pts[:, :2])
         slack = 1e-9 - tol_m  # the bilinear sums' rounding, less the tolerance
-        sure = on & (z >= self.low_bound.ravel().take(node) + slack) & (z <= self.high_bound.ravel().take(node) - slack)
+        sure = on & (z >= low + slack) & (z <= high - slack)
         out = np.zeros(len(pts), dtype=bool)
         rest = np.flatnonzero(~sure)
         if len(rest):
@@ -307,11 +306,9 @@ class TerrainLimits:
         i = np.rint((xy[:, 0] - t.x0) / t.cell).astype(np.int64)
         j = np.rint((xy[:, 1] - t.y0) / t.cell).astype(np.int64)
         on = (i >= 0) & (j >= 0) & (i < nx) & (j < ny)
-        low = np.full(len(xy), NO_FLY_M)
-        high = np.full(len(xy), -NO_FLY_M)
-        low[on] = self.low_bound[j[on], i[on]]
-        high[on] = self.high_bound[j[on], i[on]]
-        return low, high
+        node = np.where(on, j * nx + i, 0)
+        return (np.where(on, self.low_bound.ravel().take(node), NO_FLY_M),
+                np.where(on, self.high_bound.ravel().take(node), -NO_FLY_M))
 
     def _samples(self, a: np.ndarray, b: np.ndarray):
         """Sample points, their segment, z slack and the (low, high) bounds at their nodes."""
